@@ -1,0 +1,331 @@
+"""Weighted A* on the 8-connected beta-grid (paper III.A, Algorithm 1).
+
+Vertices are the centroids of free cells; cells sharing an edge or a vertex are adjacent, an
+edge costs its Euclidean length, and a diagonal move may not cut past a blocked corner (unless
+``corner_cutting`` is asked for, which the benchmark uses to match scikit-image's move rule). A
+start or goal that is not a centroid is joined to the centroid of its cell (Algorithm 1, line 4).
+The open set is ordered by f = g + epsilon * h (line 8); epsilon = 1 gives optimal paths and
+epsilon > 1 paths at most epsilon times longer. ``heuristic="euclidean"`` is the paper's
+||p_k - p_m||; the default ``"octile"`` is the exact obstacle-free distance on this graph, also
+admissible and consistent, and expands far fewer cells. Ties in f go to the larger g.
+
+The search itself is one compiled numba kernel (no Python loop over cells). An optional
+line-of-sight pass (``shortcut``) then drops waypoints while every segment stays in C_free.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+import numba
+import numpy as np
+
+from planner.world import FreeSpace
+
+HEURISTICS = {"octile": 0, "euclidean": 1}
+SQRT2 = math.sqrt(2.0)
+
+
+class UavLike(Protocol):
+    id: int
+    start: tuple[float, float]
+    goal: tuple[float, float]
+    radius: float
+
+
+class NoPathError(Exception):
+    """No feasible path for a UAV; the message says which and why."""
+
+    def __init__(self, uav_id: int | str, reason: str) -> None:
+        super().__init__(f"no feasible path for UAV {uav_id}: {reason}")
+        self.uav_id = uav_id
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class GridPath:
+    """A planned path: waypoints in local metres (start first, goal last) and its length."""
+
+    waypoints: np.ndarray
+    length: float
+    expanded: int = 0
+
+    @staticmethod
+    def polyline_length(waypoints: np.ndarray) -> float:
+        if len(waypoints) < 2:
+            return 0.0
+        return float(np.hypot(*np.diff(waypoints, axis=0).T).sum())
+
+
+@numba.njit(cache=True, inline="always")
+def _heap_less(fa, ha, fb, hb):
+    return fa < fb or (fa == fb and ha < hb)
+
+
+@numba.njit(cache=True)
+def _heap_push(keys, tie, nodes, size, f, h, node):
+    """Binary min-heap on (f, h), sifting a hole up instead of swapping."""
+    i = size
+    while i > 0:
+        parent = (i - 1) >> 1
+        if not _heap_less(f, h, keys[parent], tie[parent]):
+            break
+        keys[i] = keys[parent]
+        tie[i] = tie[parent]
+        nodes[i] = nodes[parent]
+        i = parent
+    keys[i] = f
+    tie[i] = h
+    nodes[i] = node
+
+
+@numba.njit(cache=True)
+def _heap_pop(keys, tie, nodes, size):
+    top = nodes[0]
+    last = size - 1
+    f, h, node = keys[last], tie[last], nodes[last]
+    i = 0
+    while True:
+        child = 2 * i + 1
+        if child >= last:
+            break
+        right = child + 1
+        if right < last and _heap_less(keys[right], tie[right], keys[child], tie[child]):
+            child = right
+        if not _heap_less(keys[child], tie[child], f, h):
+            break
+        keys[i] = keys[child]
+        tie[i] = tie[child]
+        nodes[i] = nodes[child]
+        i = child
+    keys[i] = f
+    tie[i] = h
+    nodes[i] = node
+    return top
+
+
+@numba.njit(cache=True)
+def _h(kind, r, c, gr, gc, eps):
+    dr = abs(r - gr)
+    dc = abs(c - gc)
+    if kind == 0:
+        lo = min(dr, dc)
+        hi = max(dr, dc)
+        return eps * (hi - lo + 1.4142135623730951 * lo)
+    return eps * math.sqrt(dr * dr + dc * dc)
+
+
+class Workspace:
+    """Per-grid-size search arrays reused across calls (allocating 10^6 cells costs ~6 ms).
+
+    A cell's g and parent are valid only when its stamp equals the current search's, so no
+    array is cleared between searches. Not shared between threads.
+    """
+
+    def __init__(self) -> None:
+        self.size = -1
+        self.search = 0
+        self.g = np.empty(0)
+        self.parent = np.empty(0, dtype=np.int32)
+        self.stamp = np.empty(0, dtype=np.int32)
+        self.padded = np.empty((0, 0), dtype=np.bool_)
+
+    def prepare(self, blocked: np.ndarray) -> np.ndarray:
+        """Copy `blocked` into a grid with a blocked border (so no bounds checks); return it."""
+        ny, nx = blocked.shape
+        n = (ny + 2) * (nx + 2)
+        if n != self.size or self.search >= 2**31 - 4:
+            self.size, self.search = n, 0
+            self.g = np.empty(n)
+            self.parent = np.empty(n, dtype=np.int32)
+            self.stamp = np.zeros(n, dtype=np.int32)
+            self.padded = np.ones((ny + 2, nx + 2), dtype=np.bool_)
+        self.padded[1:-1, 1:-1] = blocked
+        self.search += 2  # stamp == search: open or seen; stamp == search + 1: closed
+        return self.padded
+
+
+_WORKSPACE = Workspace()
+
+
+@numba.njit(cache=True)
+def _search(padded, g, parent, stamp, seen, start, goal, eps, kind, corner_cutting):
+    """A* over the padded grid (flat indices). Returns (goal reached, expansions)."""
+    width = padded.shape[1]
+    flat = padded.ravel()
+    closed = seen + 1
+    capacity = 4096
+    keys = np.empty(capacity)
+    tie = np.empty(capacity)
+    nodes = np.empty(capacity, dtype=np.int32)
+    size = 0
+    gr, gc = goal // width, goal % width
+    g[start] = 0.0
+    parent[start] = start
+    stamp[start] = seen
+    h0 = _h(kind, start // width, start % width, gr, gc, eps)
+    _heap_push(keys, tie, nodes, size, h0, h0, start)
+    size += 1
+    steps = np.array([-width - 1, -width, -width + 1, -1, 1, width - 1, width, width + 1])
+    side_a = np.array([-width, 0, -width, 0, 0, width, 0, width])  # the two cells a diagonal passes
+    side_b = np.array([-1, 0, 1, 0, 0, -1, 0, 1])
+    expanded = 0
+    while size > 0:
+        node = _heap_pop(keys, tie, nodes, size)
+        size -= 1
+        if stamp[node] == closed:
+            continue
+        stamp[node] = closed
+        expanded += 1
+        if node == goal:
+            return True, expanded
+        r, c = node // width, node % width
+        g_node = g[node]
+        for k in range(8):
+            nb = node + steps[k]
+            if flat[nb] or stamp[nb] == closed:
+                continue
+            diagonal = k != 1 and k != 3 and k != 4 and k != 6
+            if diagonal:
+                if not corner_cutting and (flat[node + side_a[k]] or flat[node + side_b[k]]):
+                    continue
+                cand = g_node + 1.4142135623730951
+            else:
+                cand = g_node + 1.0
+            if stamp[nb] != seen or cand < g[nb]:
+                g[nb] = cand
+                parent[nb] = node
+                stamp[nb] = seen
+                rr, cc = nb // width, nb % width
+                h = _h(kind, rr, cc, gr, gc, eps)
+                if size == capacity:
+                    capacity *= 2
+                    keys = np.concatenate((keys, np.empty(capacity - size)))
+                    tie = np.concatenate((tie, np.empty(capacity - size)))
+                    nodes = np.concatenate((nodes, np.empty(capacity - size, dtype=np.int32)))
+                _heap_push(keys, tie, nodes, size, cand + h, h, nb)
+                size += 1
+    return False, expanded
+
+
+@numba.njit(cache=True)
+def _trace(parent, start, goal, width):
+    """Cells goal..start of the found path, as flat indices of the unpadded grid."""
+    count = 1
+    node = goal
+    while node != start:
+        node = parent[node]
+        count += 1
+    cells = np.empty(count, dtype=np.int64)
+    node = goal
+    inner = width - 2
+    for i in range(count):
+        cells[i] = (node // width - 1) * inner + (node % width - 1)
+        node = parent[node]
+    return cells
+
+
+def astar_kernel(
+    blocked: np.ndarray, start: int, goal: int, eps: float, kind: int, corner_cutting: bool, workspace: Workspace | None = None
+) -> tuple[np.ndarray, int]:
+    """Grid A* in cell units on flat cell indices. Returns (cells goal..start, expansions); no cells if unreachable."""
+    ws = workspace or _WORKSPACE
+    padded = ws.prepare(blocked)
+    nx = blocked.shape[1]
+    width = nx + 2
+    to_padded = lambda cell: (cell // nx + 1) * width + cell % nx + 1  # noqa: E731
+    s, g = to_padded(start), to_padded(goal)
+    found, expanded = _search(padded, ws.g, ws.parent, ws.stamp, ws.search, s, g, eps, kind, corner_cutting)
+    if not found:
+        return np.empty(0, dtype=np.int64), int(expanded)
+    return _trace(ws.parent, s, g, width), int(expanded)
+
+
+def _describe(point: tuple[float, float]) -> str:
+    return f"({point[0]:g}, {point[1]:g})"
+
+
+def astar(
+    space: FreeSpace,
+    start: tuple[float, float],
+    goal: tuple[float, float],
+    epsilon: float = 1.0,
+    heuristic: str = "octile",
+    corner_cutting: bool = False,
+    uav_id: int | str = "?",
+) -> GridPath:
+    """Algorithm 1 for one UAV: start -> centroid ... centroid -> goal, in local metres."""
+    grid = space.grid
+    for label, point in (("start", start), ("goal", goal)):
+        if not space.point_is_free(*point):
+            raise NoPathError(
+                uav_id,
+                f"its {label} {_describe(point)} is inside an obstacle or a strong-wind region "
+                f"(with the clearance of its {space.radius:g} m radius)",
+            )
+    s_row, s_col = grid.cell_of(*start)
+    g_row, g_col = grid.cell_of(*goal)
+    cells, expanded = astar_kernel(
+        space.blocked, s_row * grid.nx + s_col, g_row * grid.nx + g_col, float(epsilon), HEURISTICS[heuristic], corner_cutting
+    )
+    if len(cells) == 0:
+        raise NoPathError(uav_id, f"its goal {_describe(goal)} cannot be reached from its start {_describe(start)}")
+    cells = cells[::-1]
+    centroids = np.column_stack(
+        [grid.x_min + (cells % grid.nx + 0.5) * grid.beta, grid.y_min + (cells // grid.nx + 0.5) * grid.beta]
+    )
+    waypoints = _dedupe(np.vstack([np.asarray(start, float), centroids, np.asarray(goal, float)]))
+    return GridPath(waypoints, GridPath.polyline_length(waypoints), int(expanded))
+
+
+def _dedupe(points: np.ndarray) -> np.ndarray:
+    keep = np.ones(len(points), dtype=bool)
+    keep[1:] = np.any(np.abs(np.diff(points, axis=0)) > 1e-9, axis=1)
+    return points[keep]
+
+
+def shortcut(space: FreeSpace, path: GridPath) -> GridPath:
+    """Greedy line of sight: from each kept waypoint go on while the next one is still visible."""
+    points = path.waypoints
+    kept = [0]
+    i = 0
+    while i < len(points) - 1:
+        j = i + 1
+        while j + 1 < len(points) and space.segment_is_free(tuple(points[i]), tuple(points[j + 1])):
+            j += 1
+        kept.append(j)
+        i = j
+    waypoints = points[kept]
+    return GridPath(waypoints, GridPath.polyline_length(waypoints), path.expanded)
+
+
+@dataclass(frozen=True)
+class UavPath:
+    """One UAV's plan: the raw grid path and the path its mission flies (shortcut or raw)."""
+
+    uav_id: int
+    raw: GridPath
+    path: GridPath
+    seconds: float
+
+
+def plan_all(
+    free_space_for: Callable[[float], FreeSpace],
+    uavs: Sequence[UavLike],
+    epsilon: float = 1.0,
+    heuristic: str = "octile",
+    use_shortcut: bool = True,
+) -> list[UavPath]:
+    """Algorithm 1's loop over the N UAVs; `free_space_for(radius)` gives C_free for a radius."""
+    plans = []
+    for uav in uavs:
+        began = time.perf_counter()
+        space = free_space_for(uav.radius)
+        raw = astar(space, uav.start, uav.goal, epsilon, heuristic, uav_id=uav.id)
+        flown = shortcut(space, raw) if use_shortcut else raw
+        plans.append(UavPath(uav.id, raw, flown, time.perf_counter() - began))
+    return plans

@@ -1,0 +1,64 @@
+"""`planner plan` and `planner wind` as a user runs them."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+
+from planner.scenario import load_scenario
+from tests.conftest import MINIMAL, SCENARIOS
+
+
+def run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "planner", *args], capture_output=True, text=True, timeout=120)
+
+
+def test_plan_json_gives_free_paths_from_start_to_goal(tmp_path):
+    picture = tmp_path / "plan.png"
+    result = run("plan", str(SCENARIOS / "paper.toml"), "--json", "--plot", str(picture))
+    assert result.returncode == 0, result.stderr
+    plan = json.loads(result.stdout)
+    scenario = load_scenario(SCENARIOS / "paper.toml")
+    wind = scenario.current_wind()
+    assert [u["id"] for u in plan["uavs"]] == [1, 2, 3]
+    for entry, uav in zip(plan["uavs"], scenario.uavs):
+        points = np.asarray(entry["waypoints"])
+        assert np.allclose(points[0], uav.start) and np.allclose(points[-1], uav.goal)
+        assert scenario.world.free_space(wind, uav.radius).path_is_free(points)
+        straight = np.hypot(*(np.asarray(uav.goal) - uav.start))
+        assert straight - 1e-3 <= entry["length_m"] <= entry["grid_length_m"] + 1e-3
+    assert plan["seconds"] > 0
+    assert picture.stat().st_size > 10_000
+
+
+def test_wind_seed_changes_the_plan():
+    a = json.loads(run("plan", str(SCENARIOS / "paper.toml"), "--json", "--wind-seed", "6").stdout)
+    b = json.loads(run("plan", str(SCENARIOS / "paper.toml"), "--json").stdout)
+    assert [u["grid_length_m"] for u in a["uavs"]] != [u["grid_length_m"] for u in b["uavs"]]
+
+
+def test_unreachable_goal_is_a_clear_error(write_scenario):
+    walled = MINIMAL + '\n[[obstacle]]\nkind = "rectangle"\nmin = [40.0, 0.0]\nmax = [45.0, 100.0]\n'
+    result = run("plan", str(write_scenario(walled)))
+    assert result.returncode == 3
+    assert "no feasible path for UAV 1" in result.stderr and "cannot be reached" in result.stderr
+    assert "Traceback" not in result.stderr
+
+
+def test_wind_writes_snapshots_and_a_picture(tmp_path):
+    out = tmp_path / "wind"
+    result = run("wind", str(SCENARIOS / "paper.toml"), "--count", "7", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    speeds = np.load(out / "wind.npy")
+    assert speeds.shape == (7, 100)
+    assert json.loads((out / "wind.json").read_text())["speeds"] == speeds.tolist()
+    assert (out / "wind_0.png").stat().st_size > 5_000
+
+
+def test_bad_arguments_exit_2():
+    result = run("wind", str(SCENARIOS / "paper.toml"), "--count", "0", "--out", "x")
+    assert result.returncode == 2
+    assert "--count" in result.stderr
