@@ -1,9 +1,10 @@
-"""A* benchmark (issue: planner core): our compiled A* against scikit-image's MCP_Geometric.
+"""A* benchmark (issue: planner core): our compiled search against scikit-image's MCP_Geometric.
 
 1000 m x 1000 m at beta = 1 m (10^6 cells), a seeded map with about 30% of the cells blocked in
 blobs plus the paper's wind field (scenarios/paper.toml), the paper's three UAVs. MCP_Geometric
 (a Cython Dijkstra) cuts corners, so for the equality check and the timed comparison ours runs
-with corner cutting allowed too; our default move rule (no corner cutting) is timed as well.
+with corner cutting allowed too; our default move rule (no corner cutting) and the plain
+(no jump points) A* kernel are timed as well, and all must give the same optimal length.
 
 Run: python bench/astar.py [--repeats N]
 """
@@ -68,17 +69,19 @@ def main() -> None:
     print(f"map: {grid.ny} x {grid.nx} cells at beta = {grid.beta:g} m, {blocked.mean():.1%} blocked (blobs + {len(scenario.world.strong_regions(wind))} strong-wind regions)")
 
     octile = HEURISTICS["octile"]
-    astar_kernel(blocked, tasks[0][1], tasks[0][2], 1.0, octile, True)  # compile / load the cache
+    for search in ("jps", "astar"):  # compile / load the cache
+        astar_kernel(blocked, tasks[0][1], tasks[0][2], 1.0, octile, True, search)
     rss_before_peer = peak_rss_mb()
 
     from skimage.graph import MCP_Geometric
 
     costs = np.where(blocked, -1.0, 1.0)
-    print(f"{'UAV':>4} {'ours cut ms':>12} {'ours no-cut ms':>15} {'MCP ms':>9} {'ratio':>7} {'length (both)':>14}")
-    ours_cut, ours_rule, peer = [], [], []
+    print(f"{'UAV':>4} {'ours cut ms':>12} {'ours no-cut ms':>15} {'plain A* ms':>12} {'MCP ms':>9} {'MCP/ours':>9} {'length (both)':>14}")
+    ours_cut, ours_rule, plain, peer = [], [], [], []
     for uav_id, start, goal in tasks:
         t_cut, (cells, _) = median_seconds(lambda: astar_kernel(blocked, start, goal, 1.0, octile, True), args.repeats)
         t_rule, _ = median_seconds(lambda: astar_kernel(blocked, start, goal, 1.0, octile, False), args.repeats)
+        t_plain, (plain_cells, _) = median_seconds(lambda: astar_kernel(blocked, start, goal, 1.0, octile, True, "astar"), args.repeats)
 
         def run_mcp():
             mcp = MCP_Geometric(costs, fully_connected=True)
@@ -87,14 +90,17 @@ def main() -> None:
 
         t_mcp, mcp_length = median_seconds(run_mcp, max(1, args.repeats // 2))
         ours = cell_path_length(cells, grid.nx)
-        if not math.isclose(ours, mcp_length, rel_tol=1e-6):
-            raise SystemExit(f"UAV {uav_id}: lengths differ, ours {ours:.6f} vs MCP_Geometric {mcp_length:.6f}")
+        for label, length in (("MCP_Geometric", mcp_length), ("plain A*", cell_path_length(plain_cells, grid.nx))):
+            if not math.isclose(ours, length, rel_tol=1e-6):
+                raise SystemExit(f"UAV {uav_id}: lengths differ, ours {ours:.6f} vs {label} {length:.6f}")
         ours_cut.append(t_cut)
         ours_rule.append(t_rule)
+        plain.append(t_plain)
         peer.append(t_mcp)
-        print(f"{uav_id:>4} {t_cut * 1e3:>12.1f} {t_rule * 1e3:>15.1f} {t_mcp * 1e3:>9.1f} {t_mcp / t_cut:>6.1f}x {ours:>14.2f}")
+        print(f"{uav_id:>4} {t_cut * 1e3:>12.1f} {t_rule * 1e3:>15.1f} {t_plain * 1e3:>12.1f} {t_mcp * 1e3:>9.1f} {t_mcp / t_cut:>8.1f}x {ours:>14.2f}")
     med = lambda xs: float(np.median(xs))  # noqa: E731
-    print(f"median per-UAV A*: ours {med(ours_cut) * 1e3:.1f} ms (corner cutting, as MCP), {med(ours_rule) * 1e3:.1f} ms (our default rule); "
+    print(f"median per-UAV search: ours (jump points) {med(ours_cut) * 1e3:.1f} ms with corner cutting as MCP, "
+          f"{med(ours_rule) * 1e3:.1f} ms with our default move rule; plain A* {med(plain) * 1e3:.1f} ms; "
           f"MCP_Geometric {med(peer) * 1e3:.1f} ms; MCP / ours = {med(peer) / med(ours_cut):.1f}x")
     print(f"peak RSS: {rss_before_peer:.0f} MB after our A* runs (before importing the peer), {peak_rss_mb():.0f} MB at the end")
     print("targets: median <= 30 ms, >= 5x faster than MCP_Geometric, peak memory < 300 MB; the paper reports 183 s for three UAVs")

@@ -24,6 +24,8 @@ from typing import Protocol
 import numba
 import numpy as np
 
+from planner.gridsearch import WORKSPACE, Workspace, heap_pop, heap_push, heap_reserve, heuristic, trace_cells
+from planner.jps import jps_search
 from planner.world import FreeSpace
 
 HEURISTICS = {"octile": 0, "euclidean": 1}
@@ -61,121 +63,29 @@ class GridPath:
         return float(np.hypot(*np.diff(waypoints, axis=0).T).sum())
 
 
-@numba.njit(cache=True, inline="always")
-def _heap_less(fa, ha, fb, hb):
-    return fa < fb or (fa == fb and ha < hb)
-
-
-@numba.njit(cache=True)
-def _heap_push(keys, tie, nodes, size, f, h, node):
-    """Binary min-heap on (f, h), sifting a hole up instead of swapping."""
-    i = size
-    while i > 0:
-        parent = (i - 1) >> 1
-        if not _heap_less(f, h, keys[parent], tie[parent]):
-            break
-        keys[i] = keys[parent]
-        tie[i] = tie[parent]
-        nodes[i] = nodes[parent]
-        i = parent
-    keys[i] = f
-    tie[i] = h
-    nodes[i] = node
-
-
-@numba.njit(cache=True)
-def _heap_pop(keys, tie, nodes, size):
-    top = nodes[0]
-    last = size - 1
-    f, h, node = keys[last], tie[last], nodes[last]
-    i = 0
-    while True:
-        child = 2 * i + 1
-        if child >= last:
-            break
-        right = child + 1
-        if right < last and _heap_less(keys[right], tie[right], keys[child], tie[child]):
-            child = right
-        if not _heap_less(keys[child], tie[child], f, h):
-            break
-        keys[i] = keys[child]
-        tie[i] = tie[child]
-        nodes[i] = nodes[child]
-        i = child
-    keys[i] = f
-    tie[i] = h
-    nodes[i] = node
-    return top
-
-
-@numba.njit(cache=True)
-def _h(kind, r, c, gr, gc, eps):
-    dr = abs(r - gr)
-    dc = abs(c - gc)
-    if kind == 0:
-        lo = min(dr, dc)
-        hi = max(dr, dc)
-        return eps * (hi - lo + 1.4142135623730951 * lo)
-    return eps * math.sqrt(dr * dr + dc * dc)
-
-
-class Workspace:
-    """Per-grid-size search arrays reused across calls (allocating 10^6 cells costs ~6 ms).
-
-    A cell's g and parent are valid only when its stamp equals the current search's, so no
-    array is cleared between searches. Not shared between threads.
-    """
-
-    def __init__(self) -> None:
-        self.size = -1
-        self.search = 0
-        self.g = np.empty(0)
-        self.parent = np.empty(0, dtype=np.int32)
-        self.stamp = np.empty(0, dtype=np.int32)
-        self.padded = np.empty((0, 0), dtype=np.bool_)
-
-    def prepare(self, blocked: np.ndarray) -> np.ndarray:
-        """Copy `blocked` into a grid with a blocked border (so no bounds checks); return it."""
-        ny, nx = blocked.shape
-        n = (ny + 2) * (nx + 2)
-        if n != self.size or self.search >= 2**31 - 4:
-            self.size, self.search = n, 0
-            self.g = np.empty(n)
-            self.parent = np.empty(n, dtype=np.int32)
-            self.stamp = np.zeros(n, dtype=np.int32)
-            self.padded = np.ones((ny + 2, nx + 2), dtype=np.bool_)
-        self.padded[1:-1, 1:-1] = blocked
-        self.search += 2  # stamp == search: open or seen; stamp == search + 1: closed
-        return self.padded
-
-
-_WORKSPACE = Workspace()
-
-
 @numba.njit(cache=True)
 def _search(padded, g, parent, stamp, seen, start, goal, eps, kind, corner_cutting):
     """A* over the padded grid (flat indices). Returns (goal reached, expansions)."""
     width = padded.shape[1]
     flat = padded.ravel()
     closed = seen + 1
-    capacity = 4096
-    keys = np.empty(capacity)
-    tie = np.empty(capacity)
-    nodes = np.empty(capacity, dtype=np.int32)
+    keys = np.empty(4096)
+    tie = np.empty(4096)
+    nodes = np.empty(4096, dtype=np.int32)
     size = 0
     gr, gc = goal // width, goal % width
     g[start] = 0.0
     parent[start] = start
     stamp[start] = seen
-    h0 = _h(kind, start // width, start % width, gr, gc, eps)
-    _heap_push(keys, tie, nodes, size, h0, h0, start)
+    h0 = heuristic(kind, start // width, start % width, gr, gc, eps)
+    heap_push(keys, tie, nodes, size, h0, h0, start)
     size += 1
     steps = np.array([-width - 1, -width, -width + 1, -1, 1, width - 1, width, width + 1])
     side_a = np.array([-width, 0, -width, 0, 0, width, 0, width])  # the two cells a diagonal passes
     side_b = np.array([-1, 0, 1, 0, 0, -1, 0, 1])
     expanded = 0
     while size > 0:
-        node = _heap_pop(keys, tie, nodes, size)
+        node = heap_pop(keys, tie, nodes, size)
         size -= 1
         if stamp[node] == closed:
             continue
@@ -201,48 +111,41 @@ def _search(padded, g, parent, stamp, seen, start, goal, eps, kind, corner_cutti
                 parent[nb] = node
                 stamp[nb] = seen
                 rr, cc = nb // width, nb % width
-                h = _h(kind, rr, cc, gr, gc, eps)
-                if size == capacity:
-                    capacity *= 2
-                    keys = np.concatenate((keys, np.empty(capacity - size)))
-                    tie = np.concatenate((tie, np.empty(capacity - size)))
-                    nodes = np.concatenate((nodes, np.empty(capacity - size, dtype=np.int32)))
-                _heap_push(keys, tie, nodes, size, cand + h, h, nb)
+                h = heuristic(kind, rr, cc, gr, gc, eps)
+                keys, tie, nodes = heap_reserve(keys, tie, nodes, size)
+                heap_push(keys, tie, nodes, size, cand + h, h, nb)
                 size += 1
     return False, expanded
 
 
-@numba.njit(cache=True)
-def _trace(parent, start, goal, width):
-    """Cells goal..start of the found path, as flat indices of the unpadded grid."""
-    count = 1
-    node = goal
-    while node != start:
-        node = parent[node]
-        count += 1
-    cells = np.empty(count, dtype=np.int64)
-    node = goal
-    inner = width - 2
-    for i in range(count):
-        cells[i] = (node // width - 1) * inner + (node % width - 1)
-        node = parent[node]
-    return cells
-
-
 def astar_kernel(
-    blocked: np.ndarray, start: int, goal: int, eps: float, kind: int, corner_cutting: bool, workspace: Workspace | None = None
+    blocked: np.ndarray,
+    start: int,
+    goal: int,
+    eps: float,
+    kind: int,
+    corner_cutting: bool,
+    search: str = "jps",
+    workspace: Workspace | None = None,
 ) -> tuple[np.ndarray, int]:
-    """Grid A* in cell units on flat cell indices. Returns (cells goal..start, expansions); no cells if unreachable."""
-    ws = workspace or _WORKSPACE
+    """Grid search in cell units on flat cell indices: plain A* or jump point search.
+
+    Returns (cells goal..start, expansions); no cells if the goal is unreachable.
+    """
+    kernel = SEARCHES[search]
+    ws = workspace or WORKSPACE
     padded = ws.prepare(blocked)
     nx = blocked.shape[1]
     width = nx + 2
     to_padded = lambda cell: (cell // nx + 1) * width + cell % nx + 1  # noqa: E731
     s, g = to_padded(start), to_padded(goal)
-    found, expanded = _search(padded, ws.g, ws.parent, ws.stamp, ws.search, s, g, eps, kind, corner_cutting)
+    found, expanded = kernel(padded, ws.g, ws.parent, ws.stamp, ws.search, s, g, eps, kind, corner_cutting)
     if not found:
         return np.empty(0, dtype=np.int64), int(expanded)
-    return _trace(ws.parent, s, g, width), int(expanded)
+    return trace_cells(ws.parent, s, g, width), int(expanded)
+
+
+SEARCHES = {"jps": jps_search, "astar": _search}
 
 
 def _describe(point: tuple[float, float]) -> str:
@@ -257,6 +160,7 @@ def astar(
     heuristic: str = "octile",
     corner_cutting: bool = False,
     uav_id: int | str = "?",
+    search: str = "jps",
 ) -> GridPath:
     """Algorithm 1 for one UAV: start -> centroid ... centroid -> goal, in local metres."""
     grid = space.grid
@@ -270,7 +174,7 @@ def astar(
     s_row, s_col = grid.cell_of(*start)
     g_row, g_col = grid.cell_of(*goal)
     cells, expanded = astar_kernel(
-        space.blocked, s_row * grid.nx + s_col, g_row * grid.nx + g_col, float(epsilon), HEURISTICS[heuristic], corner_cutting
+        space.blocked, s_row * grid.nx + s_col, g_row * grid.nx + g_col, float(epsilon), HEURISTICS[heuristic], corner_cutting, search
     )
     if len(cells) == 0:
         raise NoPathError(uav_id, f"its goal {_describe(goal)} cannot be reached from its start {_describe(start)}")
@@ -319,13 +223,14 @@ def plan_all(
     epsilon: float = 1.0,
     heuristic: str = "octile",
     use_shortcut: bool = True,
+    search: str = "jps",
 ) -> list[UavPath]:
     """Algorithm 1's loop over the N UAVs; `free_space_for(radius)` gives C_free for a radius."""
     plans = []
     for uav in uavs:
         began = time.perf_counter()
         space = free_space_for(uav.radius)
-        raw = astar(space, uav.start, uav.goal, epsilon, heuristic, uav_id=uav.id)
+        raw = astar(space, uav.start, uav.goal, epsilon, heuristic, uav_id=uav.id, search=search)
         flown = shortcut(space, raw) if use_shortcut else raw
         plans.append(UavPath(uav.id, raw, flown, time.perf_counter() - began))
     return plans

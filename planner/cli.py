@@ -46,7 +46,9 @@ def _positive_int(text: str) -> int:
 def plan_scenario(scenario: Scenario, wind: np.ndarray) -> list[UavPath]:
     world = scenario.world
     planning = scenario.planning
-    return plan_all(lambda radius: world.free_space(wind, radius), scenario.uavs, planning.epsilon, planning.heuristic, planning.shortcut)
+    return plan_all(
+        lambda radius: world.free_space(wind, radius), scenario.uavs, planning.epsilon, planning.heuristic, planning.shortcut, planning.search
+    )
 
 
 def _plan_json(plans: list[UavPath], seconds: float) -> dict:

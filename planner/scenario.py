@@ -64,6 +64,7 @@ class Planning:
     epsilon: float = 1.0
     heuristic: str = "octile"
     shortcut: bool = True
+    search: str = "jps"
 
 
 @dataclass(frozen=True)
@@ -273,7 +274,13 @@ def _parse_planning(top: _Table) -> Planning:
     epsilon = t.number("epsilon", d.epsilon)
     if epsilon < 1.0:
         raise t.error("epsilon", f"must be >= 1 (1 is optimal), got {epsilon:g}")
-    planning = Planning(beta, epsilon, t.string("heuristic", d.heuristic, ("octile", "euclidean")), t.boolean("shortcut", d.shortcut))
+    planning = Planning(
+        beta,
+        epsilon,
+        t.string("heuristic", d.heuristic, ("octile", "euclidean")),
+        t.boolean("shortcut", d.shortcut),
+        t.string("search", d.search, ("jps", "astar")),
+    )
     t.finish()
     return planning
 

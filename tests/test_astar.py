@@ -60,12 +60,13 @@ def free_point(rng, blocked, beta):
     return ((c + rng.random()) * beta, (r + rng.random()) * beta)
 
 
+@pytest.mark.parametrize("search", ["jps", "astar"])
 @pytest.mark.parametrize("heuristic", ["octile", "euclidean"])
 @pytest.mark.parametrize("corner_cutting", [False, True])
-def test_optimal_cost_equals_dijkstra_on_many_random_maps(heuristic, corner_cutting):
+def test_optimal_cost_equals_dijkstra_on_many_random_maps(search, heuristic, corner_cutting):
     rng = np.random.default_rng(42)
     checked = unreachable = 0
-    for trial in range(60):
+    for trial in range(150):
         ny, nx = rng.integers(5, 30, size=2)
         beta = float(rng.choice([0.5, 1.0, 2.0]))
         blocked = random_map(rng, ny, nx, rng.uniform(0.0, 0.4))
@@ -76,13 +77,25 @@ def test_optimal_cost_equals_dijkstra_on_many_random_maps(heuristic, corner_cutt
         space = space_of(blocked, beta)
         if math.isinf(expected):
             with pytest.raises(NoPathError, match="cannot be reached"):
-                astar(space, start, goal, heuristic=heuristic, corner_cutting=corner_cutting)
+                astar(space, start, goal, heuristic=heuristic, corner_cutting=corner_cutting, search=search)
             unreachable += 1
             continue
-        path = astar(space, start, goal, heuristic=heuristic, corner_cutting=corner_cutting)
+        path = astar(space, start, goal, heuristic=heuristic, corner_cutting=corner_cutting, search=search)
         assert path.length == pytest.approx(expected, rel=1e-9, abs=1e-9)
+        assert_grid_path_follows_the_move_rule(space, path, corner_cutting)
         checked += 1
-    assert checked > 30 and unreachable > 0
+    assert checked > 80 and unreachable > 0
+
+
+def assert_grid_path_follows_the_move_rule(space: FreeSpace, path, corner_cutting: bool) -> None:
+    """Inner waypoints are centroids of free cells, each a single (diagonal) move from the last."""
+    beta = space.grid.beta
+    cells = np.floor(path.waypoints[1:-1] / beta).astype(int)
+    assert not space.blocked[cells[:, 1], cells[:, 0]].any()
+    for (c0, r0), (c1, r1) in zip(cells, cells[1:]):
+        assert max(abs(c1 - c0), abs(r1 - r0)) == 1
+        if c1 != c0 and r1 != r0 and not corner_cutting:
+            assert not space.blocked[r0, c1] and not space.blocked[r1, c0]
 
 
 @settings(max_examples=60, deadline=None)
@@ -90,8 +103,9 @@ def test_optimal_cost_equals_dijkstra_on_many_random_maps(heuristic, corner_cutt
     seed=st.integers(0, 2**31 - 1),
     density=st.floats(0.0, 0.45),
     epsilon=st.floats(1.0, 4.0),
+    search=st.sampled_from(["jps", "astar"]),
 )
-def test_weighted_astar_is_within_epsilon_of_optimal_and_stays_free(seed, density, epsilon):
+def test_weighted_astar_is_within_epsilon_of_optimal_and_stays_free(seed, density, epsilon, search):
     rng = np.random.default_rng(seed)
     blocked = random_map(rng, 25, 25, density)
     if blocked.all():
@@ -101,7 +115,7 @@ def test_weighted_astar_is_within_epsilon_of_optimal_and_stays_free(seed, densit
     optimal = reference_length(blocked, 1.0, start, goal)
     if math.isinf(optimal):
         return
-    path = astar(space, start, goal, epsilon=epsilon)
+    path = astar(space, start, goal, epsilon=epsilon, search=search)
     assert path.length <= epsilon * optimal + 1e-9
     assert path.length >= optimal - 1e-9
     assert space.path_is_free(path.waypoints)
@@ -144,3 +158,28 @@ def test_segment_check_sees_a_diagonal_through_a_blocked_corner():
     assert not space.segment_is_free((0.5, 0.5), (3.5, 3.5))  # through grid vertex (2, 2): side cell (1, 2) counts
     assert space.segment_is_free((0.5, 3.5), (3.5, 3.5))
     assert not space.segment_is_free((2.0, 1.0), (3.0, 2.0))
+
+
+@pytest.mark.parametrize("corner_cutting", [False, True])
+def test_jump_point_search_matches_plain_astar_on_large_blob_maps(corner_cutting):
+    from scipy import ndimage
+
+    rng = np.random.default_rng(9)
+    compared = 0
+    for trial in range(12):
+        noise = ndimage.gaussian_filter(rng.standard_normal((150, 200)), sigma=rng.uniform(1.5, 6))
+        blocked = noise > np.quantile(noise, 1 - rng.uniform(0.1, 0.4))
+        space = space_of(blocked)
+        start, goal = free_point(rng, blocked, 1.0), free_point(rng, blocked, 1.0)
+        try:
+            plain = astar(space, start, goal, corner_cutting=corner_cutting, search="astar")
+        except NoPathError:
+            with pytest.raises(NoPathError):
+                astar(space, start, goal, corner_cutting=corner_cutting, search="jps")
+            continue
+        jumped = astar(space, start, goal, corner_cutting=corner_cutting, search="jps")
+        assert jumped.length == pytest.approx(plain.length, rel=1e-12)
+        assert jumped.expanded < plain.expanded
+        assert_grid_path_follows_the_move_rule(space, jumped, corner_cutting)
+        compared += 1
+    assert compared >= 6
