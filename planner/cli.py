@@ -1,12 +1,14 @@
-"""`planner` command line: plan a scenario with A*, generate wind scenarios.
+"""`planner` command line: plan with A*, generate wind scenarios, build and query the database.
 
-Exit status: 0 done, 2 bad input (scenario file, arguments), 3 no feasible path, 1 other errors.
+Exit status: 0 done, 2 bad input (scenario file, wind file, arguments), 3 no feasible path,
+4 database problem (cannot connect, wrong schema), 1 other errors.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -14,11 +16,15 @@ from pathlib import Path
 import numpy as np
 
 from planner.astar import NoPathError, UavPath, plan_all
+from planner.database import StoreError, open_store
 from planner.scenario import Scenario, ScenarioError, load_scenario
+from planner.service import PlanningService, UavPlan
+from planner.similarity import SimilarityParams
 from planner.wind import scenarios as wind_scenarios
 
 EXIT_BAD_INPUT = 2
 EXIT_NO_PATH = 3
+EXIT_DATABASE = 4
 
 
 class CliError(Exception):
@@ -117,6 +123,139 @@ def cmd_wind(args: argparse.Namespace) -> int:
     return 0
 
 
+_WORKER_SCENARIO: Scenario | None = None
+
+
+def _init_worker(path: str) -> None:
+    global _WORKER_SCENARIO
+    _WORKER_SCENARIO = load_scenario(path)
+
+
+def _plan_snapshot(job: tuple[int, np.ndarray]) -> tuple[int, list[UavPlan] | str, float]:
+    index, wind = job
+    began = time.perf_counter()
+    try:
+        plans = plan_scenario(_WORKER_SCENARIO, wind)
+    except NoPathError as exc:
+        return index, str(exc), time.perf_counter() - began
+    return index, [UavPlan(p.uav_id, p.path.waypoints, p.path.length, "astar") for p in plans], time.perf_counter() - began
+
+
+def cmd_db_build(args: argparse.Namespace) -> int:
+    import multiprocessing
+
+    from tqdm import tqdm
+
+    scenario = load_scenario(args.scenario)
+    speeds = wind_scenarios(scenario.wind, scenario.regions, args.count, args.wind_seed)
+    jobs = list(enumerate(speeds))
+    workers = max(1, min(args.workers, len(jobs)))
+    pool = multiprocessing.get_context("fork").Pool(workers, _init_worker, (str(scenario.path),)) if workers > 1 else None
+    if pool is None:
+        _init_worker(str(scenario.path))
+    skipped: list[str] = []
+    began = time.perf_counter()
+    try:
+        with open_store(args.db) as store:
+            service = PlanningService(store)
+            results = pool.imap(_plan_snapshot, jobs) if pool else map(_plan_snapshot, jobs)
+            for index, outcome, seconds in tqdm(results, total=len(jobs), desc="offline A*", unit="scenario", disable=args.quiet):
+                if isinstance(outcome, str):
+                    skipped.append(f"scenario {index}: {outcome}")
+                    continue
+                service.insert(scenario, speeds[index], outcome, seconds)
+            stored = store.stats()["plans"]
+            where = store.url
+    finally:
+        if pool:
+            pool.terminate()
+    made = len(jobs) - len(skipped)
+    print(f"stored {made} of {len(jobs)} wind scenarios with A* paths for {len(scenario.uavs)} UAVs in {time.perf_counter() - began:.1f} s "
+          f"({workers} worker{'s' if workers > 1 else ''}); {where} now holds {stored} plans")
+    if skipped:
+        print(f"skipped {len(skipped)} scenarios in which a UAV has no feasible path, e.g.:")
+        for line in skipped[:3]:
+            print(f"  {line}")
+    return 0
+
+
+def load_wind_file(path: str, scenario: Scenario, index: int) -> np.ndarray:
+    """Wind speeds from .npy or .json (a list, rows x cols, or `planner wind` output)."""
+    file = Path(path)
+    regions = scenario.wind.rows * scenario.wind.cols
+    try:
+        if file.suffix.lower() == ".npy":
+            data = np.load(file, allow_pickle=False)
+        else:
+            raw = json.loads(file.read_text())
+            data = np.asarray(raw["speeds"] if isinstance(raw, dict) else raw, dtype=float)
+    except FileNotFoundError:
+        raise CliError(f"{path}: no such wind file", EXIT_BAD_INPUT) from None
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise CliError(f"{path}: cannot read wind speeds ({exc})", EXIT_BAD_INPUT) from None
+    data = np.asarray(data, dtype=float)
+    if data.size % regions or data.size == 0:
+        raise CliError(f"{path}: holds {data.size} speeds, not a multiple of the scenario's {regions} regions", EXIT_BAD_INPUT)
+    snapshots = data.reshape(-1, regions)
+    if not 0 <= index < len(snapshots):
+        raise CliError(f"{path}: --wind-index {index} out of range (the file holds {len(snapshots)} scenarios)", EXIT_BAD_INPUT)
+    wind = snapshots[index]
+    if not np.all(np.isfinite(wind)) or wind.min() < 0:
+        raise CliError(f"{path}: wind speeds must be finite and non-negative", EXIT_BAD_INPUT)
+    return wind
+
+
+def cmd_db_query(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.scenario)
+    wind = load_wind_file(args.wind, scenario, args.wind_index) if args.wind else scenario.current_wind(args.wind_seed)
+    with open_store(args.db) as store:
+        service = PlanningService(store, SimilarityParams(args.alpha, args.z_max))
+        result = service.plan(scenario, wind, insert=not args.no_insert)
+    if args.json:
+        print(json.dumps(result.to_json()))
+    else:
+        if result.match:
+            print(f"retrieved plan {result.match.id} at distance {result.match.distance:.3f} "
+                  f"({result.match.computed} candidate distances computed)")
+        else:
+            print("no stored plan for this mission: planned fresh")
+        print(f"{'UAV':>4} {'method':>7} {'repaired':>9} {'waypoints':>10} {'length m':>10}  note")
+        for u in result.uavs:
+            print(f"{u.uav_id:>4} {u.method:>7} {u.repaired:>9} {len(u.waypoints):>10} {u.length:>10.1f}  {u.fresh_reason}")
+        t = result.timings
+        print(f"query {t['query_s'] * 1e3:.1f} ms, tuning {t['tuning_s'] * 1e3:.1f} ms, fresh A* {t['fresh_s'] * 1e3:.1f} ms, "
+              f"insert {t.get('insert_s', 0) * 1e3:.1f} ms, total {t['total_s'] * 1e3:.1f} ms"
+              + (f"; stored as plan {result.plan_id}" if result.plan_id else ""))
+    if args.plot:
+        from planner.plots import save_panels
+
+        corrected = {u.uav_id: u.waypoints for u in result.uavs}
+        panels = [("a) current wind scenario", wind, {})]
+        if result.retrieved_speeds is not None:
+            panels += [("b) retrieved wind scenario", result.retrieved_speeds, {}), ("c) corrected paths", wind, corrected),
+                       ("d) retrieved paths", result.retrieved_speeds, result.retrieved_paths)]
+        else:
+            panels += [("paths planned fresh", wind, corrected)]
+        out = save_panels(args.plot, scenario, panels)
+        print(f"plot written to {out}", file=sys.stderr if args.json else sys.stdout)
+    return 0
+
+
+def cmd_db_stats(args: argparse.Namespace) -> int:
+    with open_store(args.db) as store:
+        stats = store.stats()
+    if args.json:
+        print(json.dumps(stats))
+        return 0
+    print(f"{stats['url']} (schema version {stats['schema_version']})")
+    by = stats["plans_by_method"]
+    print(f"  {stats['scenarios']} wind scenarios, {stats['plans']} plans ({by['astar']} fresh A*, {by['tuned']} tuned), {stats['paths']} paths")
+    for m in stats["missions"]:
+        uavs = ", ".join(f"UAV {u['id']} {u['start']} -> {u['goal']}" for u in m["uavs"])
+        print(f"  mission {m['id']} ({m['name']}, beta {m['beta']:g} m): {m['plans']} plans; {uavs}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="planner", description="Data-driven multi-UAV path planning (A*, wind scenarios).")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -134,6 +273,38 @@ def build_parser() -> argparse.ArgumentParser:
     wind.add_argument("--out", required=True, help="output directory")
     wind.add_argument("--wind-seed", type=_non_negative_int, default=None)
     wind.set_defaults(func=cmd_wind)
+
+    db = sub.add_parser("db", help="the historical database: build (offline), query (online), stats")
+    dbsub = db.add_subparsers(dest="db_command", required=True)
+    db_help = "database: a SQLite file path or postgresql://... (default: a SQLite file in the user data directory)"
+
+    build = dbsub.add_parser("build", help="offline phase (IV.A): wind scenarios and A* paths for every UAV")
+    build.add_argument("scenario")
+    build.add_argument("--count", type=_positive_int, default=100, help="number of wind scenarios (default 100)")
+    build.add_argument("--db", default=None, help=db_help)
+    build.add_argument("--workers", type=_positive_int, default=max(1, os.cpu_count() or 1), help="planning processes (default: one per core)")
+    build.add_argument("--wind-seed", type=_non_negative_int, default=None)
+    build.add_argument("--quiet", action="store_true", help="no progress bar")
+    build.set_defaults(func=cmd_db_build)
+
+    query = dbsub.add_parser("query", help="online phase (III.B): retrieve, tune, insert")
+    query.add_argument("scenario")
+    query.add_argument("--db", default=None, help=db_help)
+    source = query.add_mutually_exclusive_group()
+    source.add_argument("--wind", metavar="FILE", help="current wind: .npy or .json speeds (e.g. from `planner wind`)")
+    source.add_argument("--wind-seed", type=_non_negative_int, default=None, help="current wind: the model's first snapshot for this seed")
+    query.add_argument("--wind-index", type=_non_negative_int, default=0, help="which scenario of a --wind file holding several")
+    query.add_argument("--alpha", type=float, default=1.0, help="similarity weight decay alpha (default 1)")
+    query.add_argument("--z-max", type=_positive_int, default=8, help="largest similarity window z_max (default 8)")
+    query.add_argument("--no-insert", action="store_true", help="do not store the corrected paths")
+    query.add_argument("--json", action="store_true")
+    query.add_argument("--plot", metavar="FILE.png", help="the four panels of the paper's Figures 4 and 5")
+    query.set_defaults(func=cmd_db_query)
+
+    stats = dbsub.add_parser("stats", help="what the database holds")
+    stats.add_argument("--db", default=None, help=db_help)
+    stats.add_argument("--json", action="store_true")
+    stats.set_defaults(func=cmd_db_stats)
     return parser
 
 
@@ -148,6 +319,9 @@ def main(argv: list[str] | None = None) -> int:
     except NoPathError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_NO_PATH
+    except StoreError as exc:
+        print(f"error: database {exc}", file=sys.stderr)
+        return EXIT_DATABASE
     except CliError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return exc.status

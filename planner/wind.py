@@ -43,10 +43,10 @@ class WindParams:
     seed: int = 0
     initial: str = "eq7"  # "eq7", "uniform" (all w_min) or "given"
     speeds: tuple[tuple[float, ...], ...] | None = None  # rows x cols, row 0 at y_min
-    self_weight: float = 0.8
-    stay_probability: float = 0.8
-    follow_probability: float = 0.6
-    pull: float = 0.75
+    self_weight: float = 0.95
+    stay_probability: float = 0.85
+    follow_probability: float = 0.7
+    pull: float = 0.9
 
     @property
     def statuses(self) -> int:

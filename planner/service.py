@@ -1,0 +1,185 @@
+"""The planning service: the online phase of paper III.B (Figure 1) over the historical database.
+
+``plan(scenario, wind)`` = query (eq. 5: the stored plan of this mission whose wind scenario is
+nearest under the multiresolution distance) -> tune (Algorithm 2) -> insert (the corrected
+paths and the current scenario go back into the store), falling back to fresh A* (Algorithm 1)
+for a mission the store has never seen or a UAV whose retrieved path cannot be repaired. Each
+UAV's provenance and the phase timings come back with the paths.
+
+A plan is reused only for the same mission: the same world (bounds, grid, regions, zeta,
+obstacles) and, per UAV, the same start and goal cells at the mission's beta and the same radius.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from dataclasses import asdict, dataclass, field, is_dataclass
+
+import numpy as np
+
+from planner.astar import NoPathError, astar, shortcut
+from planner.database import PathRecord, Store
+from planner.scenario import Scenario
+from planner.similarity import Match, SimilarityIndex, SimilarityParams
+from planner.tuning import tune_path
+from planner.world import FreeSpace, Raster
+
+
+@dataclass(frozen=True)
+class UavPlan:
+    uav_id: int
+    waypoints: np.ndarray
+    length: float
+    method: str  # "tuned" (from a stored plan) or "astar" (planned fresh)
+    repaired: int = 0
+    retrieved_plan: int | None = None
+    distance: float | None = None
+    fresh_reason: str = ""
+
+
+@dataclass
+class PlanResult:
+    uavs: list[UavPlan]
+    match: Match | None
+    retrieved_speeds: np.ndarray | None
+    retrieved_paths: dict[int, np.ndarray]
+    plan_id: int | None
+    timings: dict[str, float] = field(default_factory=dict)
+
+    def to_json(self) -> dict:
+        return {
+            "retrieved": None if self.match is None else {"plan_id": self.match.id, "distance": round(self.match.distance, 6)},
+            "plan_id": self.plan_id,
+            "uavs": [
+                {
+                    "id": u.uav_id,
+                    "method": u.method,
+                    "waypoints": np.round(u.waypoints, 3).tolist(),
+                    "length_m": round(u.length, 3),
+                    "repaired_segments": u.repaired,
+                    "retrieved_plan": u.retrieved_plan,
+                    "distance": None if u.distance is None else round(u.distance, 6),
+                    "fresh_reason": u.fresh_reason,
+                }
+                for u in self.uavs
+            ],
+            "timings": {k: round(v, 6) for k, v in self.timings.items()},
+        }
+
+
+def _obstacle_signature(obstacle: object) -> str:
+    if isinstance(obstacle, Raster):
+        digest = hashlib.sha256(np.packbits(obstacle.occupied).tobytes() + str(obstacle.occupied.shape).encode()).hexdigest()
+        return f"Raster({digest}, {obstacle.bounds})"
+    return repr(asdict(obstacle)) if is_dataclass(obstacle) else repr(obstacle)
+
+
+def mission_key(scenario: Scenario) -> tuple[str, dict]:
+    """A key equal for missions whose stored paths can be reused, and a readable description."""
+    grid = scenario.world.grid
+    uavs = [[u.id, list(grid.cell_of(*u.start)), list(grid.cell_of(*u.goal)), u.radius] for u in scenario.uavs]
+    identity = {
+        "bounds": list(scenario.bounds),
+        "beta": scenario.planning.beta,
+        "regions": [scenario.wind.rows, scenario.wind.cols],
+        "zeta": scenario.wind.zeta,
+        "obstacles": sorted(_obstacle_signature(o) for o in scenario.obstacles),
+        "uavs": uavs,
+    }
+    key = hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()
+    description = {
+        "name": scenario.name,
+        "beta": scenario.planning.beta,
+        "uavs": [{"id": u.id, "start": list(u.start), "goal": list(u.goal), "radius": u.radius} for u in scenario.uavs],
+    }
+    return key, description
+
+
+class PlanningService:
+    """Query -> tune -> insert over a store; keeps one similarity index per mission, current on insert."""
+
+    def __init__(self, store: Store, params: SimilarityParams = SimilarityParams()) -> None:
+        self.store = store
+        self.params = params
+        self._indexes: dict[int, tuple[SimilarityIndex, int]] = {}  # mission id -> (index, last plan id)
+        SimilarityIndex.warm_up()
+
+    def index(self, mission_id: int, rows: int, cols: int) -> SimilarityIndex:
+        """The mission's index, brought up to date with plans stored since (by anyone)."""
+        index, last = self._indexes.get(mission_id, (None, 0))
+        if index is None:
+            index = SimilarityIndex(rows, cols, self.params)
+        fresh = [(pid, speeds) for pid, r, c, speeds in self.store.plans_after(mission_id, last) if (r, c) == (rows, cols)]
+        if fresh:
+            index.add([pid for pid, _ in fresh], np.vstack([s for _, s in fresh]))
+            last = fresh[-1][0]
+        self._indexes[mission_id] = (index, last)
+        return index
+
+    def query(self, scenario: Scenario, wind: np.ndarray) -> tuple[int | None, Match | None]:
+        key, _ = mission_key(scenario)
+        mission_id = self.store.find_mission(key)
+        if mission_id is None:
+            return None, None
+        return mission_id, self.index(mission_id, scenario.wind.rows, scenario.wind.cols).nearest(wind)
+
+    def plan(self, scenario: Scenario, wind: np.ndarray, insert: bool = True) -> PlanResult:
+        began = time.perf_counter()
+        wind = np.asarray(wind, dtype=float)
+        mission_id, match = self.query(scenario, wind)
+        record = self.store.load_plan(match.id) if match else None
+        timings = {"query_s": time.perf_counter() - began}
+
+        planning = scenario.planning
+        spaces: dict[float, FreeSpace] = {}
+        space_for = lambda r: spaces.setdefault(r, scenario.world.free_space(wind, r))  # noqa: E731
+        uavs: list[UavPlan] = []
+        tuning_s = fresh_s = 0.0
+        for uav in scenario.uavs:
+            reason = "the store has no plan for this mission" if record is None else ""
+            if record is not None and uav.id in record.paths:
+                t0 = time.perf_counter()
+                try:
+                    tuned = tune_path(
+                        space_for(uav.radius), record.paths[uav.id].waypoints, uav.start, uav.goal, uav.id,
+                        planning.epsilon, planning.heuristic, planning.shortcut, planning.search,
+                    )
+                    uavs.append(UavPlan(uav.id, tuned.path.waypoints, tuned.path.length, "tuned", tuned.repaired, record.id, match.distance))
+                    tuning_s += time.perf_counter() - t0
+                    continue
+                except NoPathError as exc:
+                    reason = f"tuning found no safe continuation ({exc.reason})"
+                tuning_s += time.perf_counter() - t0
+            t0 = time.perf_counter()
+            space = space_for(uav.radius)
+            path = astar(space, uav.start, uav.goal, planning.epsilon, planning.heuristic, uav_id=uav.id, search=planning.search)
+            if planning.shortcut:
+                path = shortcut(space, path)
+            uavs.append(UavPlan(uav.id, path.waypoints, path.length, "astar", fresh_reason=reason))
+            fresh_s += time.perf_counter() - t0
+        timings.update(tuning_s=tuning_s, fresh_s=fresh_s)
+
+        plan_id = None
+        if insert:
+            t0 = time.perf_counter()
+            plan_id = self.insert(scenario, wind, uavs, time.perf_counter() - began, record.id if record else None, match)
+            timings["insert_s"] = time.perf_counter() - t0
+        timings["total_s"] = time.perf_counter() - began
+        retrieved_paths = {} if record is None else {u: p.waypoints for u, p in record.paths.items()}
+        return PlanResult(uavs, match, None if record is None else record.speeds, retrieved_paths, plan_id, timings)
+
+    def insert(
+        self, scenario: Scenario, wind: np.ndarray, uavs: list[UavPlan], seconds: float,
+        tuned_from: int | None = None, match: Match | None = None,
+    ) -> int:
+        key, description = mission_key(scenario)
+        mission_id = self.store.mission_id(key, description)
+        paths = [PathRecord(u.uav_id, u.waypoints, u.length, u.method, u.repaired) for u in uavs]
+        any_tuned = any(u.method == "tuned" for u in uavs)
+        _, plan_id = self.store.insert_plan(
+            mission_id, scenario.wind.rows, scenario.wind.cols, wind, paths, seconds,
+            tuned_from if any_tuned else None, match.distance if (match and any_tuned) else None,
+        )
+        return plan_id
