@@ -193,17 +193,8 @@ def _dedupe(points: np.ndarray) -> np.ndarray:
 
 
 def shortcut(space: FreeSpace, path: GridPath) -> GridPath:
-    """Greedy line of sight: from each kept waypoint go on while the next one is still visible."""
-    points = path.waypoints
-    kept = [0]
-    i = 0
-    while i < len(points) - 1:
-        j = i + 1
-        while j + 1 < len(points) and space.segment_is_free(tuple(points[i]), tuple(points[j + 1])):
-            j += 1
-        kept.append(j)
-        i = j
-    waypoints = points[kept]
+    """Line of sight: from each kept waypoint jump to one still visible whose successor is not."""
+    waypoints = path.waypoints[space.line_of_sight(path.waypoints)]
     return GridPath(waypoints, GridPath.polyline_length(waypoints), path.expanded)
 
 

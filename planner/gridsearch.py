@@ -79,26 +79,33 @@ class Workspace:
     """
 
     def __init__(self) -> None:
-        self.size = -1
+        self.capacity = 0
         self.search = 0
         self.g = np.empty(0)
         self.parent = np.empty(0, dtype=np.int32)
         self.stamp = np.empty(0, dtype=np.int32)
-        self.padded = np.empty((0, 0), dtype=np.bool_)
+        self.cells = np.empty(0, dtype=np.bool_)
 
     def prepare(self, blocked: np.ndarray) -> np.ndarray:
-        """Copy `blocked` into a grid with a blocked border (so no bounds checks); return it."""
+        """Copy `blocked` into a grid with a blocked border (so no bounds checks); return it.
+
+        The arrays only grow: a smaller grid (a tuning window) reuses them, and stale stamps
+        from earlier searches are all below the current one.
+        """
         ny, nx = blocked.shape
         n = (ny + 2) * (nx + 2)
-        if n != self.size or self.search >= 2**31 - 4:
-            self.size, self.search = n, 0
-            self.g = np.empty(n)
-            self.parent = np.empty(n, dtype=np.int32)
-            self.stamp = np.zeros(n, dtype=np.int32)
-            self.padded = np.ones((ny + 2, nx + 2), dtype=np.bool_)
-        self.padded[1:-1, 1:-1] = blocked
+        if n > self.capacity or self.search >= 2**31 - 4:
+            self.capacity, self.search = max(n, self.capacity), 0
+            self.g = np.empty(self.capacity)
+            self.parent = np.empty(self.capacity, dtype=np.int32)
+            self.stamp = np.zeros(self.capacity, dtype=np.int32)
+            self.cells = np.empty(self.capacity, dtype=np.bool_)
+        padded = self.cells[:n].reshape(ny + 2, nx + 2)
+        padded[0, :] = padded[-1, :] = True
+        padded[:, 0] = padded[:, -1] = True
+        padded[1:-1, 1:-1] = blocked
         self.search += 2  # stamp == search: open or seen; stamp == search + 1: closed
-        return self.padded
+        return padded
 
 
 WORKSPACE = Workspace()

@@ -200,11 +200,10 @@ class SimilarityIndex:
     def __init__(self, rows: int, cols: int, params: SimilarityParams = SimilarityParams()) -> None:
         self.embedder = Embedder(rows, cols, params)
         z_max = params.z_max
-        self._groups = [np.kron(np.eye(z_max, dtype=np.int64), group_matrix(rows, cols, b)) for b in level_blocks(rows, cols)]
-        if not self._groups:
-            self._groups = [np.ones((1, self.embedder.dimension), dtype=np.int64)]
+        groups = [np.kron(np.eye(z_max), group_matrix(rows, cols, b)) for b in level_blocks(rows, cols)]
+        self._groups = [g.T.copy() for g in groups] or [np.ones((self.embedder.dimension, 1))]  # (dimension, G) each
         self._exact = np.empty((0, self.embedder.dimension), dtype=np.int32)
-        self._levels = [np.empty((0, g.shape[0]), dtype=np.int64) for g in self._groups]
+        self._levels = [np.empty((0, g.shape[1]), dtype=np.int64) for g in self._groups]
         self._ids = np.empty(0, dtype=np.int64)
         self._count = 0
 
@@ -218,7 +217,7 @@ class SimilarityIndex:
     def _coarse(self, emb: np.ndarray) -> list[np.ndarray]:
         """Exact integer group sums (float64 products are exact below 2^53)."""
         as_float = emb.astype(np.float64)
-        return [np.rint(as_float @ g.T.astype(np.float64)).astype(np.int64) for g in self._groups]
+        return [np.rint(as_float @ g).astype(np.int64) for g in self._groups]
 
     def add(self, ids: np.ndarray | list[int], winds: np.ndarray) -> None:
         """Append scenarios (ids in increasing order, as the store hands them out)."""
@@ -244,7 +243,7 @@ class SimilarityIndex:
         if self._count == 0:
             return None
         query = self.embedder.embed(np.asarray(wind, dtype=float))
-        q_levels = tuple(self._coarse(query[None, :])[k][0] for k in range(len(self._groups)))
+        q_levels = tuple(level[0] for level in self._coarse(query[None, :]))
         row, best, computed = _search(tuple(self._levels), self._exact, self._count, q_levels, query)
         return Match(int(self._ids[row]), best / SCALE, int(computed))
 

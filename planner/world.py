@@ -116,11 +116,8 @@ def clearance_margin(radius: float, beta: float) -> float:
 
 
 def _mark_rectangle(mask: np.ndarray, grid: Grid, rect: Rectangle, margin: float) -> None:
-    rows, cols = grid.index_window(rect.x_min - margin, rect.x_max + margin, rect.y_min - margin, rect.y_max + margin)
-    xs, ys = grid.centroid_axes()
-    dx = np.maximum(np.maximum(rect.x_min - xs[cols], xs[cols] - rect.x_max), 0.0)
-    dy = np.maximum(np.maximum(rect.y_min - ys[rows], ys[rows] - rect.y_max), 0.0)
-    mask[rows, cols] |= np.hypot(dy[:, None], dx[None, :]) < margin
+    corners = np.array([[rect.x_min, rect.y_min, rect.x_max, rect.y_max]])
+    mask[:] = _rasterize(mask, corners, margin, grid.x_min, grid.y_min, grid.beta)
 
 
 def _mark_circle(mask: np.ndarray, grid: Grid, circle: Circle, margin: float) -> None:
@@ -213,55 +210,51 @@ def region_rectangles(regions: RegionGrid) -> list[Rectangle]:
     return out
 
 
-@dataclass
-class FreeSpace:
-    """C_free for one UAV radius and one wind scenario: `blocked[row, col]` per cell."""
-
-    grid: Grid
-    blocked: np.ndarray
-    radius: float
-
-    def point_is_free(self, x: float, y: float) -> bool:
-        row, col = self.grid.cell_of(x, y)
-        return not self.blocked[row, col]
-
-    def segment_is_free(self, a: tuple[float, float], b: tuple[float, float]) -> bool:
-        """True when every cell the segment a-b crosses (corners counted) is free."""
-        g = self.grid
-        return bool(
-            _segment_clear(
-                self.blocked,
-                (a[0] - g.x_min) / g.beta,
-                (a[1] - g.y_min) / g.beta,
-                (b[0] - g.x_min) / g.beta,
-                (b[1] - g.y_min) / g.beta,
-            )
-        )
-
-    def path_is_free(self, waypoints: np.ndarray) -> bool:
-        points = [tuple(p) for p in np.asarray(waypoints, dtype=float)]
-        if not all(self.point_is_free(*p) for p in points):
-            return False
-        return all(self.segment_is_free(a, b) for a, b in zip(points, points[1:]))
+@numba.njit(cache=True)
+def _near_rect(rects, margin, x, y):
+    """Whether (x, y) is closer than `margin` to any rectangle row (x_min, y_min, x_max, y_max)."""
+    for k in range(rects.shape[0]):
+        dx = max(rects[k, 0] - x, 0.0, x - rects[k, 2])
+        dy = max(rects[k, 1] - y, 0.0, y - rects[k, 3])
+        if dx * dx + dy * dy < margin * margin:
+            return True
+    return False
 
 
 @numba.njit(cache=True)
-def _cell_blocked(blocked, gx, gy):
-    ny, nx = blocked.shape
-    col = min(max(int(math.floor(gx)), 0), nx - 1)
-    row = min(max(int(math.floor(gy)), 0), ny - 1)
-    return blocked[row, col]
+def _cell_blocked(static, rects, margin, x0, y0, beta, row, col):
+    if static[row, col]:
+        return True
+    return rects.shape[0] > 0 and _near_rect(rects, margin, x0 + (col + 0.5) * beta, y0 + (row + 0.5) * beta)
 
 
 @numba.njit(cache=True)
-def _segment_clear(blocked, ax, ay, bx, by):
-    """Amanatides-Woo traversal in grid units; at an exact grid vertex both side cells count."""
-    ny, nx = blocked.shape
+def _rasterize(static, rects, margin, x0, y0, beta):
+    out = static.copy()
+    ny, nx = static.shape
+    for k in range(rects.shape[0]):
+        c0 = max(int(math.floor((rects[k, 0] - margin - x0) / beta - 0.5)), 0)
+        c1 = min(int(math.ceil((rects[k, 2] + margin - x0) / beta + 0.5)), nx)
+        r0 = max(int(math.floor((rects[k, 1] - margin - y0) / beta - 0.5)), 0)
+        r1 = min(int(math.ceil((rects[k, 3] + margin - y0) / beta + 0.5)), ny)
+        one = rects[k : k + 1]
+        for row in range(r0, r1):
+            for col in range(c0, c1):
+                if not out[row, col] and _near_rect(one, margin, x0 + (col + 0.5) * beta, y0 + (row + 0.5) * beta):
+                    out[row, col] = True
+    return out
+
+
+@numba.njit(cache=True)
+def _segment_clear(static, rects, margin, x0, y0, beta, ax, ay, bx, by):
+    """Amanatides-Woo traversal of the cells a-b crosses; at an exact grid vertex both side cells count."""
+    ny, nx = static.shape
+    ax, ay, bx, by = (ax - x0) / beta, (ay - y0) / beta, (bx - x0) / beta, (by - y0) / beta
     col = min(max(int(math.floor(ax)), 0), nx - 1)
     row = min(max(int(math.floor(ay)), 0), ny - 1)
     end_col = min(max(int(math.floor(bx)), 0), nx - 1)
     end_row = min(max(int(math.floor(by)), 0), ny - 1)
-    if blocked[row, col]:
+    if _cell_blocked(static, rects, margin, x0, y0, beta, row, col):
         return False
     dx, dy = bx - ax, by - ay
     step_c = 1 if dx > 0 else -1
@@ -288,9 +281,9 @@ def _segment_clear(blocked, ax, ay, bx, by):
             break
         if abs(t_x - t_y) < 1e-12:
             nc, nr = col + step_c, row + step_r
-            if 0 <= nc < nx and blocked[row, nc]:
+            if 0 <= nc < nx and _cell_blocked(static, rects, margin, x0, y0, beta, row, nc):
                 return False
-            if 0 <= nr < ny and blocked[nr, col]:
+            if 0 <= nr < ny and _cell_blocked(static, rects, margin, x0, y0, beta, nr, col):
                 return False
             col, row = nc, nr
             t_x += t_dx
@@ -303,9 +296,143 @@ def _segment_clear(blocked, ax, ay, bx, by):
             t_y += t_dy
         if col < 0 or col >= nx or row < 0 or row >= ny:
             break
-        if blocked[row, col]:
+        if _cell_blocked(static, rects, margin, x0, y0, beta, row, col):
             return False
-    return not blocked[end_row, end_col]
+    return not _cell_blocked(static, rects, margin, x0, y0, beta, end_row, end_col)
+
+
+@numba.njit(cache=True)
+def _first_blocked_run(static, rects, margin, x0, y0, beta, polyline, spacing):
+    """Walk the polyline in steps of at most `spacing`; find its first stretch outside C_free.
+
+    Returns (found, segment and point of the last free sample before the stretch, segment and
+    point of the first free sample after it). Consecutive samples are joined by exact cell
+    traversals, so "free" means free along the whole way, not only at the samples.
+    """
+    px, py = polyline[0, 0], polyline[0, 1]
+    inside = False
+    in_seg, in_x, in_y = 0, px, py
+    for seg in range(1, polyline.shape[0]):
+        ax, ay = polyline[seg - 1, 0], polyline[seg - 1, 1]
+        bx, by = polyline[seg, 0], polyline[seg, 1]
+        steps = max(1, int(math.ceil(math.hypot(bx - ax, by - ay) / spacing)))
+        for i in range(1, steps + 1):
+            t = i / steps
+            qx, qy = ax + t * (bx - ax), ay + t * (by - ay)
+            ok = _segment_clear(static, rects, margin, x0, y0, beta, px, py, qx, qy)
+            if not inside and not ok:
+                inside = True
+                in_seg, in_x, in_y = seg, px, py
+            elif inside:
+                ny, nx = static.shape
+                col = min(max(int(math.floor((qx - x0) / beta)), 0), nx - 1)
+                row = min(max(int(math.floor((qy - y0) / beta)), 0), ny - 1)
+                if not _cell_blocked(static, rects, margin, x0, y0, beta, row, col):
+                    return True, in_seg, in_x, in_y, seg, qx, qy
+            px, py = qx, qy
+    return False, 0, 0.0, 0.0, 0, 0.0, 0.0
+
+
+@numba.njit(cache=True)
+def _line_of_sight(static, rects, margin, x0, y0, beta, points):
+    """Indices kept by a line-of-sight pass: from each kept point i, a point j visible from it
+    with j + 1 not visible (or j the last), found by galloping then bisection, so each step
+    costs O(log n) segment checks instead of one per skipped point."""
+    n = points.shape[0]
+    kept = np.empty(n, dtype=np.int64)
+    kept[0] = 0
+    count = 1
+    i = 0
+    while i < n - 1:
+        good, step = i + 1, 1  # points[good] is visible from points[i] (adjacent path points are)
+        bad = n
+        while good + step < n:
+            j = good + step
+            if _segment_clear(static, rects, margin, x0, y0, beta, points[i, 0], points[i, 1], points[j, 0], points[j, 1]):
+                good = j
+                step *= 2
+            else:
+                bad = j
+                break
+        while bad - good > 1:
+            mid = (good + bad) // 2
+            if _segment_clear(static, rects, margin, x0, y0, beta, points[i, 0], points[i, 1], points[mid, 0], points[mid, 1]):
+                good = mid
+            else:
+                bad = mid
+        kept[count] = good
+        count += 1
+        i = good
+    return kept[:count]
+
+
+NO_RECTS = np.zeros((0, 4))
+
+
+class FreeSpace:
+    """C_free for one UAV radius and one wind scenario.
+
+    Held implicitly, as the static-obstacle cells plus the strong-wind rectangles and their
+    clearance margin: point and segment checks (tuning, shortcuts) evaluate cells on demand, and
+    the full cell raster ``blocked`` that A* needs is built only when first asked for.
+    """
+
+    def __init__(self, grid: Grid, static: np.ndarray, radius: float, rects: np.ndarray = NO_RECTS, margin: float = 0.0) -> None:
+        self.grid, self.static, self.radius = grid, static, radius
+        self.rects, self.margin = np.asarray(rects, dtype=float).reshape(-1, 4), margin
+        self._blocked: np.ndarray | None = None if len(self.rects) else static
+
+    @property
+    def blocked(self) -> np.ndarray:
+        """(ny, nx) cells not in C_free."""
+        if self._blocked is None:
+            g = self.grid
+            self._blocked = _rasterize(self.static, self.rects, self.margin, g.x_min, g.y_min, g.beta)
+        return self._blocked
+
+    def _args(self) -> tuple:
+        """Kernel arguments: the raster once it exists (cheaper per cell), else the implicit form."""
+        g = self.grid
+        if self._blocked is not None:
+            return self._blocked, NO_RECTS, 0.0, g.x_min, g.y_min, g.beta
+        return self.static, self.rects, self.margin, g.x_min, g.y_min, g.beta
+
+    def point_is_free(self, x: float, y: float) -> bool:
+        row, col = self.grid.cell_of(x, y)
+        return not _cell_blocked(*self._args(), row, col)
+
+    def segment_is_free(self, a: tuple[float, float], b: tuple[float, float]) -> bool:
+        """True when every cell the segment a-b crosses (corners counted) is free."""
+        return bool(_segment_clear(*self._args(), float(a[0]), float(a[1]), float(b[0]), float(b[1])))
+
+    def path_is_free(self, waypoints: np.ndarray) -> bool:
+        points = [tuple(p) for p in np.asarray(waypoints, dtype=float)]
+        if not all(self.point_is_free(*p) for p in points):
+            return False
+        return all(self.segment_is_free(a, b) for a, b in zip(points, points[1:]))
+
+    def first_blocked_run(self, polyline: np.ndarray) -> tuple[int, tuple[float, float], int, tuple[float, float]] | None:
+        """The polyline's first stretch outside C_free, sampled at beta / 2.
+
+        Returns (segment, last free point before it, segment, first free point after it), with
+        segment s joining polyline[s - 1] and polyline[s]; None if the polyline is free or never
+        comes back into C_free.
+        """
+        found, s_in, x_in, y_in, s_out, x_out, y_out = _first_blocked_run(
+            *self._args(), np.ascontiguousarray(polyline, dtype=float), self.grid.beta / 2.0
+        )
+        return (int(s_in), (x_in, y_in), int(s_out), (x_out, y_out)) if found else None
+
+    def line_of_sight(self, points: np.ndarray) -> np.ndarray:
+        """Indices of the points a line-of-sight pass keeps (first and last included)."""
+        return _line_of_sight(*self._args(), np.ascontiguousarray(points, dtype=float))
+
+    def window(self, x_lo: float, x_hi: float, y_lo: float, y_hi: float) -> "FreeSpace":
+        """The same free space restricted to the cells of a box (for a local search)."""
+        g = self.grid
+        rows, cols = g.index_window(x_lo, x_hi, y_lo, y_hi)
+        sub = Grid(g.x_min + cols.start * g.beta, g.y_min + rows.start * g.beta, g.beta, cols.stop - cols.start, rows.stop - rows.start)
+        return FreeSpace(sub, np.ascontiguousarray(self.static[rows, cols]), self.radius, self.rects, self.margin)
 
 
 @dataclass
@@ -318,10 +445,11 @@ class World:
     regions: RegionGrid
     zeta: float
     _static: dict[float, np.ndarray] = field(default_factory=dict, repr=False)
+    _region_bounds: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def grid(self) -> Grid:
-        return Grid.over(self.bounds, self.beta)
+        return Grid.over(self.bounds, self.beta)  # frozen and cheap: recomputed rather than cached
 
     def static_blocked(self, radius: float) -> np.ndarray:
         if radius not in self._static:
@@ -337,14 +465,15 @@ class World:
         """Indices of the regions whose wind exceeds zeta."""
         return np.flatnonzero(np.asarray(wind) > self.zeta + 1e-9)
 
+    def region_bounds(self) -> np.ndarray:
+        """(L, 4) rows (x_min, y_min, x_max, y_max) of the wind regions, computed once."""
+        if self._region_bounds is None:
+            self._region_bounds = np.array([[r.x_min, r.y_min, r.x_max, r.y_max] for r in region_rectangles(self.regions)])
+        return self._region_bounds
+
     def free_space(self, wind: np.ndarray, radius: float) -> FreeSpace:
-        grid = self.grid
-        mask = self.static_blocked(radius).copy()
-        margin = clearance_margin(radius, self.beta)
-        rects = region_rectangles(self.regions)
-        for region in self.strong_regions(wind):
-            _mark_rectangle(mask, grid, rects[region], margin)
-        return FreeSpace(grid, mask, radius)
+        strong = self.region_bounds()[self.strong_regions(wind)]
+        return FreeSpace(self.grid, self.static_blocked(radius), radius, strong, clearance_margin(radius, self.beta))
 
     def in_obstacle(self, x: float, y: float) -> bool:
         """Whether a point lies inside a static obstacle itself (no clearance)."""
