@@ -15,9 +15,10 @@ last bit, ties included (ties go to the lower id).
 
 The search follows the paper's idea of bounds tightened resolution by resolution: summing an
 embedding block over squares of regions gives a short vector whose L1 distance is a lower bound
-of D (|a + b| <= |a| + |b|); the whole grid, its quarters and squares of 2 x 2 regions make
-three ever tighter bounds. A candidate is dropped at the first bound above the best distance so
-far, and the survivors' exact distances are abandoned as soon as they pass it.
+of D (|a + b| <= |a| + |b|); squares of half and of a third of the grid make two ever tighter
+bounds. The candidates with the smallest coarse bounds are measured first, so the best distance
+is good early; every other candidate is dropped at the first bound above the best so far, and
+the survivors' exact distances are abandoned as soon as they pass it.
 """
 
 from __future__ import annotations
@@ -101,30 +102,41 @@ def direct_distance(w_i: np.ndarray, w_j: np.ndarray, rows: int, cols: int, para
     return total
 
 
-@numba.njit(cache=True)
+# The kernels sum in float64: every value is an integer below 2^53, so each partial sum is
+# exact whatever the order, and fastmath may reorder (vectorise) the loops without changing it.
+@numba.njit(cache=True, fastmath=True)
 def _l1(a, b):
-    total = 0
+    total = 0.0
     for k in range(a.shape[0]):
-        d = np.int64(a[k]) - np.int64(b[k])
-        total += d if d >= 0 else -d
+        total += abs(np.float64(a[k]) - np.float64(b[k]))
     return total
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, fastmath=True)
 def _l1_capped(a, b, cap):
-    """L1 distance, abandoned (returning a value > cap) as soon as the partial sum passes cap."""
-    total = 0
-    k = 0
+    """L1 distance, abandoned (returning a value > cap) once a block of 32 takes it past cap."""
+    total = 0.0
     n = a.shape[0]
-    while k < n:
-        stop = min(k + 16, n)
-        while k < stop:
-            d = np.int64(a[k]) - np.int64(b[k])
-            total += d if d >= 0 else -d
-            k += 1
+    for start in range(0, n, 32):
+        stop = min(start + 32, n)
+        block = 0.0
+        for k in range(start, stop):
+            block += abs(np.float64(a[k]) - np.float64(b[k]))
+        total += block
         if total > cap:
             return total
     return total
+
+
+SEEDS = 8
+
+
+@numba.njit(cache=True)
+def _is_seed(seeds, i):
+    for s in seeds:
+        if s == i:
+            return True
+    return False
 
 
 @numba.njit(cache=True)
@@ -135,17 +147,30 @@ def _search(levels, exact, count, q_levels, q_exact):
     of the exact distance that the next one tightens. Returns (row, distance, exact computations).
     """
     coarsest = levels[0]
-    bounds = np.empty(count, dtype=np.int64)
-    seed = 0
+    bounds = np.empty(count)
+    seeds = np.full(SEEDS, -1, dtype=np.int64)  # the rows of the SEEDS smallest coarse bounds
     for i in range(count):
         bounds[i] = _l1(coarsest[i], q_levels[0])
-        if bounds[i] < bounds[seed]:
-            seed = i
-    best = _l1(exact[seed], q_exact)
-    best_row = seed
+        j = SEEDS - 1
+        if seeds[j] >= 0 and bounds[i] >= bounds[seeds[j]]:
+            continue
+        while j > 0 and (seeds[j - 1] < 0 or bounds[i] < bounds[seeds[j - 1]]):
+            seeds[j] = seeds[j - 1]
+            j -= 1
+        seeds[j] = i
+    best_row = seeds[0]
+    best = _l1(exact[best_row], q_exact)
     computed = 1
+    for k in range(1, SEEDS):
+        i = seeds[k]
+        if i < 0:
+            break
+        total = _l1_capped(exact[i], q_exact, best)
+        computed += 1
+        if total < best or (total == best and i < best_row):
+            best, best_row = total, i
     for i in range(count):
-        if i == seed or bounds[i] > best:
+        if bounds[i] > best or _is_seed(seeds, i):
             continue
         pruned = False
         for level in range(1, len(levels)):
@@ -174,12 +199,14 @@ def group_matrix(rows: int, cols: int, block: int) -> np.ndarray:
 
 
 def level_blocks(rows: int, cols: int) -> list[int]:
-    """Block sizes of the coarse levels, coarsest first: the whole grid, then halves, quarters..."""
-    blocks, block = [], max(rows, cols)
-    while block > 1:
-        blocks.append(block)
-        block = -(-block // 2)
-    return blocks[:3]
+    """Block sizes of the coarse levels, coarsest first: halves of the grid, then thirds.
+
+    (Measured on 10^5 scenarios of a 10 x 10 grid: a whole-grid level prunes too little to pay
+    for itself, and a third level costs more memory traffic than it saves.)
+    """
+    size = max(rows, cols)
+    blocks = sorted({b for b in (-(-size // 2), -(-size // 3)) if 1 < b < size}, reverse=True)
+    return blocks or [size]
 
 
 @dataclass(frozen=True)
@@ -194,7 +221,8 @@ class SimilarityIndex:
 
     Besides each scenario's embedding it keeps, per coarse level, the sums of every
     resolution block over squares of regions: the L1 distance of those sums is a lower bound of
-    D (|a + b| <= |a| + |b|), and each finer level's bound is at least the coarser one's.
+    D (|a + b| <= |a| + |b|), and a finer level's bound is at least a coarser one's when its
+    squares split the coarser ones (and a valid, if looser, bound otherwise).
     """
 
     def __init__(self, rows: int, cols: int, params: SimilarityParams = SimilarityParams()) -> None:
@@ -203,7 +231,7 @@ class SimilarityIndex:
         groups = [np.kron(np.eye(z_max), group_matrix(rows, cols, b)) for b in level_blocks(rows, cols)]
         self._groups = [g.T.copy() for g in groups] or [np.ones((self.embedder.dimension, 1))]  # (dimension, G) each
         self._exact = np.empty((0, self.embedder.dimension), dtype=np.int32)
-        self._levels = [np.empty((0, g.shape[1]), dtype=np.int64) for g in self._groups]
+        self._levels = [np.empty((0, g.shape[1]), dtype=np.int32) for g in self._groups]
         self._ids = np.empty(0, dtype=np.int64)
         self._count = 0
 
@@ -215,9 +243,10 @@ class SimilarityIndex:
         return self._ids[: self._count]
 
     def _coarse(self, emb: np.ndarray) -> list[np.ndarray]:
-        """Exact integer group sums (float64 products are exact below 2^53)."""
+        """Exact integer group sums (float64 products are exact below 2^53; int32 holds them:
+        the whole grid sums to at most 10 m/s x 100 regions x 2^20 < 2^31)."""
         as_float = emb.astype(np.float64)
-        return [np.rint(as_float @ g).astype(np.int64) for g in self._groups]
+        return [np.rint(as_float @ g).astype(np.int32) for g in self._groups]
 
     def add(self, ids: np.ndarray | list[int], winds: np.ndarray) -> None:
         """Append scenarios (ids in increasing order, as the store hands them out)."""
@@ -245,7 +274,7 @@ class SimilarityIndex:
         query = self.embedder.embed(np.asarray(wind, dtype=float))
         q_levels = tuple(level[0] for level in self._coarse(query[None, :]))
         row, best, computed = _search(tuple(self._levels), self._exact, self._count, q_levels, query)
-        return Match(int(self._ids[row]), best / SCALE, int(computed))
+        return Match(int(self._ids[row]), float(best) / SCALE, int(computed))
 
     @staticmethod
     def warm_up() -> None:
