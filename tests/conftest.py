@@ -76,3 +76,72 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def free_base_port(span: int = 10) -> int:
+    """A base port P whose whole SITL layout (see sim_vehicles.link.Ports.from_base) is free."""
+    import random
+    import socket
+
+    rng = random.Random()
+    for _ in range(200):
+        base = rng.randrange(20000, 50000, 10)
+        ports = [base + i for i in range(span + 1)] + [base + 4030 + i for i in range(span)] + [base + 2 * span + i for i in range(span)]
+        try:
+            socks = []
+            for port in ports:
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", port))
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+        return base
+    raise RuntimeError("no free UDP port range found")
+
+
+class Sitl:
+    """A `sim-vehicles` process on free ports; `gcs_port` and `api_port(i)` are where it sends."""
+
+    def __init__(self, scenario: Path, *extra: str, speedup: float = 20.0) -> None:
+        import subprocess
+        import sys
+
+        self.base = free_base_port()
+        self.zenoh = f"tcp/127.0.0.1:{free_port()}"
+        self.gcs_port = self.base + 10
+        args = [sys.executable, "-m", "sim_vehicles", str(scenario), "--speedup", str(speedup), "--base-port", str(self.base),
+                "--zenoh-listen", self.zenoh, "--quiet", *extra]
+        self.process = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    def api_port(self, instance: int) -> int:
+        return self.base + instance
+
+    def stop(self) -> tuple[str, str]:
+        import subprocess
+
+        if self.process.poll() is None:
+            self.process.terminate()
+            try:
+                self.process.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+        out, err = self.process.communicate()
+        return out, err
+
+
+@pytest.fixture
+def sitl():
+    """Factory: sitl(scenario_path, *args) starts a fleet; every fleet started is stopped afterwards."""
+    started: list[Sitl] = []
+
+    def start(scenario: Path, *extra: str, speedup: float = 20.0) -> Sitl:
+        fleet = Sitl(scenario, *extra, speedup=speedup)
+        started.append(fleet)
+        return fleet
+
+    yield start
+    for fleet in started:
+        fleet.stop()

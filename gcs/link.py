@@ -1,0 +1,280 @@
+"""The ground station's MAVLink 2 client: one UDP port for all vehicles, told apart by system id.
+
+A receiver thread parses every datagram (one parser per sender, so interleaved streams cannot
+corrupt each other), remembers each vehicle's address from its traffic, keeps its latest state
+(heartbeat, mode, position, mission progress, status texts) and hands messages to operations
+waiting for them. Operations follow the microservices on mavlink.io: commands are retried
+until a COMMAND_ACK comes; a mission upload sends MISSION_COUNT and answers each
+MISSION_REQUEST_INT, re-sending on timeout, until the MISSION_ACK. Several vehicles can be
+served from several threads at once.
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import socket
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+PX4_AUTO, PX4_AUTO_MISSION, PX4_AUTO_LOITER = 4, 4, 3
+TIMEOUT = 1.0  # seconds per try (mavlink.io suggests 1.5 s for missions; loopback links are faster)
+RETRIES = 6
+
+
+class LinkError(Exception):
+    """An operation on a vehicle failed: the message says which vehicle and what."""
+
+
+@dataclass
+class VehicleState:
+    system_id: int
+    address: tuple[str, int] | None = None
+    last_heartbeat: float = 0.0
+    custom_mode: int = 0
+    armed: bool = False
+    system_status: int = 0
+    lat: float = 0.0
+    lon: float = 0.0
+    relative_alt: float = 0.0
+    vx: float = 0.0
+    vy: float = 0.0
+    position_time: float = 0.0
+    mission_seq: int = 0
+    mission_total: int = 0
+    mission_state: int = 0
+    reached: list[int] = field(default_factory=list)
+    texts: list[tuple[int, str]] = field(default_factory=list)
+
+    @property
+    def in_mission_mode(self) -> bool:
+        return self.custom_mode == (PX4_AUTO << 16 | PX4_AUTO_MISSION << 24)
+
+
+class _Waiter:
+    def __init__(self, system_id: int, match: Callable[[Any], bool]) -> None:
+        self.system_id, self.match = system_id, match
+        self.inbox: queue.Queue = queue.Queue()
+
+
+class MavlinkClient:
+    def __init__(self, port: int = 14550, host: str = "127.0.0.1", system_id: int = 255, component_id: int = 190) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.sock.bind((host, port))
+        self.sock.settimeout(0.1)
+        self.port = self.sock.getsockname()[1]
+        self.system_id, self.component_id = system_id, component_id
+        self.encoder = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self._parsers: dict[tuple[str, int], Any] = {}
+        self.vehicles: dict[int, VehicleState] = {}
+        self._waiters: list[_Waiter] = []
+        self._lock = threading.Lock()
+        self._send_lock = threading.Lock()
+        self._listeners: list[Callable[[int, Any], None]] = []
+        self._running = True
+        self._thread = threading.Thread(target=self._receive_loop, name="mavlink-rx", daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        self._running = False
+        self._thread.join(timeout=2)
+        self.sock.close()
+
+    def __enter__(self) -> "MavlinkClient":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def on_message(self, listener: Callable[[int, Any], None]) -> None:
+        """Call listener(system_id, msg) for every message (from the receiver thread)."""
+        self._listeners.append(listener)
+
+    # -- receiving -----------------------------------------------------------------------
+    def _receive_loop(self) -> None:
+        while self._running:
+            try:
+                data, address = self.sock.recvfrom(65535)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            parser = self._parsers.get(address)
+            if parser is None:
+                parser = self._parsers[address] = mavlink.MAVLink(None)
+                parser.robust_parsing = True
+            try:
+                messages = parser.parse_buffer(data) or []
+            except Exception:
+                parser.buf, parser.buf_index = bytearray(), 0
+                continue
+            for msg in messages:
+                if msg.get_type() != "BAD_DATA":
+                    self._handle(msg, address)
+
+    def _handle(self, msg: Any, address: tuple[str, int]) -> None:
+        sysid = msg.get_srcSystem()
+        if sysid == self.system_id:
+            return
+        kind = msg.get_type()
+        with self._lock:
+            state = self.vehicles.get(sysid)
+            if state is None:
+                if kind != "HEARTBEAT" or msg.get_srcComponent() != 1:
+                    return  # a vehicle is known from its autopilot's heartbeat
+                state = self.vehicles[sysid] = VehicleState(sysid)
+            state.address = address
+            now = time.time()
+            if kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
+                state.last_heartbeat = now
+                state.custom_mode = msg.custom_mode
+                state.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+                state.system_status = msg.system_status
+            elif kind == "GLOBAL_POSITION_INT":
+                state.lat, state.lon, state.relative_alt = msg.lat / 1e7, msg.lon / 1e7, msg.relative_alt / 1000.0
+                state.vx, state.vy = msg.vy / 100.0, msg.vx / 100.0  # east, north
+                state.position_time = now
+            elif kind == "MISSION_CURRENT":
+                state.mission_seq, state.mission_total = msg.seq, msg.total
+                state.mission_state = getattr(msg, "mission_state", 0)
+            elif kind == "MISSION_ITEM_REACHED":
+                if not state.reached or state.reached[-1] != msg.seq:
+                    state.reached.append(msg.seq)
+            elif kind == "STATUSTEXT":
+                state.texts.append((msg.severity, msg.text))
+            waiters = [w for w in self._waiters if w.system_id == sysid and w.match(msg)]
+        for w in waiters:
+            w.inbox.put(msg)
+        for listener in self._listeners:
+            listener(sysid, msg)
+
+    # -- sending -------------------------------------------------------------------------
+    def send(self, system_id: int, msg: Any) -> None:
+        state = self.vehicles.get(system_id)
+        if state is None or state.address is None:
+            raise LinkError(f"vehicle {system_id}: no heartbeat heard yet")
+        with self._send_lock:
+            buf = msg.pack(self.encoder)
+            self.encoder.seq = (self.encoder.seq + 1) % 256
+            self.sock.sendto(buf, state.address)
+
+    def _exchange(self, system_id: int, msg: Any, match: Callable[[Any], bool], timeout: float, retries: int, what: str) -> Any:
+        """Send `msg` and wait for a matching answer, re-sending up to `retries` times."""
+        waiter = _Waiter(system_id, match)
+        with self._lock:
+            self._waiters.append(waiter)
+        try:
+            for _ in range(retries + 1):
+                self.send(system_id, msg)
+                try:
+                    return waiter.inbox.get(timeout=timeout)
+                except queue.Empty:
+                    continue
+            raise LinkError(f"vehicle {system_id}: no answer to {what} after {retries + 1} tries")
+        finally:
+            with self._lock:
+                self._waiters.remove(waiter)
+
+    def wait_heartbeats(self, system_ids: list[int], timeout: float = 10.0) -> None:
+        deadline = time.time() + timeout
+        while time.time() < deadline:
+            if all(s in self.vehicles for s in system_ids):
+                return
+            time.sleep(0.05)
+        missing = [s for s in system_ids if s not in self.vehicles]
+        raise LinkError(f"no heartbeat from vehicle(s) {missing} within {timeout:g} s on UDP port {self.port}")
+
+    # -- commands ------------------------------------------------------------------------
+    def command(self, system_id: int, command: int, *params: float, timeout: float = TIMEOUT, retries: int = RETRIES) -> int:
+        p = list(params) + [0.0] * (7 - len(params))
+        ack = self._exchange(
+            system_id,
+            self.encoder.command_long_encode(system_id, 1, command, 0, *p),
+            lambda m: m.get_type() == "COMMAND_ACK" and m.command == command,
+            timeout, retries, f"command {command}",
+        )
+        return ack.result
+
+    def arm(self, system_id: int) -> None:
+        result = self.command(system_id, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        if result != mavlink.MAV_RESULT_ACCEPTED:
+            raise LinkError(f"vehicle {system_id}: arming refused (MAV_RESULT {result})")
+
+    def set_mission_mode(self, system_id: int) -> None:
+        result = self.command(system_id, mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_AUTO, PX4_AUTO_MISSION)
+        if result != mavlink.MAV_RESULT_ACCEPTED:
+            raise LinkError(f"vehicle {system_id}: mission mode refused (MAV_RESULT {result})")
+
+    # -- missions ------------------------------------------------------------------------
+    def upload_mission(self, system_id: int, items: list[Any], mission_type: int = 0, timeout: float = TIMEOUT, retries: int = RETRIES) -> None:
+        """Upload MISSION_ITEM_INT messages (targets and seq already set); raises LinkError unless accepted."""
+        count = len(items)
+
+        def answer(m: Any) -> bool:
+            return getattr(m, "mission_type", 0) == mission_type and m.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK")
+
+        waiter = _Waiter(system_id, answer)
+        with self._lock:
+            self._waiters.append(waiter)
+        try:
+            last_sent: Any = self.encoder.mission_count_encode(system_id, 1, count, mission_type)
+            self.send(system_id, last_sent)
+            tries = 0
+            while True:
+                try:
+                    reply = waiter.inbox.get(timeout=timeout)
+                except queue.Empty:
+                    tries += 1
+                    if tries > retries:
+                        raise LinkError(f"vehicle {system_id}: mission upload timed out ({count} items)") from None
+                    self.send(system_id, last_sent)
+                    continue
+                tries = 0
+                if reply.get_type() == "MISSION_ACK":
+                    if reply.type == mavlink.MAV_MISSION_ACCEPTED:
+                        return
+                    name = mavlink.enums["MAV_MISSION_RESULT"][reply.type].name if reply.type in mavlink.enums["MAV_MISSION_RESULT"] else reply.type
+                    raise LinkError(f"vehicle {system_id}: mission refused ({name})")
+                if 0 <= reply.seq < count:
+                    last_sent = items[reply.seq]
+                    self.send(system_id, last_sent)
+        finally:
+            with self._lock:
+                self._waiters.remove(waiter)
+
+    def download_mission(self, system_id: int, mission_type: int = 0, timeout: float = TIMEOUT, retries: int = RETRIES) -> list[Any]:
+        count_msg = self._exchange(
+            system_id, self.encoder.mission_request_list_encode(system_id, 1, mission_type),
+            lambda m: m.get_type() == "MISSION_COUNT" and getattr(m, "mission_type", 0) == mission_type,
+            timeout, retries, "MISSION_REQUEST_LIST",
+        )
+        items = []
+        for seq in range(count_msg.count):
+            items.append(self._exchange(
+                system_id, self.encoder.mission_request_int_encode(system_id, 1, seq, mission_type),
+                lambda m, s=seq: m.get_type() == "MISSION_ITEM_INT" and m.seq == s and getattr(m, "mission_type", 0) == mission_type,
+                timeout, retries, f"MISSION_REQUEST_INT {seq}",
+            ))
+        self.send(system_id, self.encoder.mission_ack_encode(system_id, 1, mavlink.MAV_MISSION_ACCEPTED, mission_type))
+        return items
+
+    def clear_mission(self, system_id: int, mission_type: int = 0) -> int:
+        ack = self._exchange(
+            system_id, self.encoder.mission_clear_all_encode(system_id, 1, mission_type),
+            lambda m: m.get_type() == "MISSION_ACK", TIMEOUT, RETRIES, "MISSION_CLEAR_ALL",
+        )
+        return ack.type
+
+    def waypoint_item(self, system_id: int, seq: int, lat: float, lon: float, alt: float, acceptance: float = 0.0, mission_type: int = 0) -> Any:
+        return self.encoder.mission_item_int_encode(
+            system_id, 1, seq, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_CMD_NAV_WAYPOINT, 0, 1,
+            0.0, acceptance, 0.0, float("nan"), int(round(lat * 1e7)), int(round(lon * 1e7)), alt, mission_type,
+        )

@@ -1,0 +1,37 @@
+"""Local metres (x east, y north) <-> WGS84, from the scenario's geodetic origin (pymap3d).
+
+MAVLink carries positions as latitude and longitude x 1e7; the planner, the vehicles and the
+ground station all work in the local frame whose (0, 0) is the scenario's origin.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import pymap3d
+
+
+@dataclass(frozen=True)
+class LocalFrame:
+    lat0: float
+    lon0: float
+    alt0: float
+
+    def to_geodetic(self, x: float, y: float, up: float = 0.0) -> tuple[float, float, float]:
+        """(lat, lon, alt above the ellipsoid) of local (x east, y north, up)."""
+        lat, lon, alt = pymap3d.enu2geodetic(x, y, up, self.lat0, self.lon0, self.alt0)
+        return float(lat), float(lon), float(alt)
+
+    def to_local(self, lat: float, lon: float, alt: float | None = None) -> tuple[float, float, float]:
+        """(x east, y north, up) of a geodetic point; alt defaults to the origin's."""
+        e, n, u = pymap3d.geodetic2enu(lat, lon, self.alt0 if alt is None else alt, self.lat0, self.lon0, self.alt0)
+        return float(e), float(n), float(u)
+
+    def to_int(self, x: float, y: float) -> tuple[int, int]:
+        """MAVLink's lat/lon x 1e7 of local (x, y)."""
+        lat, lon, _ = self.to_geodetic(x, y)
+        return int(round(lat * 1e7)), int(round(lon * 1e7))
+
+    def from_int(self, lat_e7: int, lon_e7: int) -> tuple[float, float]:
+        x, y, _ = self.to_local(lat_e7 / 1e7, lon_e7 / 1e7)
+        return x, y

@@ -1,0 +1,5 @@
+import sys
+
+from sim_vehicles.cli import main
+
+sys.exit(main())

@@ -1,0 +1,18 @@
+"""Onboard avoiders: each turns a vehicle's view of its surroundings into a control of eq. 2."""
+
+from __future__ import annotations
+
+from sim_vehicles.avoider.base import Avoider, Command, Neighbour, Observation
+from sim_vehicles.avoider.straight import StraightAvoider
+
+AVOIDERS = {"straight": StraightAvoider}
+
+
+def make_avoider(name: str) -> Avoider:
+    try:
+        return AVOIDERS[name]()
+    except KeyError:
+        raise ValueError(f"unknown avoider {name!r} (known: {', '.join(sorted(AVOIDERS))})") from None
+
+
+__all__ = ["AVOIDERS", "Avoider", "Command", "Neighbour", "Observation", "StraightAvoider", "make_avoider"]

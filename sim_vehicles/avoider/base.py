@@ -1,0 +1,48 @@
+"""The avoider interface: what a vehicle knows at a control step and the command it gets back.
+
+An avoider turns one vehicle's view (its own state, its current waypoint, the tracked
+neighbours and obstacles within sensing range) into a control u = (speed, heading) of eq. 2.
+Vehicles call it once per control step; it must not block.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Neighbour:
+    """Another object as the vehicle sees it: position, velocity and radius (static ones have zero velocity)."""
+
+    position: np.ndarray
+    velocity: np.ndarray
+    radius: float
+    kind: str = "vehicle"  # "vehicle", "obstacle" (dynamic), "static"
+
+
+@dataclass(frozen=True)
+class Observation:
+    position: np.ndarray
+    velocity: np.ndarray
+    radius: float
+    max_speed: float
+    heading: float
+    waypoint: np.ndarray
+    final_waypoint: bool
+    dt: float
+    neighbours: tuple[Neighbour, ...] = field(default_factory=tuple)
+
+
+@dataclass(frozen=True)
+class Command:
+    speed: float
+    heading: float
+
+
+class Avoider(Protocol):
+    name: str
+
+    def decide(self, observation: Observation) -> Command: ...

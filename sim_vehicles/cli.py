@@ -1,0 +1,130 @@
+"""`sim-vehicles` command line: run a scenario's SITL fleet, or a zenoh router.
+
+  sim-vehicles SCENARIO [--speedup X] [--base-port P] [--avoider NAME] [--zenoh-connect E] ...
+  sim-vehicles router [--listen E]
+
+Exit status: 0 done (or Ctrl-C), 2 bad input, 1 other errors.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import time
+
+from planner.scenario import ScenarioError, load_scenario
+
+EXIT_BAD_INPUT = 2
+
+
+def _positive_float(text: str) -> float:
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return value
+
+
+def fleet_parser() -> argparse.ArgumentParser:
+    from sim_vehicles.avoider import AVOIDERS
+
+    p = argparse.ArgumentParser(prog="sim-vehicles", description="Simulated point-mass UAVs on MAVLink and zenoh (SITL).")
+    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("--speedup", type=_positive_float, default=1.0, help="simulated seconds per wall second (default 1)")
+    p.add_argument("--base-port", type=int, default=None,
+                   help="UDP layout base: API clients on P + i, ground stations on P + 10 (default PX4's 14540 / 14550)")
+    p.add_argument("--avoider", default="straight", choices=sorted(AVOIDERS), help="onboard avoider (default straight)")
+    p.add_argument("--zenoh-listen", action="append", default=None, metavar="ENDPOINT",
+                   help="zenoh endpoint to listen on (default tcp/127.0.0.1:7447; repeatable)")
+    p.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT", help="zenoh peer or router to join (repeatable)")
+    p.add_argument("--wind-seed", type=int, default=None, help="the true wind: the model's first snapshot for this seed")
+    p.add_argument("--only", type=int, nargs="+", metavar="ID", help="run only these UAV ids")
+    p.add_argument("--no-obstacles", action="store_true", help="do not run the scenario's dynamic obstacles")
+    p.add_argument("--epoch", type=float, default=None, help="wall time (Unix s) of simulated t = 0, shared by cooperating processes")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
+    p.add_argument("--until-done", action="store_true", help="stop once every vehicle has finished its mission or crashed")
+    p.add_argument("--quiet", action="store_true", help="no live status line")
+    return p
+
+
+def run_fleet(argv: list[str]) -> int:
+    from sim_vehicles.bus import DEFAULT_ENDPOINT
+    from sim_vehicles.fleet import Fleet, FleetOptions, status_line
+    from sim_vehicles.link import Ports
+
+    args = fleet_parser().parse_args(argv)
+    scenario = load_scenario(args.scenario)
+    known = {u.id for u in scenario.uavs}
+    if args.only and not set(args.only) <= known:
+        raise ScenarioError(scenario.path, "uav", f"--only names UAV ids {sorted(set(args.only) - known)} that the scenario does not have")
+    ports = Ports() if args.base_port is None else Ports.from_base(args.base_port, len(scenario.uavs))
+    options = FleetOptions(
+        speedup=args.speedup, ports=ports, avoider=args.avoider,
+        listen=args.zenoh_listen if args.zenoh_listen is not None else [DEFAULT_ENDPOINT],
+        connect=args.zenoh_connect, wind_seed=args.wind_seed, only=args.only,
+        obstacles=not args.no_obstacles, epoch=args.epoch,
+    )
+    try:
+        fleet = Fleet(scenario, options)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except OSError as exc:
+        print(f"error: cannot open the vehicles' ports: {exc}", file=sys.stderr)
+        return 1
+    signal.signal(signal.SIGTERM, lambda *_: fleet.stop_event.set())
+    out = sys.stdout
+    print(f"{scenario.name}: {len(fleet.vehicles)} vehicles, {len(fleet.movers)} dynamic obstacles, speed-up {args.speedup:g}x; "
+          f"MAVLink: " + ", ".join(f"UAV {e.vehicle.id} sysid {e.system_id} -> udp {e.links[0].remote[1]} / {e.links[1].remote[1]}"
+                                   for e in fleet.endpoints)
+          + f"; zenoh listens on {', '.join(options.listen) or 'nothing'}", flush=True)
+    report = None if args.quiet else (lambda f: print(status_line(f), file=out, flush=True))
+    try:
+        stats = fleet.run(args.duration, args.until_done, report)
+    except KeyboardInterrupt:
+        stats = fleet.stats
+    finally:
+        fleet.close()
+    print(status_line(fleet))
+    print(f"stopped after {stats.sim_time:.1f} simulated s in {stats.wall_time:.1f} wall s "
+          f"(real-time factor {stats.real_time_factor:.1f}, {stats.late_steps} late steps)")
+    return 0
+
+
+def run_router(argv: list[str]) -> int:
+    from sim_vehicles.bus import DEFAULT_ENDPOINT, make_config
+
+    import zenoh
+
+    p = argparse.ArgumentParser(prog="sim-vehicles router", description="A zenoh router joining vehicles on several hosts.")
+    p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT", help=f"default {DEFAULT_ENDPOINT}")
+    args = p.parse_args(argv)
+    listen = args.listen or [DEFAULT_ENDPOINT]
+    session = zenoh.open(make_config(listen, [], mode="router"))
+    print(f"zenoh router listening on {', '.join(listen)} (Ctrl-C stops)", flush=True)
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    try:
+        while not stop:
+            time.sleep(0.2)
+    except KeyboardInterrupt:
+        pass
+    session.close()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        if argv and argv[0] == "router":
+            return run_router(argv[1:])
+        return run_fleet(argv)
+    except ScenarioError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

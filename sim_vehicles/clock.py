@@ -1,0 +1,35 @@
+"""Simulated time shared by every vehicle and obstacle of a run.
+
+Simulated seconds run `speedup` times faster than the wall clock from a common wall-clock
+epoch, so processes started apart agree on the simulated time (they only need the same epoch
+and speed-up, which the fleet passes to each of them). Control steps happen at fixed
+simulated instants k / rate; telemetry and heartbeats stay on the wall clock, because the
+tools on the other end (MAVSDK, QGroundControl) time out in wall time.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+
+@dataclass
+class SimClock:
+    speedup: float = 1.0
+    epoch: float = field(default_factory=time.time)  # wall time (time.time()) of simulated t = 0
+
+    def now(self) -> float:
+        """Simulated seconds since the epoch."""
+        return (time.time() - self.epoch) * self.speedup
+
+    def wall_of(self, sim_time: float) -> float:
+        return self.epoch + sim_time / self.speedup
+
+    def wait_until(self, sim_time: float) -> None:
+        delay = self.wall_of(sim_time) - time.time()
+        if delay > 0:
+            time.sleep(delay)
+
+    def boot_ms(self) -> int:
+        """time_boot_ms for MAVLink: simulated milliseconds since the epoch."""
+        return int(max(self.now(), 0.0) * 1000) & 0xFFFFFFFF

@@ -1,0 +1,298 @@
+"""The MAVLink face of a simulated vehicle: what standard tools (MAVSDK, MAVProxy, QGC) talk to.
+
+It sends HEARTBEAT at 1 Hz (a quadrotor with PX4's autopilot id and custom-mode encoding, the
+armed flag in base_mode) and telemetry streams whose rates SET_MESSAGE_INTERVAL changes:
+SYS_STATUS (health bits), GLOBAL_POSITION_INT, LOCAL_POSITION_NED, ATTITUDE, GPS_RAW_INT,
+EXTENDED_SYS_STATE, HOME_POSITION, MISSION_CURRENT (with its MAVLink 2 fields) and VFR_HUD,
+plus MISSION_ITEM_REACHED and STATUSTEXT as things happen. It answers the mission service
+(``mission.MissionServer``), the parameter service (``params.ParamTable``), every command with a
+COMMAND_ACK (MAV_RESULT_UNSUPPORTED for the ones it does not know), and file-transfer requests
+with a NAK so tools that probe for MAVLink FTP do not wait for it. Messages for other systems
+are ignored. Rates are in wall-clock time; positions and time_boot_ms are in simulated time.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from sim_vehicles.clock import SimClock
+from sim_vehicles.dynamics import Status
+from sim_vehicles.link import Ports, UdpLink
+from sim_vehicles.mission import MissionServer
+from sim_vehicles.params import ParamTable, vehicle_params
+from sim_vehicles.vehicle import Vehicle
+
+DEFAULT_RATES_HZ = {
+    mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0,
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 5.0,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE: 5.0,
+    mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
+    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+    mavlink.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+    mavlink.MAVLINK_MSG_ID_MISSION_CURRENT: 2.0,
+    mavlink.MAVLINK_MSG_ID_VFR_HUD: 2.0,
+}
+SENSORS = (
+    mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | mavlink.MAV_SYS_STATUS_SENSOR_GPS
+    | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    | mavlink.MAV_SYS_STATUS_AHRS
+)
+CAPABILITIES = (
+    mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
+)
+FTP_NAK = 129
+FTP_ERR_FILE_NOT_FOUND = 10
+FTP_ERR_UNKNOWN_COMMAND = 9
+
+
+class Endpoint:
+    def __init__(self, vehicle: Vehicle, instance: int, clock: SimClock, ports: Ports = Ports()) -> None:
+        self.vehicle = vehicle
+        self.clock = clock
+        self.system_id = vehicle.id
+        self.links = [UdpLink(name, ports.host, local, remote, self.system_id) for name, local, remote in ports.for_instance(instance)]
+        self.mav = self.links[0].mav  # message encoder (sequence numbers are per link)
+        self.missions = MissionServer(self.mav, vehicle.validate, self._on_plan_replaced)
+        self.params = ParamTable(
+            vehicle_params(self.system_id, vehicle.uav.max_speed, vehicle.acceptance_radius, vehicle.uav.radius,
+                           vehicle.scenario.vehicles.sensing_range, vehicle.avoider.name),
+            self._on_param,
+        )
+        self.rates = dict(DEFAULT_RATES_HZ)
+        self.next_due: dict[int, float] = {}
+        self.next_heartbeat = 0.0
+        self.mission_changed = True
+        self.handled = 0
+
+    def close(self) -> None:
+        for link in self.links:
+            link.close()
+
+    # -- callbacks from the services -----------------------------------------------------
+    def _on_plan_replaced(self, mission_type: int) -> None:
+        if mission_type == mavlink.MAV_MISSION_TYPE_MISSION:
+            self.vehicle.set_mission(self.missions.mission)
+            self.mission_changed = True
+
+    def _on_param(self, name: str, value: float | int) -> None:
+        if name == "MPC_XY_CRUISE":
+            self.vehicle.cruise_speed = min(float(value), self.vehicle.uav.max_speed)
+        elif name == "NAV_ACC_RAD":
+            self.vehicle.acceptance_radius = float(value)
+        elif name == "UTM_SENS_RANGE":
+            self.vehicle.tracks.sensing_range = float(value)
+
+    # -- incoming ------------------------------------------------------------------------
+    def poll(self, wall: float) -> None:
+        for link in self.links:
+            for msg in link.receive():
+                self._dispatch(msg, link, wall)
+        for peer, msg in self.missions.poll(wall):
+            peer.send(msg)
+
+    def _for_me(self, msg: Any) -> bool:
+        target = getattr(msg, "target_system", 0)
+        return target in (0, self.system_id) and msg.get_srcSystem() != self.system_id
+
+    def _dispatch(self, msg: Any, link: UdpLink, wall: float) -> None:
+        if not self._for_me(msg):
+            return
+        kind = msg.get_type()
+        self.handled += 1
+        if kind.startswith("MISSION_") and kind != "MISSION_ACK":
+            if kind == "MISSION_SET_CURRENT":
+                self.vehicle.set_current(msg.seq)
+                link.send(self._mission_current())
+                return
+            for reply in self.missions.handle(msg, link, wall):
+                link.send(reply)
+        elif kind in ("COMMAND_LONG", "COMMAND_INT"):
+            self._command(msg, link)
+        elif kind == "PARAM_REQUEST_LIST":
+            for index, param in self.params.all():
+                link.send(self.params.encode(self.mav, index, param))
+        elif kind == "PARAM_REQUEST_READ":
+            found = self.params.lookup(msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else msg.param_id, msg.param_index)
+            if found:
+                link.send(self.params.encode(self.mav, *found))
+        elif kind == "PARAM_SET":
+            name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else msg.param_id
+            found = self.params.set(name, msg.param_value, msg.param_type)
+            if found:
+                link.send(self.params.encode(self.mav, *found))
+        elif kind == "FILE_TRANSFER_PROTOCOL":
+            link.send(self._ftp_nak(msg))
+        elif kind == "REQUEST_DATA_STREAM":
+            if msg.start_stop and msg.req_message_rate > 0:
+                for msg_id in self.rates:
+                    self.rates[msg_id] = float(msg.req_message_rate)
+
+    # -- commands ------------------------------------------------------------------------
+    def _command(self, msg: Any, link: UdpLink) -> None:
+        c = msg.command
+        p = [msg.param1, msg.param2, msg.param3, msg.param4]
+        result = mavlink.MAV_RESULT_UNSUPPORTED
+        after: list[Any] = []
+        v = self.vehicle
+        if c == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            if p[0] >= 0.5:
+                result = mavlink.MAV_RESULT_ACCEPTED if v.arm() else mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+            else:
+                v.disarm()
+                result = mavlink.MAV_RESULT_ACCEPTED
+        elif c == mavlink.MAV_CMD_DO_SET_MODE:
+            ok = int(p[0]) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and v.set_mode(int(p[1]), int(p[2]))
+            result = mavlink.MAV_RESULT_ACCEPTED if ok else mavlink.MAV_RESULT_DENIED
+            after.append(self._heartbeat())
+        elif c == mavlink.MAV_CMD_MISSION_START:
+            ok = v.start_mission(int(p[0]))
+            result = mavlink.MAV_RESULT_ACCEPTED if ok else mavlink.MAV_RESULT_DENIED
+        elif c == mavlink.MAV_CMD_DO_SET_MISSION_CURRENT:
+            result = mavlink.MAV_RESULT_ACCEPTED if v.set_current(int(p[0])) else mavlink.MAV_RESULT_DENIED
+            after.append(self._mission_current())
+        elif c == mavlink.MAV_CMD_REQUEST_MESSAGE:
+            reply = self._message(int(p[0]))
+            result = mavlink.MAV_RESULT_ACCEPTED if reply is not None else mavlink.MAV_RESULT_UNSUPPORTED
+            after += [reply] if reply is not None else []
+        elif c == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            result = mavlink.MAV_RESULT_ACCEPTED
+            after.append(self._autopilot_version())
+        elif c == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            result = self._set_interval(int(p[0]), p[1])
+        elif c == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
+            msg_id = int(p[0])
+            if msg_id in self.rates:
+                result = mavlink.MAV_RESULT_ACCEPTED
+                rate = self.rates[msg_id]
+                after.append(self.mav.message_interval_encode(msg_id, int(1e6 / rate) if rate > 0 else -1))
+        link.send(self.mav.command_ack_encode(c, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
+        for reply in after:
+            link.send(reply)
+
+    def _set_interval(self, msg_id: int, interval_us: float) -> int:
+        if msg_id not in DEFAULT_RATES_HZ:
+            return mavlink.MAV_RESULT_UNSUPPORTED
+        if interval_us == 0:
+            self.rates[msg_id] = DEFAULT_RATES_HZ[msg_id]
+        elif interval_us < 0:
+            self.rates[msg_id] = 0.0
+        else:
+            self.rates[msg_id] = min(1e6 / interval_us, 50.0)
+        self.next_due.pop(msg_id, None)
+        return mavlink.MAV_RESULT_ACCEPTED
+
+    def _ftp_nak(self, msg: Any) -> Any:
+        payload = bytes(msg.payload)
+        seq = struct.unpack_from("<H", payload, 0)[0] if len(payload) >= 2 else 0
+        session = payload[2] if len(payload) > 2 else 0
+        opcode = payload[3] if len(payload) > 3 else 0
+        error = FTP_ERR_FILE_NOT_FOUND if opcode in (4, 5, 6, 11, 14) else FTP_ERR_UNKNOWN_COMMAND  # open/list/create -> not found
+        header = struct.pack("<HBBBBBBI", (seq + 1) & 0xFFFF, session, FTP_NAK, 1, opcode, 0, 0, 0)
+        body = (header + bytes([error])).ljust(251, b"\x00")
+        return self.mav.file_transfer_protocol_encode(0, msg.get_srcSystem(), msg.get_srcComponent(), list(body))
+
+    # -- outgoing ------------------------------------------------------------------------
+    def broadcast(self, msg: Any) -> None:
+        for link in self.links:
+            link.send(msg)
+
+    def tick(self, wall: float) -> None:
+        """Send what is due: heartbeat, streams, and the vehicle's events."""
+        if wall >= self.next_heartbeat:
+            self.broadcast(self._heartbeat())
+            self.next_heartbeat = wall + 1.0
+        for msg_id, rate in self.rates.items():
+            if rate <= 0 or wall < self.next_due.get(msg_id, 0.0):
+                continue
+            self.next_due[msg_id] = wall + 1.0 / rate
+            msg = self._message(msg_id)
+            if msg is not None:
+                self.broadcast(msg)
+        events = self.vehicle.events.take()
+        for seq in events.reached:
+            self.broadcast(self.mav.mission_item_reached_encode(seq))
+            self.broadcast(self._mission_current())
+        for severity, text in events.messages:
+            self.broadcast(self.mav.statustext_encode(severity, text.encode()[:50]))
+        if self.mission_changed:
+            self.mission_changed = False
+            self.broadcast(self._mission_current())
+
+    def _heartbeat(self) -> Any:
+        v = self.vehicle
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+        if v.in_mission_mode:
+            base |= mavlink.MAV_MODE_FLAG_AUTO_ENABLED
+        if v.armed:
+            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        if v.body.status == Status.CRASHED:
+            state = mavlink.MAV_STATE_EMERGENCY
+        else:
+            state = mavlink.MAV_STATE_ACTIVE if v.armed else mavlink.MAV_STATE_STANDBY
+        return self.mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, v.mode, state, 3)
+
+    def _mission_current(self) -> Any:
+        v = self.vehicle
+        total = len(v.items)
+        seq = min(v.current, max(total - 1, 0))
+        mode = 1 if v.in_mission_mode else 2
+        return self.mav.mission_current_encode(seq, total, v.mission_state(), mode)
+
+    def _autopilot_version(self) -> Any:
+        uid = 0x5554_4D00 + self.system_id
+        return self.mav.autopilot_version_encode(
+            CAPABILITIES, (1 << 24) | (15 << 16), 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, uid
+        )
+
+    def _message(self, msg_id: int) -> Any:
+        """One message by id, or None for one this vehicle does not produce."""
+        v, b, clock = self.vehicle, self.vehicle.body, self.clock
+        up = v.altitude if v.armed else 0.0
+        lat, lon, alt = v.frame.to_geodetic(b.x, b.y, up)
+        boot = clock.boot_ms()
+        if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+            return self._heartbeat()
+        if msg_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
+            health = SENSORS if b.status != Status.CRASHED else 0
+            return self.mav.sys_status_encode(SENSORS, SENSORS, health, 250, 16000, -1, 95, 0, 0, 0, 0, 0, 0)
+        if msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            hdg = int((math.degrees(math.pi / 2 - b.heading) % 360) * 100)
+            return self.mav.global_position_int_encode(
+                boot, int(round(lat * 1e7)), int(round(lon * 1e7)), int(alt * 1000), int(up * 1000),
+                int(b.vy * 100), int(b.vx * 100), 0, hdg,
+            )
+        if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            hx, hy = v.home
+            return self.mav.local_position_ned_encode(boot, b.y - hy, b.x - hx, -up, b.vy, b.vx, 0.0)
+        if msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
+            return self.mav.attitude_encode(boot, 0.0, 0.0, math.pi / 2 - b.heading, 0.0, 0.0, 0.0)
+        if msg_id == mavlink.MAVLINK_MSG_ID_GPS_RAW_INT:
+            return self.mav.gps_raw_int_encode(
+                int(clock.now() * 1e6), mavlink.GPS_FIX_TYPE_3D_FIX, int(round(lat * 1e7)), int(round(lon * 1e7)),
+                int(alt * 1000), 80, 120, int(math.hypot(b.vx, b.vy) * 100), 65535, 14,
+            )
+        if msg_id == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            landed = mavlink.MAV_LANDED_STATE_IN_AIR if v.armed else mavlink.MAV_LANDED_STATE_ON_GROUND
+            return self.mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, landed)
+        if msg_id == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
+            hlat, hlon, halt = v.frame.to_geodetic(*v.home)
+            return self.mav.home_position_encode(
+                int(round(hlat * 1e7)), int(round(hlon * 1e7)), int(halt * 1000), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0
+            )
+        if msg_id == mavlink.MAVLINK_MSG_ID_MISSION_CURRENT:
+            return self._mission_current()
+        if msg_id == mavlink.MAVLINK_MSG_ID_VFR_HUD:
+            speed = math.hypot(b.vx, b.vy)
+            return self.mav.vfr_hud_encode(speed, speed, int(math.degrees(math.pi / 2 - b.heading)) % 360, 50 if v.armed else 0, alt, 0.0)
+        if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            return self._autopilot_version()
+        return None

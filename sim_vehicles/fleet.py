@@ -1,0 +1,177 @@
+"""A software-in-the-loop fleet: a scenario's vehicles and dynamic obstacles in one process.
+
+One loop steps everything at the scenario's control rate in simulated time. Between steps it
+serves the vehicles' MAVLink links; at every step it drains the states heard on the zenoh bus
+into the vehicles' tracks and the movers, steps them, and publishes their new states. Vehicles
+in one process still hear each other only over zenoh. The fleet also provides the world side
+of the bus: the wind forecast queryable, answering with the scenario's current wind.
+"""
+
+from __future__ import annotations
+
+import collections
+import select
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from planner.scenario import Scenario
+from sim_vehicles.avoider import make_avoider
+from sim_vehicles.bus import DEFAULT_ENDPOINT, Bus, make_config
+from sim_vehicles.clock import SimClock
+from sim_vehicles.dynamics import Status
+from sim_vehicles.endpoint import Endpoint
+from sim_vehicles.link import Ports
+from sim_vehicles.obstacles import Mover
+from sim_vehicles.tracks import Sighting
+from sim_vehicles.vehicle import Vehicle
+
+
+@dataclass
+class FleetOptions:
+    speedup: float = 1.0
+    ports: Ports = field(default_factory=Ports)
+    avoider: str = "straight"
+    listen: list[str] = field(default_factory=lambda: [DEFAULT_ENDPOINT])
+    connect: list[str] = field(default_factory=list)
+    wind_seed: int | None = None
+    only: list[int] | None = None  # UAV ids to run here (None: all)
+    obstacles: bool = True
+    epoch: float | None = None
+    serve_forecast: bool = True
+
+
+@dataclass
+class FleetStats:
+    steps: int = 0
+    sim_time: float = 0.0
+    wall_time: float = 0.0
+    late_steps: int = 0
+
+    @property
+    def real_time_factor(self) -> float:
+        return self.sim_time / self.wall_time if self.wall_time > 0 else 0.0
+
+
+class Fleet:
+    def __init__(self, scenario: Scenario, options: FleetOptions = FleetOptions()) -> None:
+        self.scenario, self.options = scenario, options
+        self.wind = scenario.current_wind(options.wind_seed)
+        self.clock = SimClock(options.speedup, options.epoch if options.epoch is not None else time.time())
+        self.dt = 1.0 / scenario.vehicles.control_rate_hz
+        chosen = [(i, u) for i, u in enumerate(scenario.uavs) if options.only is None or u.id in options.only]
+        options.ports.check(max((i for i, _ in chosen), default=0) + 1)
+        self.bus = Bus(make_config(options.listen, options.connect))
+        self.vehicles = [Vehicle(scenario, uav, self.wind, make_avoider(options.avoider)) for _, uav in chosen]
+        self.endpoints = [Endpoint(v, i, self.clock, options.ports) for (i, _), v in zip(chosen, self.vehicles)]
+        self.movers = [Mover(spec, scenario) for spec in scenario.dynamic_obstacles] if options.obstacles else []
+        self._heard: collections.deque[Sighting] = collections.deque()
+        self._missions: collections.deque[tuple[int, np.ndarray]] = collections.deque()
+        self.bus.on_states(self._heard.append)
+        self.bus.on_missions(lambda ident, points: self._missions.append((ident, points)))
+        for v in self.vehicles:
+            self.bus.declare_alive("vehicle", v.id)
+        for m in self.movers:
+            self.bus.declare_alive("obstacle", m.id)
+        if options.serve_forecast:
+            self.bus.serve_wind_forecast(self.forecast)
+        self.stats = FleetStats()
+        self.stop_event = threading.Event()
+        self._next_mission_publish = 0.0
+        self._sockets = [link.sock for e in self.endpoints for link in e.links]
+
+    def forecast(self) -> dict:
+        w = self.scenario.wind
+        return {"rows": w.rows, "cols": w.cols, "zeta": w.zeta, "speeds": self.wind.tolist(), "scenario": self.scenario.name}
+
+    def close(self) -> None:
+        for e in self.endpoints:
+            e.close()
+        self.bus.close()
+
+    def all_finished(self) -> bool:
+        """Every vehicle done or crashed (and every mover that was due to move, done)."""
+        return all(v.body.status in (Status.DONE, Status.CRASHED) for v in self.vehicles)
+
+    def _serve(self, until_wall: float) -> None:
+        """Answer MAVLink traffic until the wall-clock instant of the next step."""
+        while True:
+            wall = time.time()
+            for e in self.endpoints:
+                e.poll(wall)
+                e.tick(wall)
+            remaining = until_wall - time.time()
+            if remaining <= 0:
+                return
+            if self._sockets:
+                select.select(self._sockets, [], [], min(remaining, 0.05))
+            else:
+                time.sleep(min(remaining, 0.05))
+
+    def step(self, t: float) -> None:
+        while self._heard:
+            s = self._heard.popleft()
+            for v in self.vehicles:
+                v.observe(s)
+            for m in self.movers:
+                m.hear_state(s)
+        while self._missions:
+            ident, points = self._missions.popleft()
+            for m in self.movers:
+                m.hear_mission(ident, points)
+        for v in self.vehicles:
+            v.step(t, self.dt)
+        for m in self.movers:
+            m.step(t, self.dt)
+        for v in self.vehicles:
+            self.bus.publish_state(v.sighting())
+        for m in self.movers:
+            self.bus.publish_state(m.sighting())
+        wall = time.time()
+        for e in self.endpoints:
+            if e.mission_changed or wall >= self._next_mission_publish:
+                self.bus.publish_mission(e.vehicle.id, e.vehicle.waypoints())
+        if wall >= self._next_mission_publish:
+            self._next_mission_publish = wall + 1.0
+
+    def run(self, duration: float | None = None, until_finished: bool = False, on_second=None) -> FleetStats:
+        """Run until `duration` simulated seconds, everything finished, or stop_event."""
+        began = time.time()
+        k = max(int(np.ceil(self.clock.now() / self.dt)), 0)
+        t0 = k * self.dt
+        next_report = began + 1.0
+        while not self.stop_event.is_set():
+            t = k * self.dt
+            if duration is not None and t > duration:
+                break
+            target = self.clock.wall_of(t)
+            if time.time() > target + self.dt / self.clock.speedup:
+                self.stats.late_steps += 1
+            self._serve(target)
+            self.step(t)
+            self.stats.steps += 1
+            self.stats.sim_time = t - t0
+            k += 1
+            if on_second is not None and time.time() >= next_report:
+                next_report = time.time() + 1.0
+                on_second(self)
+            if until_finished and self.all_finished():
+                self._serve(time.time() + 0.3)  # let the last reports go out
+                break
+        self.stats.wall_time = time.time() - began
+        return self.stats
+
+
+def status_line(fleet: Fleet) -> str:
+    parts = [f"t={fleet.clock.now():7.1f}s"]
+    for v in fleet.vehicles:
+        b = v.body
+        wp = f"{min(v.current + 1, len(v.items))}/{len(v.items)}" if v.items else "-"
+        extra = f" ({b.crash_reason})" if b.status == Status.CRASHED else ""
+        parts.append(f"UAV{v.id} {b.status.value:<7} wp {wp:>5} ({b.x:7.1f},{b.y:7.1f}) {np.hypot(b.vx, b.vy):4.1f} m/s"
+                     f" trk {len(v.tracks.tracks)}{extra}")
+    for m in fleet.movers:
+        parts.append(f"OBS{m.id} ({m.position[0]:7.1f},{m.position[1]:7.1f})")
+    return " | ".join(parts)

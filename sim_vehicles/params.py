@@ -1,0 +1,98 @@
+"""The vehicle's parameters for the MAVLink parameter microservice (mavlink.io/en/services/parameter.html).
+
+A small, honest set: what the simulated vehicle actually uses. Values travel in PARAM_VALUE's
+float field the way PX4 packs them (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE): an INT32
+parameter's four bytes are copied into the float's bytes, not converted.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as mavlink
+
+INT32 = mavlink.MAV_PARAM_TYPE_INT32
+REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
+
+
+@dataclass
+class Param:
+    name: str
+    kind: int
+    value: float | int
+    minimum: float
+    maximum: float
+    writable: bool = True
+    description: str = ""
+
+
+def pack(kind: int, value: float | int) -> float:
+    """The float that carries `value` on the wire."""
+    if kind == INT32:
+        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+    return float(value)
+
+
+def unpack(kind: int, wire: float) -> float | int:
+    if kind == INT32:
+        return struct.unpack("<i", struct.pack("<f", wire))[0]
+    return float(wire)
+
+
+AVOIDER_CODES = {"straight": 0, "drl": 1, "orca": 2}
+
+
+class ParamTable:
+    """Ordered parameters; `on_change(name, value)` lets the vehicle apply a set value."""
+
+    def __init__(self, params: list[Param], on_change: Callable[[str, float | int], None] = lambda n, v: None) -> None:
+        self._params = params
+        self._by_name = {p.name: p for p in params}
+        self.on_change = on_change
+
+    def __len__(self) -> int:
+        return len(self._params)
+
+    def __getitem__(self, name: str) -> float | int:
+        return self._by_name[name].value
+
+    def index_of(self, name: str) -> int:
+        return self._params.index(self._by_name[name])
+
+    def lookup(self, name: str, index: int) -> tuple[int, Param] | None:
+        """By name, or by index when index >= 0 (PARAM_REQUEST_READ's rule)."""
+        if index >= 0:
+            return (index, self._params[index]) if index < len(self._params) else None
+        param = self._by_name.get(name)
+        return None if param is None else (self._params.index(param), param)
+
+    def set(self, name: str, wire: float, kind: int) -> tuple[int, Param] | None:
+        """Apply a PARAM_SET; an unknown, read-only or out-of-range value leaves the parameter as it was."""
+        found = self.lookup(name, -1)
+        if found is None:
+            return None
+        index, param = found
+        value = unpack(param.kind, wire)
+        if param.writable and param.minimum <= value <= param.maximum:
+            param.value = value
+            self.on_change(name, value)
+        return index, param
+
+    def encode(self, mav, index: int, param: Param):
+        return mav.param_value_encode(param.name.encode(), pack(param.kind, param.value), param.kind, len(self._params), index)
+
+    def all(self) -> list[tuple[int, Param]]:
+        return list(enumerate(self._params))
+
+
+def vehicle_params(system_id: int, max_speed: float, acceptance_radius: float, radius: float, sensing_range: float, avoider: str) -> list[Param]:
+    return [
+        Param("MAV_SYS_ID", INT32, system_id, 1, 250, writable=False, description="system id"),
+        Param("MPC_XY_CRUISE", REAL32, max_speed, 0.1, 50.0, description="maximum horizontal speed (m/s)"),
+        Param("NAV_ACC_RAD", REAL32, acceptance_radius, 0.05, 200.0, description="default waypoint acceptance radius (m)"),
+        Param("UTM_RADIUS", REAL32, radius, 0.01, 50.0, writable=False, description="UAV radius r_i (m)"),
+        Param("UTM_SENS_RANGE", REAL32, sensing_range, 0.0, 1000.0, description="sensing range for neighbours (m)"),
+        Param("UTM_AVOIDER", INT32, AVOIDER_CODES.get(avoider, 0), 0, max(AVOIDER_CODES.values()), description="0 straight, 1 drl, 2 orca"),
+    ]

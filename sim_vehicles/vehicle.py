@@ -1,0 +1,265 @@
+"""One simulated UAV: eq. 2 dynamics flying its mission with an avoider, over the scenario's true world.
+
+Each control step (at the scenario's rate, in simulated time): if the vehicle is armed, in
+mission mode and has a mission, its avoider turns the current waypoint and the tracked
+neighbours into a control u = (speed, heading), which the point mass integrates. A waypoint is
+reached inside its acceptance radius; the last one ends the mission and the vehicle holds there.
+In the air it crashes in wind above zeta or inside a static obstacle (paper II.B), and it
+notes every loss of separation (distance below r_i + r_j) to a tracked neighbour.
+
+The vehicle knows nothing of sockets: ``events`` collects what happened (waypoint reached,
+crash, separation lost) for the MAVLink endpoint to report.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from planner.geodesy import LocalFrame
+from planner.scenario import Scenario, Uav
+from sim_vehicles.avoider import Avoider, Neighbour, Observation
+from sim_vehicles.dynamics import PointMass, Status, separation_lost, wind_crash_reason
+from sim_vehicles.mission import MissionItem
+from sim_vehicles.tracks import Sighting, TrackTable
+
+NAV_COMMANDS = {mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_CMD_NAV_LAND, mavlink.MAV_CMD_NAV_LOITER_UNLIM}
+DO_COMMANDS = {mavlink.MAV_CMD_DO_CHANGE_SPEED}
+GLOBAL_FRAMES = {
+    mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    mavlink.MAV_FRAME_GLOBAL_INT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+}
+
+# PX4 custom modes: main mode in bits 16-23, sub mode in bits 24-31 (px4_custom_mode.h)
+PX4_AUTO, PX4_POSCTL = 4, 3
+PX4_AUTO_LOITER, PX4_AUTO_MISSION = 3, 4
+
+
+def px4_custom_mode(main: int, sub: int = 0) -> int:
+    return (main << 16) | (sub << 24)
+
+
+@dataclass
+class Events:
+    reached: list[int] = field(default_factory=list)  # mission seqs
+    messages: list[tuple[int, str]] = field(default_factory=list)  # (MAV_SEVERITY, text)
+
+    def take(self) -> "Events":
+        out = Events(self.reached, self.messages)
+        self.reached, self.messages = [], []
+        return out
+
+
+class Vehicle:
+    def __init__(self, scenario: Scenario, uav: Uav, wind: np.ndarray, avoider: Avoider) -> None:
+        self.scenario, self.uav, self.wind = scenario, uav, np.asarray(wind, dtype=float)
+        self.id = uav.id
+        self.frame = LocalFrame(scenario.origin.lat, scenario.origin.lon, scenario.origin.alt)
+        self.body = PointMass(uav.start[0], uav.start[1], uav.radius, uav.max_speed)
+        self.home = np.array(uav.start, dtype=float)
+        self.avoider = avoider
+        self.cruise_speed = uav.max_speed
+        self.acceptance_radius = scenario.vehicles.acceptance_radius
+        self.altitude = scenario.vehicles.altitude
+        self.tracks = TrackTable("vehicle", uav.id, scenario.vehicles.sensing_range)
+        self.mode = px4_custom_mode(PX4_AUTO, PX4_AUTO_LOITER)
+        self.items: list[MissionItem] = []
+        self.current = 0
+        self.events = Events()
+        self.separation_losses = 0
+        self._in_conflict: set[tuple[str, int]] = set()
+        self.t = 0.0
+
+    # -- state ---------------------------------------------------------------------------
+    @property
+    def armed(self) -> bool:
+        return self.body.status in (Status.ARMED, Status.FLYING, Status.DONE)
+
+    @property
+    def in_mission_mode(self) -> bool:
+        return self.mode == px4_custom_mode(PX4_AUTO, PX4_AUTO_MISSION)
+
+    def mission_state(self) -> int:
+        if not self.items:
+            return mavlink.MISSION_STATE_NO_MISSION
+        if self.body.status == Status.DONE:
+            return mavlink.MISSION_STATE_COMPLETE
+        if self.body.status == Status.FLYING:
+            return mavlink.MISSION_STATE_ACTIVE
+        return mavlink.MISSION_STATE_NOT_STARTED if self.current == 0 else mavlink.MISSION_STATE_PAUSED
+
+    def sighting(self) -> Sighting:
+        b = self.body
+        return Sighting("vehicle", self.id, self.t, b.position, np.array([b.vx, b.vy]), b.radius, b.status.value)
+
+    def waypoints(self) -> np.ndarray:
+        """The mission's navigation items in local metres (for the bus and the obstacles)."""
+        points = [self.target_of(item) for item in self.items if item.command in NAV_COMMANDS]
+        return np.asarray([p for p in points if p is not None]).reshape(-1, 2)
+
+    # -- mission -------------------------------------------------------------------------
+    def validate(self, item: MissionItem) -> int | None:
+        """The MISSION_ACK error for an item this vehicle cannot fly, or None."""
+        if item.mission_type != mavlink.MAV_MISSION_TYPE_MISSION:
+            return None  # fence and rally plans are stored, not flown
+        if item.command in DO_COMMANDS:
+            return None
+        if item.command not in NAV_COMMANDS:
+            return mavlink.MAV_MISSION_UNSUPPORTED
+        if item.frame not in GLOBAL_FRAMES:
+            return mavlink.MAV_MISSION_UNSUPPORTED_FRAME
+        if item.command == mavlink.MAV_CMD_NAV_TAKEOFF and item.x == 0 and item.y == 0:
+            return None  # take off where it stands
+        if not (-90e7 <= item.x <= 90e7):
+            return mavlink.MAV_MISSION_INVALID_PARAM5_X
+        x, y = self.frame.from_int(item.x, item.y)
+        x_min, x_max, y_min, y_max = self.scenario.bounds
+        tolerance = 1.0
+        if not x_min - tolerance <= x <= x_max + tolerance:
+            return mavlink.MAV_MISSION_INVALID_PARAM6_Y  # longitude (east) outside the world
+        if not y_min - tolerance <= y <= y_max + tolerance:
+            return mavlink.MAV_MISSION_INVALID_PARAM5_X  # latitude (north) outside the world
+        return None
+
+    def target_of(self, item: MissionItem) -> np.ndarray | None:
+        if item.command not in NAV_COMMANDS:
+            return None
+        if item.command == mavlink.MAV_CMD_NAV_TAKEOFF and item.x == 0 and item.y == 0:
+            return self.body.position.copy()
+        return np.array(self.frame.from_int(item.x, item.y))
+
+    def set_mission(self, items: list[MissionItem]) -> None:
+        self.items = list(items)
+        self.current = 0
+        if self.body.status in (Status.FLYING, Status.DONE):
+            self.body.status = Status.ARMED
+            self.body.hold()
+
+    def set_current(self, seq: int) -> bool:
+        if not 0 <= seq < max(len(self.items), 1):
+            return False
+        self.current = seq
+        if self.body.status == Status.DONE:
+            self.body.status = Status.FLYING
+        return True
+
+    # -- commands ------------------------------------------------------------------------
+    def arm(self) -> bool:
+        if self.body.status == Status.CRASHED:
+            return False
+        if self.body.status == Status.IDLE:
+            self.body.status = Status.ARMED
+        self._maybe_start()
+        return True
+
+    def disarm(self) -> None:
+        if self.body.status != Status.CRASHED:
+            self.body.status = Status.IDLE
+            self.body.hold()
+
+    def set_mode(self, main: int, sub: int) -> bool:
+        if main == PX4_AUTO and sub in (PX4_AUTO_MISSION, PX4_AUTO_LOITER) or main == PX4_POSCTL:
+            self.mode = px4_custom_mode(main, sub if main == PX4_AUTO else 0)
+            if self.in_mission_mode:
+                self._maybe_start()
+            elif self.body.status == Status.FLYING:
+                self.body.status = Status.ARMED
+                self.body.hold()
+            return True
+        return False
+
+    def start_mission(self, first: int = 0) -> bool:
+        if not self.items:
+            return False
+        self.current = first if 0 <= first < len(self.items) else 0
+        self.mode = px4_custom_mode(PX4_AUTO, PX4_AUTO_MISSION)
+        if self.body.status == Status.DONE:
+            self.body.status = Status.ARMED
+        self._maybe_start()
+        return True
+
+    def _maybe_start(self) -> None:
+        if self.in_mission_mode and self.items and self.body.status == Status.ARMED and self.current < len(self.items):
+            self.body.status = Status.FLYING
+
+    # -- world ---------------------------------------------------------------------------
+    def observe(self, s: Sighting) -> None:
+        self.tracks.ingest(s, self.body.position)
+
+    def _check_world(self) -> None:
+        b = self.body
+        region = int(self.scenario.regions.region_of(b.x, b.y))
+        reason = wind_crash_reason(float(self.wind[region]), self.scenario.wind.zeta)
+        if reason is None and self.scenario.world.in_obstacle(b.x, b.y):
+            reason = "flew into a static obstacle"
+        x_min, x_max, y_min, y_max = self.scenario.bounds
+        if reason is None and not (x_min <= b.x <= x_max and y_min <= b.y <= y_max):
+            reason = "left the world"
+        if reason:
+            b.crash(reason)
+            self.events.messages.append((mavlink.MAV_SEVERITY_CRITICAL, f"UAV {self.id} crashed: {reason}"))
+
+    def _check_separation(self, neighbours: list[tuple[tuple[str, int], Neighbour]]) -> None:
+        now = set()
+        for key, n in neighbours:
+            if separation_lost(self.body.position, self.body.radius, n.position, n.radius):
+                now.add(key)
+                if key not in self._in_conflict:
+                    self.separation_losses += 1
+                    self.events.messages.append(
+                        (mavlink.MAV_SEVERITY_WARNING, f"UAV {self.id} lost separation with {key[0]} {key[1]}")
+                    )
+        self._in_conflict = now
+
+    # -- control step --------------------------------------------------------------------
+    def step(self, t: float, dt: float) -> None:
+        self.t = t
+        self.tracks.expire(t)
+        b = self.body
+        if b.status == Status.CRASHED or not self.armed:
+            return
+        tracked = [(key, n) for key, n in zip(self.tracks.tracks, self.tracks.neighbours(t))]
+        if b.status == Status.FLYING:
+            self._fly(dt, [n for _, n in tracked])
+        else:
+            b.hold()
+        self._check_world()
+        self._check_separation(tracked)
+        b.path.append((t, b.x, b.y))
+
+    def _fly(self, dt: float, neighbours: list[Neighbour]) -> None:
+        b = self.body
+        while self.current < len(self.items) and self.items[self.current].command in DO_COMMANDS:
+            item = self.items[self.current]
+            if item.command == mavlink.MAV_CMD_DO_CHANGE_SPEED and item.param2 > 0:
+                self.cruise_speed = min(item.param2, self.uav.max_speed)
+            self.current += 1
+        if self.current >= len(self.items):
+            b.status = Status.DONE
+            b.hold()
+            return
+        item = self.items[self.current]
+        target = self.target_of(item)
+        acceptance = item.param2 if item.command == mavlink.MAV_CMD_NAV_WAYPOINT and item.param2 > 0 else self.acceptance_radius
+        if math.dist(b.position, target) <= acceptance:
+            self._reached(item)
+            return
+        final = self.current == len(self.items) - 1
+        observation = Observation(
+            b.position, np.array([b.vx, b.vy]), b.radius, self.cruise_speed, b.heading, target, final, dt, tuple(neighbours)
+        )
+        command = self.avoider.decide(observation)
+        b.step(command.speed, command.heading, dt)
+        if math.dist(b.position, target) <= acceptance:
+            self._reached(item)
+
+    def _reached(self, item: MissionItem) -> None:
+        self.events.reached.append(item.seq)
+        self.current += 1
+        if self.current >= len(self.items):
+            self.body.status = Status.DONE
+            self.body.hold()
+            self.events.messages.append((mavlink.MAV_SEVERITY_INFO, f"UAV {self.id} mission complete"))
