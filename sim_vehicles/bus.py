@@ -8,7 +8,8 @@ Key expressions (DESIGN.md):
   utm/alive/<kind>/<id>      liveliness tokens
 
 Payloads are JSON objects with a schema version ``"v": 1``:
-  state:    {"v", "kind", "id", "t" (simulated s), "p": [x, y], "vel": [vx, vy], "r", "status"}
+  state:    {"v", "kind", "id", "t" (simulated s), "p": [x, y], "vel": [vx, vy], "r", "status",
+             "tracked": [[kind, id], ...] (what a vehicle currently tracks)}
   mission:  {"v", "id", "waypoints": [[x, y], ...]}
   forecast: {"v", "rows", "cols", "speeds": [...], "zeta"}
 A payload that does not parse or has another version is dropped and counted, never raised.
@@ -52,7 +53,7 @@ def encode_state(s: Sighting) -> bytes:
         "v": SCHEMA_VERSION, "kind": s.kind, "id": s.id, "t": round(s.t, 4),
         "p": [round(float(s.position[0]), 4), round(float(s.position[1]), 4)],
         "vel": [round(float(s.velocity[0]), 4), round(float(s.velocity[1]), 4)],
-        "r": s.radius, "status": s.status,
+        "r": s.radius, "status": s.status, "tracked": [list(k) for k in s.tracked],
     }).encode()
 
 
@@ -61,8 +62,9 @@ def decode_state(payload: bytes) -> Sighting | None:
         d = json.loads(payload)
         if d.get("v") != SCHEMA_VERSION or d["kind"] not in ("vehicle", "obstacle"):
             return None
+        tracked = tuple((str(k), int(i)) for k, i in d.get("tracked", []))
         return Sighting(d["kind"], int(d["id"]), float(d["t"]), np.array(d["p"], dtype=float)[:2],
-                        np.array(d["vel"], dtype=float)[:2], float(d["r"]), str(d.get("status", "")))
+                        np.array(d["vel"], dtype=float)[:2], float(d["r"]), str(d.get("status", "")), tracked)
     except (ValueError, KeyError, TypeError, IndexError, AttributeError):
         return None
 

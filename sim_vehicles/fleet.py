@@ -80,6 +80,7 @@ class Fleet:
         self.stats = FleetStats()
         self.stop_event = threading.Event()
         self._next_mission_publish = 0.0
+        self._published_mission: dict[int, int] = {}
         self._sockets = [link.sock for e in self.endpoints for link in e.links]
 
     def forecast(self) -> dict:
@@ -111,16 +112,16 @@ class Fleet:
                 time.sleep(min(remaining, 0.05))
 
     def step(self, t: float) -> None:
+        while self._missions:  # before the states: a mission is accepted before its vehicle flies it
+            ident, points = self._missions.popleft()
+            for m in self.movers:
+                m.hear_mission(ident, points)
         while self._heard:
             s = self._heard.popleft()
             for v in self.vehicles:
                 v.observe(s)
             for m in self.movers:
                 m.hear_state(s)
-        while self._missions:
-            ident, points = self._missions.popleft()
-            for m in self.movers:
-                m.hear_mission(ident, points)
         for v in self.vehicles:
             v.step(t, self.dt)
         for m in self.movers:
@@ -130,10 +131,12 @@ class Fleet:
         for m in self.movers:
             self.bus.publish_state(m.sighting())
         wall = time.time()
-        for e in self.endpoints:
-            if e.mission_changed or wall >= self._next_mission_publish:
-                self.bus.publish_mission(e.vehicle.id, e.vehicle.waypoints())
-        if wall >= self._next_mission_publish:
+        periodic = wall >= self._next_mission_publish  # for late joiners
+        for v in self.vehicles:
+            if periodic or self._published_mission.get(v.id) != v.mission_version:
+                self._published_mission[v.id] = v.mission_version
+                self.bus.publish_mission(v.id, v.waypoints())
+        if periodic:
             self._next_mission_publish = wall + 1.0
 
     def run(self, duration: float | None = None, until_finished: bool = False, on_second=None) -> FleetStats:

@@ -27,9 +27,10 @@ class Sighting:
     velocity: np.ndarray
     radius: float
     status: str = ""
+    tracked: tuple[tuple[str, int], ...] = ()  # what this object itself tracks (vehicles only)
 
 
-def _filter(s: Sighting, position_sigma: float, accel_sigma: float) -> KalmanFilter:
+def _filter(s: Sighting, position_sigma: float) -> KalmanFilter:
     kf = KalmanFilter(dim_x=4, dim_z=2)  # state [x, vx, y, vy]
     kf.x = np.array([s.position[0], s.velocity[0], s.position[1], s.velocity[1]], dtype=float)
     kf.H = np.array([[1.0, 0, 0, 0], [0, 0, 1.0, 0]])
@@ -43,7 +44,7 @@ class Track:
     def __init__(self, sighting: Sighting, position_sigma: float = 0.05, accel_sigma: float = 2.0) -> None:
         self.kind, self.id, self.radius, self.status = sighting.kind, sighting.id, sighting.radius, sighting.status
         self.accel_sigma = accel_sigma
-        self.kf = _filter(sighting, position_sigma, accel_sigma)
+        self.kf = _filter(sighting, position_sigma)
         self.t = sighting.t
         self.updates = 1
 

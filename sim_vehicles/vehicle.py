@@ -67,6 +67,7 @@ class Vehicle:
         self.tracks = TrackTable("vehicle", uav.id, scenario.vehicles.sensing_range)
         self.mode = px4_custom_mode(PX4_AUTO, PX4_AUTO_LOITER)
         self.items: list[MissionItem] = []
+        self.mission_version = 0  # bumped whenever a new mission is accepted
         self.current = 0
         self.events = Events()
         self.separation_losses = 0
@@ -93,7 +94,8 @@ class Vehicle:
 
     def sighting(self) -> Sighting:
         b = self.body
-        return Sighting("vehicle", self.id, self.t, b.position, np.array([b.vx, b.vy]), b.radius, b.status.value)
+        return Sighting("vehicle", self.id, self.t, b.position, np.array([b.vx, b.vy]), b.radius, b.status.value,
+                        tuple(sorted(self.tracks.tracks)))
 
     def waypoints(self) -> np.ndarray:
         """The mission's navigation items in local metres (for the bus and the obstacles)."""
@@ -133,6 +135,7 @@ class Vehicle:
 
     def set_mission(self, items: list[MissionItem]) -> None:
         self.items = list(items)
+        self.mission_version += 1
         self.current = 0
         if self.body.status in (Status.FLYING, Status.DONE):
             self.body.status = Status.ARMED
