@@ -101,6 +101,12 @@ class RegionGrid:
         row = np.clip(((np.asarray(y) - self.y_min) // self.height).astype(np.int64), 0, self.rows - 1)
         return row * self.cols + col
 
+    def region_index(self, x: float, y: float) -> int:
+        """region_of for one point, without numpy (cheap enough for every control step)."""
+        col = min(max(int((x - self.x_min) // self.width), 0), self.cols - 1)
+        row = min(max(int((y - self.y_min) // self.height), 0), self.rows - 1)
+        return row * self.cols + col
+
     def neighbour_table(self) -> np.ndarray:
         """(L, 9) indices: slot 0 is the region itself, then its 8 neighbours, -1 where clipped."""
         table = np.full((self.rows * self.cols, NEIGHBOUR_SLOTS), -1, dtype=np.int64)

@@ -49,6 +49,7 @@ CAPABILITIES = (
     | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
     | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
 )
+GEODETIC_MESSAGES = {mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink.MAVLINK_MSG_ID_GPS_RAW_INT}
 FTP_NAK = 129
 FTP_ERR_FILE_NOT_FOUND = 10
 FTP_ERR_UNKNOWN_COMMAND = 9
@@ -72,6 +73,8 @@ class Endpoint:
         self.next_heartbeat = 0.0
         self.mission_changed = True
         self.handled = 0
+        self._geo_key: tuple[float, float, float] | None = None
+        self._geo = (0.0, 0.0, 0.0, 0.0)
 
     def close(self) -> None:
         for link in self.links:
@@ -96,8 +99,6 @@ class Endpoint:
         for link in self.links:
             for msg in link.receive():
                 self._dispatch(msg, link, wall)
-        for peer, msg in self.missions.poll(wall):
-            peer.send(msg)
 
     def _for_me(self, msg: Any) -> bool:
         target = getattr(msg, "target_system", 0)
@@ -206,7 +207,9 @@ class Endpoint:
             link.send(msg)
 
     def tick(self, wall: float) -> None:
-        """Send what is due: heartbeat, streams, and the vehicle's events."""
+        """Send what is due: mission re-requests, heartbeat, streams, and the vehicle's events."""
+        for peer, msg in self.missions.poll(wall):
+            peer.send(msg)
         if wall >= self.next_heartbeat:
             self.broadcast(self._heartbeat())
             self.next_heartbeat = wall + 1.0
@@ -253,11 +256,22 @@ class Endpoint:
             CAPABILITIES, (1 << 24) | (15 << 16), 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, uid
         )
 
+    def _geodetic(self) -> tuple[float, float, float, float]:
+        """(lat, lon, alt, height above home) of the vehicle, converted once per position."""
+        v, b = self.vehicle, self.vehicle.body
+        up = v.altitude if v.armed else 0.0
+        key = (b.x, b.y, up)
+        if self._geo_key != key:
+            self._geo_key, self._geo = key, (*v.frame.to_geodetic(b.x, b.y, up), up)
+        return self._geo
+
     def _message(self, msg_id: int) -> Any:
         """One message by id, or None for one this vehicle does not produce."""
         v, b, clock = self.vehicle, self.vehicle.body, self.clock
-        up = v.altitude if v.armed else 0.0
-        lat, lon, alt = v.frame.to_geodetic(b.x, b.y, up)
+        if msg_id in GEODETIC_MESSAGES:
+            lat, lon, alt, up = self._geodetic()
+        else:
+            up = v.altitude if v.armed else 0.0
         boot = clock.boot_ms()
         if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             return self._heartbeat()
@@ -292,7 +306,8 @@ class Endpoint:
             return self._mission_current()
         if msg_id == mavlink.MAVLINK_MSG_ID_VFR_HUD:
             speed = math.hypot(b.vx, b.vy)
-            return self.mav.vfr_hud_encode(speed, speed, int(math.degrees(math.pi / 2 - b.heading)) % 360, 50 if v.armed else 0, alt, 0.0)
+            return self.mav.vfr_hud_encode(speed, speed, int(math.degrees(math.pi / 2 - b.heading)) % 360, 50 if v.armed else 0,
+                                           v.frame.alt0 + up, 0.0)
         if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return self._autopilot_version()
         return None

@@ -98,30 +98,33 @@ class Fleet:
 
     def _serve(self, until_wall: float) -> None:
         """Answer MAVLink traffic until the wall-clock instant of the next step."""
+        timeout = 0.0
         while True:
+            ready = set(select.select(self._sockets, [], [], timeout)[0]) if self._sockets else set()
             wall = time.time()
             for e in self.endpoints:
-                e.poll(wall)
+                if ready and any(link.sock in ready for link in e.links):
+                    e.poll(wall)
                 e.tick(wall)
             remaining = until_wall - time.time()
             if remaining <= 0:
                 return
-            if self._sockets:
-                select.select(self._sockets, [], [], min(remaining, 0.05))
-            else:
+            if not self._sockets:
                 time.sleep(min(remaining, 0.05))
+            timeout = min(remaining, 0.05)
 
     def step(self, t: float) -> None:
         while self._missions:  # before the states: a mission is accepted before its vehicle flies it
             ident, points = self._missions.popleft()
             for m in self.movers:
                 m.hear_mission(ident, points)
+        heard = []
         while self._heard:
-            s = self._heard.popleft()
-            for v in self.vehicles:
-                v.observe(s)
+            heard.append(self._heard.popleft())
+        for s in heard:
             for m in self.movers:
                 m.hear_state(s)
+        self._deliver(heard)
         for v in self.vehicles:
             v.step(t, self.dt)
         for m in self.movers:
@@ -138,6 +141,20 @@ class Fleet:
                 self.bus.publish_mission(v.id, v.waypoints())
         if periodic:
             self._next_mission_publish = wall + 1.0
+
+    def _deliver(self, heard: list[Sighting]) -> None:
+        """Hand each vehicle the sightings it can sense or already tracks (the rest it would drop)."""
+        if not heard or not self.vehicles:
+            return
+        where = np.array([s.position for s in heard])
+        reach = np.array([s.radius for s in heard])
+        index = {(s.kind, s.id): i for i, s in enumerate(heard)}  # the latest sighting of each object
+        for v in self.vehicles:
+            gap = np.hypot(where[:, 0] - v.body.x, where[:, 1] - v.body.y)
+            chosen = set(np.flatnonzero(gap <= v.tracks.sensing_range + reach).tolist())
+            chosen.update(index[key] for key in v.tracks.tracks if key in index)
+            for i in sorted(chosen):
+                v.observe(heard[i])
 
     def run(self, duration: float | None = None, until_finished: bool = False, on_second=None) -> FleetStats:
         """Run until `duration` simulated seconds, everything finished, or stop_event."""

@@ -68,6 +68,7 @@ class Vehicle:
         self.mode = px4_custom_mode(PX4_AUTO, PX4_AUTO_LOITER)
         self.items: list[MissionItem] = []
         self.mission_version = 0  # bumped whenever a new mission is accepted
+        self._targets: dict[tuple[int, int], np.ndarray] = {}
         self.current = 0
         self.events = Events()
         self.separation_losses = 0
@@ -127,11 +128,15 @@ class Vehicle:
         return None
 
     def target_of(self, item: MissionItem) -> np.ndarray | None:
+        """An item's position in local metres (converted once per item and cached)."""
         if item.command not in NAV_COMMANDS:
             return None
         if item.command == mavlink.MAV_CMD_NAV_TAKEOFF and item.x == 0 and item.y == 0:
             return self.body.position.copy()
-        return np.array(self.frame.from_int(item.x, item.y))
+        key = (item.x, item.y)
+        if key not in self._targets:
+            self._targets[key] = np.array(self.frame.from_int(item.x, item.y))
+        return self._targets[key]
 
     def set_mission(self, items: list[MissionItem]) -> None:
         self.items = list(items)
@@ -194,7 +199,7 @@ class Vehicle:
 
     def _check_world(self) -> None:
         b = self.body
-        region = int(self.scenario.regions.region_of(b.x, b.y))
+        region = self.scenario.regions.region_index(b.x, b.y)
         reason = wind_crash_reason(float(self.wind[region]), self.scenario.wind.zeta)
         if reason is None and self.scenario.world.in_obstacle(b.x, b.y):
             reason = "flew into a static obstacle"
