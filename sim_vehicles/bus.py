@@ -91,7 +91,10 @@ class Bus:
     def put(self, key: str, payload: bytes) -> None:
         pub = self._publishers.get(key)
         if pub is None:
-            pub = self._publishers[key] = self.session.declare_publisher(key)
+            # block rather than drop when a subscriber lags: monitoring needs every state
+            pub = self._publishers[key] = self.session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE
+            )
         pub.put(payload)
 
     def publish_state(self, s: Sighting) -> None:

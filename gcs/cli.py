@@ -1,0 +1,174 @@
+"""`gcs` command line: plan and fly scenarios against MAVLink vehicles.
+
+  gcs demo                       the paper's IV.C experiment on embedded defaults
+  gcs fly SCENARIO [--db URL] [--spawn-sitl] [--speedup X] [--out DIR]
+  gcs plan SCENARIO [--db URL] [--out DIR]
+
+Exit status: 0 flown and every UAV reached its target, 1 a UAV did not (crashed, lost,
+unfinished) or the flight could not go on, 2 bad input, 3 no feasible path, 4 database problem.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+from planner.astar import NoPathError
+from planner.database import StoreError, open_store
+from planner.scenario import Scenario, ScenarioError, load_scenario
+from planner.service import PlanningService, mission_key
+
+PAPER = Path(__file__).resolve().parent.parent / "scenarios" / "paper.toml"
+
+
+def _positive_float(text: str) -> float:
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return value
+
+
+def ensure_database(scenario: Scenario, db: str | None, count: int, say) -> None:
+    """Build the offline database (IV.A) for this mission if the store holds none of its plans."""
+    with open_store(db) as store:
+        mission = store.find_mission(mission_key(scenario)[0])
+        if mission is not None and next(store.plans_after(mission), None) is not None:
+            return
+        where = store.url
+    say(f"building the historical database for {scenario.name} in {where} ({count} wind scenarios)...")
+    from planner.cli import main as planner_main
+
+    args = ["db", "build", str(scenario.path), "--count", str(count), "--quiet"] + (["--db", db] if db else [])
+    if planner_main(args) != 0:
+        raise StoreError(f"{where}: building the database failed")
+
+
+def expected_wall_seconds(scenario: Scenario, speedup: float, paths) -> float:
+    longest = max(sum(math.dist(a, b) for a, b in zip(p, p[1:])) / u.max_speed for u, p in zip(scenario.uavs, paths))
+    return 3.0 * longest / speedup + 30.0
+
+
+def fly(scenario: Scenario, args: argparse.Namespace, say=print) -> int:
+    from gcs.sitl import SpawnedFleet
+    from gcs.station import GroundStation, StationError, StationOptions, summary_table
+
+    fleet = None
+    options = StationOptions(db=args.db, out=Path(args.out), speedup=args.speedup, live=not args.quiet,
+                             heartbeat_timeout=args.connect_timeout)
+    if args.spawn_sitl:
+        fleet = SpawnedFleet(scenario.path, args.speedup, count=len(scenario.uavs)).start()
+        options.gcs_port, options.zenoh_connect = fleet.gcs_port, [fleet.zenoh]
+        say(f"spawned sim-vehicles ({len(scenario.uavs)} UAVs, speed-up {args.speedup:g}x) on UDP {fleet.base}+ and {fleet.zenoh}")
+    else:
+        options.gcs_port = args.gcs_port
+        options.zenoh_connect = args.zenoh_connect or options.zenoh_connect
+    station = GroundStation(scenario, options, say)
+    try:
+        station.connect()
+        wind, source = station.current_wind()
+        say(f"wind: {source}; {len(scenario.world.strong_regions(wind))} regions above zeta = {scenario.wind.zeta:g} m/s")
+        result = station.plan(wind)
+        paths = {u.uav_id: u.waypoints for u in result.uavs}
+        station.upload(paths)
+        monitor = station.fly(paths, wind, expected_wall_seconds(scenario, args.speedup, list(paths.values())))
+        data = station.outputs(monitor, wind, result, source)
+    except StationError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        station.close()
+        if fleet is not None:
+            fleet.stop()
+    say(summary_table(data))
+    say(f"report {data['files']['report']}; picture {data['files']['figure']}; "
+        f"telemetry logs {', '.join(data['files']['tlogs'])}; QGroundControl plans {', '.join(data['files']['plans'])}")
+    return 0 if data["all_reached"] and not any(u["separation_violations"] for u in data["uavs"]) else 1
+
+
+def cmd_fly(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.scenario)
+    if args.build_db:
+        ensure_database(scenario, args.db, args.build_db, print)
+    return fly(scenario, args)
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    scenario = load_scenario(PAPER)
+    print(f"demo: the paper's IV.C experiment ({scenario.description})")
+    ensure_database(scenario, args.db, 100, print)
+    args.spawn_sitl = True
+    return fly(scenario, args)
+
+
+def cmd_plan(args: argparse.Namespace) -> int:
+    from gcs.mission import write_plans
+
+    scenario = load_scenario(args.scenario)
+    with open_store(args.db) as store:
+        result = PlanningService(store).plan(scenario, scenario.current_wind(args.wind_seed))
+    for u in result.uavs:
+        print(f"UAV {u.uav_id}: {len(u.waypoints)} waypoints, {u.length:.1f} m ({u.method})")
+    files = write_plans(Path(args.out), scenario, {u.uav_id: u.waypoints for u in result.uavs})
+    print(f"QGroundControl plans: {', '.join(str(f) for f in files)}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="gcs", description="UTM ground station: plan, upload, fly, monitor and report over MAVLink.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    db_help = "database: a SQLite path or postgresql://... (default: a SQLite file in the user data directory)"
+
+    def flight_options(p: argparse.ArgumentParser, speedup: float) -> None:
+        p.add_argument("--db", default=None, help=db_help)
+        p.add_argument("--speedup", type=_positive_float, default=speedup, help=f"simulated seconds per wall second (default {speedup:g})")
+        p.add_argument("--out", default="gcs-output", help="directory for the report, picture, logs and plans (default gcs-output)")
+        p.add_argument("--quiet", action="store_true", help="no live view")
+        p.add_argument("--connect-timeout", type=_positive_float, default=20.0, help="seconds to wait for the vehicles (default 20)")
+
+    demo = sub.add_parser("demo", help="the paper's IV.C experiment on embedded defaults")
+    flight_options(demo, 50.0)
+    demo.set_defaults(func=cmd_demo, gcs_port=14550, zenoh_connect=None)
+
+    fly_p = sub.add_parser("fly", help="fly a scenario against running vehicles, or spawn them")
+    fly_p.add_argument("scenario")
+    flight_options(fly_p, 1.0)
+    fly_p.add_argument("--spawn-sitl", action="store_true", help="start the scenario's vehicles (sim-vehicles) on free local ports")
+    fly_p.add_argument("--gcs-port", type=int, default=14550, help="UDP port the vehicles send to (default 14550)")
+    fly_p.add_argument("--zenoh-connect", action="append", default=None, metavar="ENDPOINT", help="the vehicles' zenoh (default tcp/127.0.0.1:7447)")
+    fly_p.add_argument("--build-db", type=int, default=0, metavar="N", help="first build the database with N wind scenarios if it has none for this mission")
+    fly_p.set_defaults(func=cmd_fly)
+
+    plan = sub.add_parser("plan", help="plan a scenario and write its missions as QGroundControl .plan files")
+    plan.add_argument("scenario")
+    plan.add_argument("--db", default=None, help=db_help)
+    plan.add_argument("--wind-seed", type=int, default=None)
+    plan.add_argument("--out", default="gcs-output")
+    plan.set_defaults(func=cmd_plan)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ScenarioError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except NoPathError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 3
+    except StoreError as exc:
+        print(f"error: database {exc}", file=sys.stderr)
+        return 4
+    except (RuntimeError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

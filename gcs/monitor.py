@@ -1,0 +1,162 @@
+"""Flight monitoring: progress, trajectories, separation, conformance, crashes and lost links.
+
+Positions come from the UTM state bus (zenoh, every control step in simulated time), so
+separations and deviations are measured at the vehicles' own rate; mission progress, crash
+reports and liveness come over MAVLink. A vehicle whose heartbeat has been silent for
+``lost_after`` wall seconds is marked lost and the others carry on.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from gcs.link import MavlinkClient
+from planner.scenario import Scenario
+from sim_vehicles.tracks import Sighting
+
+
+def cross_track(point: np.ndarray, polyline: np.ndarray) -> float:
+    """Distance from a point to the nearest segment of a polyline."""
+    a, b = polyline[:-1], polyline[1:]
+    if len(a) == 0:
+        return float(np.hypot(*(point - polyline[0])))
+    ab = b - a
+    t = np.clip(np.einsum("ij,ij->i", point - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12), 0.0, 1.0)
+    nearest = a + t[:, None] * ab
+    return float(np.min(np.hypot(*(point - nearest).T)))
+
+
+@dataclass
+class UavRecord:
+    id: int
+    radius: float
+    planned: np.ndarray
+    trajectory: list[tuple[float, float, float]] = field(default_factory=list)
+    status: str = "idle"
+    started: float | None = None
+    finished: float | None = None
+    crash_reason: str = ""
+    lost: bool = False
+    lost_at: float | None = None  # wall time it was marked lost
+    min_separation_uav: float = math.inf  # centre distance minus both radii
+    min_separation_obstacle: float = math.inf
+    separation_violations: int = 0
+    max_cross_track: float = 0.0
+    cross_track_sum: float = 0.0
+    cross_track_count: int = 0
+    entered_strong_wind: bool = False
+
+    @property
+    def outcome(self) -> str:
+        if self.crash_reason:
+            return "crashed"
+        if self.lost:
+            return "lost"
+        return "completed" if self.finished is not None else "unfinished"
+
+    @property
+    def flight_time(self) -> float | None:
+        if self.started is None or self.finished is None:
+            return None
+        return self.finished - self.started
+
+    def flown_length(self) -> float:
+        if len(self.trajectory) < 2:
+            return 0.0
+        points = np.asarray(self.trajectory)[:, 1:]
+        return float(np.hypot(*np.diff(points, axis=0).T).sum())
+
+
+class Monitor:
+    def __init__(self, scenario: Scenario, plans: dict[int, np.ndarray], client: MavlinkClient, wind: np.ndarray, lost_after: float = 3.0) -> None:
+        self.scenario, self.client, self.wind, self.lost_after = scenario, client, wind, lost_after
+        self.uavs = {u.id: UavRecord(u.id, u.radius, np.asarray(plans[u.id])) for u in scenario.uavs if u.id in plans}
+        self.obstacles: dict[int, list[tuple[float, float, float]]] = {}
+        self._latest: dict[tuple[str, int], Sighting] = {}
+        self._lock = threading.Lock()
+        self.events: list[str] = []
+
+    def on_state(self, s: Sighting) -> None:
+        """Called for every state heard on the bus (from zenoh's thread)."""
+        with self._lock:
+            key = (s.kind, s.id)
+            previous = self._latest.get(key)
+            if previous is not None and s.t <= previous.t:
+                return
+            self._latest[key] = s
+            if s.kind == "obstacle":
+                self.obstacles.setdefault(s.id, []).append((s.t, float(s.position[0]), float(s.position[1])))
+                self._separations(s)
+                return
+            record = self.uavs.get(s.id)
+            if record is None:
+                return
+            if s.status == "flying" and record.started is None:
+                record.started = s.t
+            if record.started is not None and s.status in ("flying", "done"):
+                record.trajectory.append((s.t, float(s.position[0]), float(s.position[1])))
+                deviation = cross_track(np.asarray(s.position, dtype=float), record.planned)
+                record.max_cross_track = max(record.max_cross_track, deviation)
+                record.cross_track_sum += deviation
+                record.cross_track_count += 1
+                region = self.scenario.regions.region_index(float(s.position[0]), float(s.position[1]))
+                if self.wind[region] > self.scenario.wind.zeta:
+                    record.entered_strong_wind = True
+            if s.status == "done" and record.finished is None:
+                record.finished = s.t
+                self.events.append(f"UAV {s.id} reached its target at t = {s.t:.1f} s")
+            if s.status == "crashed" and not record.crash_reason:
+                record.crash_reason = "crashed (reported on the bus)"
+            record.status = s.status
+            self._separations(s)
+
+    def _separations(self, s: Sighting) -> None:
+        for key, other in self._latest.items():
+            if key == (s.kind, s.id) or abs(other.t - s.t) > 1e-6 or (s.kind == "obstacle" and key[0] == "obstacle"):
+                continue
+            gap = float(np.hypot(*(np.asarray(s.position) - other.position))) - s.radius - other.radius
+            for a, b in ((s, other), (other, s)):
+                if a.kind != "vehicle" or a.id not in self.uavs:
+                    continue
+                record = self.uavs[a.id]
+                if b.kind == "vehicle":
+                    record.min_separation_uav = min(record.min_separation_uav, gap)
+                else:
+                    record.min_separation_obstacle = min(record.min_separation_obstacle, gap)
+                if gap < 0 and a.status == "flying":
+                    record.separation_violations += 1
+
+    def check_links(self) -> None:
+        """Mark silent vehicles lost; note crashes the vehicles reported over MAVLink."""
+        now = time.time()
+        with self._lock:
+            for uav_id, record in self.uavs.items():
+                state = self.client.vehicles.get(uav_id)
+                if state is None:
+                    continue
+                for _, text in state.texts:
+                    if "crashed" in text and not record.crash_reason:
+                        record.crash_reason = text.split("crashed:", 1)[-1].strip() or text
+                        self.events.append(text)
+                if not record.lost and record.finished is None and now - state.last_heartbeat > self.lost_after:
+                    record.lost = True
+                    record.lost_at = now
+                    self.events.append(f"UAV {uav_id} lost: no heartbeat for {now - state.last_heartbeat:.1f} s")
+
+    def finished(self) -> bool:
+        return all(r.outcome != "unfinished" for r in self.uavs.values())
+
+    def live_line(self) -> str:
+        parts = []
+        for uav_id, r in sorted(self.uavs.items()):
+            state = self.client.vehicles.get(uav_id)
+            progress = f"{state.mission_seq + 1}/{state.mission_total}" if state and state.mission_total else "-"
+            where = f"({r.trajectory[-1][1]:6.1f},{r.trajectory[-1][2]:6.1f})" if r.trajectory else "(  -  )"
+            sep = f"{r.min_separation_uav:5.1f}" if math.isfinite(r.min_separation_uav) else "  inf"
+            parts.append(f"UAV{uav_id} {r.outcome if r.outcome != 'unfinished' else r.status:<9} wp {progress:>5} {where} sep {sep} m")
+        return " | ".join(parts)

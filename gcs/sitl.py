@@ -1,0 +1,108 @@
+"""Spawning a local SITL fleet (`sim-vehicles`) on free loopback ports for the ground station."""
+
+from __future__ import annotations
+
+import random
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+
+def _udp_free(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def free_layout(count: int) -> int:
+    """A base port whose whole vehicle layout (sim_vehicles.link.Ports.from_base) is free."""
+    span = max(10, count)
+    rng = random.Random()
+    for _ in range(500):
+        base = rng.randrange(20000, 45000, 10)
+        ports = [base + i for i in range(span + 1)] + [base + 4030 + i for i in range(count)] + [base + 2 * span + i for i in range(count)]
+        if all(_udp_free(p) for p in ports):
+            return base
+    raise RuntimeError("no free range of UDP ports on 127.0.0.1")
+
+
+def _die_with_parent() -> None:
+    """Linux: the child gets SIGTERM if the ground station dies without stopping it."""
+    try:
+        import ctypes
+        import signal
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+@dataclass
+class SpawnedFleet:
+    """`sim-vehicles` for a scenario: one process, or one per UAV (`separate`) so a vehicle can be killed."""
+
+    scenario: Path
+    speedup: float
+    count: int = 3
+    uav_ids: list[int] = field(default_factory=list)
+    separate: bool = False
+    extra: list[str] = field(default_factory=list)
+    processes: dict[int, subprocess.Popen] = field(default_factory=dict)  # UAV id (0: the whole fleet) -> process
+    base: int = 0
+    zenoh: str = ""
+
+    @property
+    def gcs_port(self) -> int:
+        return self.base + max(10, self.count)
+
+    def _spawn(self, *args: str, listen: str) -> subprocess.Popen:
+        command = [sys.executable, "-m", "sim_vehicles", str(self.scenario), "--speedup", str(self.speedup),
+                   "--base-port", str(self.base), "--zenoh-listen", listen, "--quiet", *self.extra, *args]
+        return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_die_with_parent)
+
+    def start(self) -> "SpawnedFleet":
+        self.base = free_layout(self.count)
+        self.zenoh = f"tcp/127.0.0.1:{free_tcp_port()}"
+        if not self.separate:
+            self.processes[0] = self._spawn(listen=self.zenoh)
+        else:
+            epoch = f"{time.time() + 0.5:.6f}"
+            for n, uav_id in enumerate(self.uav_ids):
+                listen = self.zenoh if n == 0 else f"tcp/127.0.0.1:{free_tcp_port()}"
+                join = [] if n == 0 else ["--zenoh-connect", self.zenoh, "--no-obstacles"]
+                self.processes[uav_id] = self._spawn("--only", str(uav_id), "--epoch", epoch, *join, listen=listen)
+        time.sleep(0.2)
+        for process in self.processes.values():
+            if process.poll() is not None:
+                out, err = process.communicate()
+                self.stop()
+                raise RuntimeError(f"sim-vehicles exited at once: {err.strip() or out.strip()}")
+        return self
+
+    def kill(self, uav_id: int) -> None:
+        """SIGKILL the process of one UAV (separate mode): a vehicle dying without a word."""
+        self.processes[uav_id].kill()
+        self.processes[uav_id].wait()
+
+    def stop(self) -> None:
+        for process in self.processes.values():
+            if process.poll() is None:
+                process.terminate()
+        for process in self.processes.values():
+            try:
+                process.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()

@@ -1,0 +1,240 @@
+"""The ground station: the paper's Figure 1 end to end over MAVLink and zenoh.
+
+connect -> current wind (zenoh forecast or the scenario) -> plan (database query -> tuning ->
+insert, fresh A* fallback) -> missions (WGS84 items) uploaded to every vehicle in parallel and
+read back to verify -> arm and start (PX4 mission mode) -> monitor until every UAV has reached
+its target, crashed or gone silent -> report, picture, telemetry logs and .plan files.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+import sys
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gcs.link import LinkError, MavlinkClient
+from gcs.mission import mission_items, same_mission, write_plans
+from gcs.monitor import Monitor
+from gcs.report import report, trajectory_figure, write_report
+from planner.database import open_store
+from planner.scenario import Scenario
+from planner.service import PlanningService, PlanResult
+from sim_vehicles.bus import DEFAULT_ENDPOINT, decode_state, make_config
+
+
+@dataclass
+class StationOptions:
+    db: str | None = None
+    gcs_port: int = 14550
+    zenoh_connect: list[str] = field(default_factory=lambda: [DEFAULT_ENDPOINT])
+    out: Path = Path("gcs-output")
+    wind_source: str = "auto"  # "auto" (forecast if it answers, else the scenario), "forecast", "scenario"
+    lost_after: float = 3.0
+    heartbeat_timeout: float = 20.0
+    live: bool = True
+    speedup: float = 1.0
+
+
+class StationError(Exception):
+    """The flight cannot go on; the message says why."""
+
+
+class GroundStation:
+    def __init__(self, scenario: Scenario, options: StationOptions, say: Callable[[str], None] = print) -> None:
+        self.scenario, self.options, self.say = scenario, options, say
+        self.client: MavlinkClient | None = None
+        self.session: Any = None
+        self.monitor: Monitor | None = None
+        self._pending: list = []
+        self._tlogs: dict[int, Any] = {}
+        self._lock = threading.Lock()
+
+    # -- connections ---------------------------------------------------------------------
+    def connect(self) -> None:
+        import zenoh
+
+        try:
+            self.client = MavlinkClient(self.options.gcs_port)
+        except OSError as exc:
+            raise StationError(f"cannot listen for vehicles on UDP port {self.options.gcs_port}: {exc}") from None
+        self.client.on_message(self._log_tlog)
+        self.session = zenoh.open(make_config([], self.options.zenoh_connect))
+        self._subscriber = self.session.declare_subscriber("utm/*/*/state", self._on_bus)
+        ids = [u.id for u in self.scenario.uavs]
+        try:
+            self.client.wait_heartbeats(ids, timeout=self.options.heartbeat_timeout)
+        except LinkError as exc:
+            raise StationError(str(exc)) from None
+        deadline = time.time() + self.options.heartbeat_timeout
+        while time.time() < deadline and not {s.id for s in self._pending if s.kind == "vehicle"} >= set(ids):
+            time.sleep(0.05)
+        heard = {s.id for s in self._pending if s.kind == "vehicle"}
+        if not heard >= set(ids):
+            raise StationError(f"no state on the zenoh bus ({', '.join(self.options.zenoh_connect)}) from vehicle(s) {sorted(set(ids) - heard)}")
+        self.say(f"connected to {len(ids)} vehicles on UDP {self.client.port} (system ids {ids}) and on zenoh")
+
+    def close(self) -> None:
+        if self.session is not None:
+            try:
+                self._subscriber.undeclare()
+            except Exception:
+                pass
+            self.session.close()
+        if self.client is not None:
+            self.client.close()
+        for f in self._tlogs.values():
+            f.close()
+
+    def _on_bus(self, sample: Any) -> None:
+        s = decode_state(sample.payload.to_bytes())
+        if s is None:
+            return
+        with self._lock:
+            if self.monitor is None:
+                self._pending.append(s)
+                return
+        self.monitor.on_state(s)
+
+    def _log_tlog(self, system_id: int, msg: Any) -> None:
+        """MAVProxy's .tlog: each packet after its receive time as big-endian microseconds."""
+        f = self._tlogs.get(system_id)
+        if f is None:
+            if system_id not in {u.id for u in self.scenario.uavs}:
+                return
+            self.options.out.mkdir(parents=True, exist_ok=True)
+            f = self._tlogs[system_id] = open(self.options.out / f"uav{system_id}.tlog", "wb")
+        f.write(struct.pack(">Q", int(time.time() * 1e6)) + msg.get_msgbuf())
+
+    # -- planning ------------------------------------------------------------------------
+    def current_wind(self) -> tuple[np.ndarray, str]:
+        source = self.options.wind_source
+        if source in ("auto", "forecast") and self.session is not None:
+            for reply in self.session.get("utm/wind/forecast", timeout=3.0):
+                try:
+                    d = json.loads(reply.ok.payload.to_bytes())
+                    speeds = np.asarray(d["speeds"], dtype=float)
+                except (AttributeError, ValueError, KeyError, TypeError):
+                    continue
+                if speeds.size == self.scenario.wind.rows * self.scenario.wind.cols:
+                    return speeds, "zenoh forecast (utm/wind/forecast)"
+            if source == "forecast":
+                raise StationError("no wind forecast answered on utm/wind/forecast")
+        return self.scenario.current_wind(), f"scenario file (seed {self.scenario.wind.seed})"
+
+    def plan(self, wind: np.ndarray) -> PlanResult:
+        with open_store(self.options.db) as store:
+            result = PlanningService(store).plan(self.scenario, wind)
+        m = result.match
+        where = f"retrieved plan {m.id} at distance {m.distance:.3f}" if m else "no stored plan for this mission"
+        t = result.timings
+        self.say(f"plan: {where}; query {t['query_s'] * 1e3:.1f} ms, tuning {t['tuning_s'] * 1e3:.1f} ms, "
+                 f"fresh A* {t['fresh_s'] * 1e3:.1f} ms; stored as plan {result.plan_id}")
+        for u in result.uavs:
+            how = f"tuned from plan {u.retrieved_plan}, {u.repaired} repaired" if u.method == "tuned" else f"fresh A* ({u.fresh_reason})"
+            self.say(f"  UAV {u.uav_id}: {len(u.waypoints)} waypoints, {u.length:.1f} m, {how}")
+        return result
+
+    # -- missions ------------------------------------------------------------------------
+    def upload(self, paths: dict[int, np.ndarray]) -> None:
+        client = self.client
+
+        def one(uav_id: int) -> None:
+            items = mission_items(client.encoder, uav_id, paths[uav_id], self.scenario)
+            client.upload_mission(uav_id, items)
+            back = client.download_mission(uav_id)
+            if not same_mission(items, back):
+                raise LinkError(f"vehicle {uav_id}: the mission read back differs from the one uploaded")
+
+        with ThreadPoolExecutor(max_workers=len(paths)) as pool:
+            futures = {uav_id: pool.submit(one, uav_id) for uav_id in paths}
+            errors = []
+            for uav_id, future in futures.items():
+                try:
+                    future.result()
+                except LinkError as exc:
+                    errors.append(str(exc))
+        if errors:
+            raise StationError("; ".join(errors))
+        self.say(f"missions uploaded and verified on {len(paths)} vehicles")
+
+    def start(self) -> None:
+        for uav in self.scenario.uavs:
+            try:
+                self.client.arm(uav.id)
+                self.client.set_mission_mode(uav.id)
+            except LinkError as exc:
+                raise StationError(str(exc)) from None
+        self.say("armed; missions started (PX4 AUTO.MISSION)")
+
+    # -- flight --------------------------------------------------------------------------
+    def fly(self, paths: dict[int, np.ndarray], wind: np.ndarray, timeout_wall: float,
+            on_tick: Callable[[Monitor], None] | None = None) -> Monitor:
+        with self._lock:
+            self.monitor = Monitor(self.scenario, paths, self.client, wind, self.options.lost_after)
+            pending, self._pending = [], []  # states from before the flight are not part of it
+        for s in pending:
+            self.monitor.on_state(s)
+        self.start()
+        deadline = time.time() + timeout_wall
+        next_line = 0.0
+        while time.time() < deadline:
+            self.monitor.check_links()
+            if on_tick is not None:
+                on_tick(self.monitor)
+            if self.monitor.finished():
+                break
+            if self.options.live and time.time() >= next_line:
+                next_line = time.time() + 1.0
+                self.say(self.monitor.live_line())
+            time.sleep(0.05)
+        time.sleep(0.3)  # the last states
+        self.monitor.check_links()
+        for event in self.monitor.events:
+            self.say(f"  event: {event}")
+        return self.monitor
+
+    def outputs(self, monitor: Monitor, wind: np.ndarray, result: PlanResult, wind_source: str) -> dict:
+        out = self.options.out
+        planning = {
+            "wind_source": wind_source,
+            "retrieved_plan": result.match.id if result.match else None,
+            "distance": round(result.match.distance, 6) if result.match else None,
+            "stored_plan": result.plan_id,
+            "timings": {k: round(v, 6) for k, v in result.timings.items()},
+            "methods": {str(u.uav_id): u.method for u in result.uavs},
+        }
+        data = report(monitor, self.scenario, planning)
+        for f in self._tlogs.values():
+            f.flush()
+        data["files"] = {
+            "report": str(write_report(out / "report.json", data)),
+            "figure": str(trajectory_figure(out / "trajectories.png", monitor, self.scenario, wind)),
+            "plans": [str(p) for p in write_plans(out, self.scenario, {u.uav_id: u.waypoints for u in result.uavs})],
+            "tlogs": [str(out / f"uav{i}.tlog") for i in sorted(self._tlogs)],
+        }
+        write_report(out / "report.json", data)
+        return data
+
+
+def summary_table(data: dict) -> str:
+    lines = [f"{'UAV':>4} {'outcome':>10} {'time s':>8} {'length m':>9} {'min sep UAV':>12} {'min sep obst':>13} {'max xtrack':>11}"]
+    fmt = lambda v, w: f"{v:>{w}.1f}" if isinstance(v, (int, float)) else f"{'-':>{w}}"  # noqa: E731
+    for u in data["uavs"]:
+        lines.append(f"{u['id']:>4} {u['outcome']:>10} {fmt(u['flight_time_s'], 8)} {fmt(u['flown_length_m'], 9)} "
+                     f"{fmt(u['min_separation_to_uavs_m'], 12)} {fmt(u['min_separation_to_obstacles_m'], 13)} {fmt(u['max_cross_track_m'], 11)}")
+    j = data["J_total_flight_time_s"]
+    lines.append(f"J = sum of flight times = {j:.1f} s" if j is not None else "J undefined: not every UAV reached its target")
+    return "\n".join(lines)
+
+
+def eprint(text: str) -> None:
+    print(text, file=sys.stderr)

@@ -1,0 +1,74 @@
+"""Scripted mission tests: a pytest plugin (entry point `utm_gcs`) with a SITL fleet fixture.
+
+    def test_small_case(sitl_fleet):
+        flight = sitl_fleet("scenarios/small.toml", speedup=20)
+        report = flight.fly()
+        assert report["all_reached"]
+
+``sitl_fleet(scenario, speedup=20, separate=False, db=None)`` starts `sim-vehicles` for the
+scenario on free loopback ports (each fleet its own ports and zenoh endpoint, so tests may run in
+parallel), connects a ground station to it and returns a ``Flight``. ``flight.fly()`` plans
+(database query -> tuning -> insert, or fresh A*), uploads, flies and returns the report dict;
+``fly(on_tick=...)`` calls back with the monitor during the flight, and with ``separate=True``
+``flight.kill(uav_id)`` kills one vehicle's process mid-flight. Everything is stopped after the
+test; outputs go to the test's tmp_path.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+
+from gcs.cli import expected_wall_seconds
+from gcs.monitor import Monitor
+from gcs.sitl import SpawnedFleet
+from gcs.station import GroundStation, StationOptions
+from planner.scenario import load_scenario
+
+
+class Flight:
+    def __init__(self, scenario_path: str | Path, speedup: float, out: Path, separate: bool, db: str | None) -> None:
+        self.scenario = load_scenario(scenario_path)
+        self.fleet = SpawnedFleet(self.scenario.path, speedup, len(self.scenario.uavs), [u.id for u in self.scenario.uavs], separate).start()
+        options = StationOptions(db=db or str(out / "history.sqlite"), gcs_port=self.fleet.gcs_port,
+                                 zenoh_connect=[self.fleet.zenoh], out=out, live=False, speedup=speedup)
+        self.messages: list[str] = []
+        self.station = GroundStation(self.scenario, options, self.messages.append)
+        self.station.connect()
+        self.speedup = speedup
+
+    @property
+    def client(self):
+        return self.station.client
+
+    def kill(self, uav_id: int) -> None:
+        self.fleet.kill(uav_id)
+
+    def fly(self, on_tick: Callable[[Monitor], None] | None = None) -> dict:
+        wind, source = self.station.current_wind()
+        result = self.station.plan(wind)
+        paths = {u.uav_id: u.waypoints for u in result.uavs}
+        self.station.upload(paths)
+        timeout = expected_wall_seconds(self.scenario, self.speedup, list(paths.values()))
+        monitor = self.station.fly(paths, wind, timeout, on_tick)
+        return self.station.outputs(monitor, wind, result, source)
+
+    def close(self) -> None:
+        self.station.close()
+        self.fleet.stop()
+
+
+@pytest.fixture
+def sitl_fleet(tmp_path):
+    flights: list[Flight] = []
+
+    def start(scenario: str | Path, speedup: float = 20.0, separate: bool = False, db: str | None = None) -> Flight:
+        flight = Flight(scenario, speedup, tmp_path / f"flight{len(flights)}", separate, db)
+        flights.append(flight)
+        return flight
+
+    yield start
+    for flight in flights:
+        flight.close()

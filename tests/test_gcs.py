@@ -1,0 +1,98 @@
+"""The ground station end to end: `gcs fly --spawn-sitl`, other tools attached, and bad input."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import subprocess
+import sys
+import threading
+
+from pymavlink import mavutil
+
+from planner.database import open_store
+from tests.conftest import MINIMAL, ROOT, SCENARIOS, free_port
+
+SMALL = SCENARIOS / "small.toml"
+
+
+def gcs(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "gcs", *args], capture_output=True, text=True, timeout=timeout, cwd=ROOT)
+
+
+def test_fly_with_spawned_sitl_writes_report_picture_logs_and_plans(tmp_path):
+    out = tmp_path / "out"
+    result = gcs("fly", str(SMALL), "--spawn-sitl", "--speedup", "20", "--db", str(tmp_path / "h.sqlite"), "--out", str(out), "--quiet")
+    assert result.returncode == 0, result.stdout + result.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["all_reached"] and report["J_total_flight_time_s"] > 0
+    assert report["J_total_flight_time_s"] == round(sum(u["flight_time_s"] for u in report["uavs"]), 3)
+    assert report["planning"]["wind_source"].startswith("zenoh forecast")
+    assert (out / "trajectories.png").stat().st_size > 20_000
+    for uav in (1, 2, 3):
+        plan = json.loads((out / f"uav{uav}.plan").read_text())
+        assert plan["fileType"] == "Plan" and plan["mission"]["items"][0]["command"] == 16
+        log = mavutil.mavlink_connection(str(out / f"uav{uav}.tlog"))
+        kinds = set()
+        while (msg := log.recv_match()) is not None:
+            kinds.add(msg.get_type())
+        assert {"HEARTBEAT", "GLOBAL_POSITION_INT", "MISSION_ITEM_REACHED"} <= kinds
+    assert "J = sum of flight times" in result.stdout
+
+
+def test_mavsdk_attached_while_the_gcs_flies_sees_the_same_mission_and_progress(sitl_fleet):
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
+
+    flight = sitl_fleet(SMALL, speedup=5)
+    outcome: dict = {}
+    flying = threading.Thread(target=lambda: outcome.setdefault("report", flight.fly()))
+
+    async def watch() -> dict:
+        async with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as sdk:
+            await sdk.add_any_connection(f"udpin://127.0.0.1:{flight.fleet.base + 1}")  # vehicle 2's API port
+            system = await sdk.first_autopilot(timeout_s=20.0)
+            mission = MissionRawAsync(system)
+            flying.start()
+            items = []
+            for _ in range(200):
+                items = await mission.download_mission()
+                if items:
+                    break
+                await asyncio.sleep(0.05)
+            progress = []
+            async for p in mission.subscribe_mission_progress():
+                progress.append((p.current, p.total))
+                if p.total and p.current == p.total:
+                    break
+            return {"items": items, "progress": progress}
+
+    seen = asyncio.run(asyncio.wait_for(watch(), timeout=120))
+    flying.join(timeout=120)
+    planned = flight.station.monitor.uavs[2].planned
+    assert len(seen["items"]) == len(planned)
+    assert seen["progress"][-1] == (len(planned), len(planned))
+    assert outcome["report"]["all_reached"]
+
+
+def test_bad_scenario_unreachable_database_and_unroutable_goal_are_clear_errors(tmp_path, write_scenario):
+    bad = write_scenario(MINIMAL.replace("goal = [95.0, 95.0]", "goal = [95.0]"))
+    result = gcs("fly", str(bad), "--spawn-sitl")
+    assert result.returncode == 2 and "uav[0].goal" in result.stderr and "Traceback" not in result.stderr
+
+    result = gcs("plan", str(SMALL), "--db", f"postgresql://postgres@127.0.0.1:{free_port()}/test")
+    assert result.returncode == 4 and "cannot connect" in result.stderr and "Traceback" not in result.stderr
+
+    db = tmp_path / "h.sqlite"
+    assert gcs("plan", str(SMALL), "--db", str(db), "--out", str(tmp_path / "p")).returncode == 0
+    walled = MINIMAL + '\n[[obstacle]]\nkind = "rectangle"\nmin = [40.0, 0.0]\nmax = [45.0, 100.0]\n'
+    result = gcs("plan", str(write_scenario(walled, "walled.toml")), "--db", str(db))
+    assert result.returncode == 3 and "no feasible path for UAV 1" in result.stderr
+    with open_store(db) as store:
+        assert store.stats()["plans"] == 1  # what was stored before is still there, nothing half-stored
+
+
+def test_no_vehicles_is_a_clear_error(tmp_path):
+    result = gcs("fly", str(SMALL), "--gcs-port", str(free_port()), "--zenoh-connect", f"tcp/127.0.0.1:{free_port()}",
+                 "--db", str(tmp_path / "h.sqlite"), "--quiet", "--connect-timeout", "2", timeout=120)
+    assert result.returncode == 1 and "no heartbeat from vehicle(s) [1, 2, 3]" in result.stderr
