@@ -58,7 +58,7 @@ def fly(scenario: Scenario, args: argparse.Namespace, say=print) -> int:
     options = StationOptions(db=args.db, out=Path(args.out), speedup=args.speedup, live=not args.quiet,
                              heartbeat_timeout=args.connect_timeout)
     if args.spawn_sitl:
-        fleet = SpawnedFleet(scenario.path, args.speedup, count=len(scenario.uavs)).start()
+        fleet = SpawnedFleet(scenario.path, args.speedup, count=len(scenario.uavs), avoider=args.avoider).start()
         options.gcs_port, options.zenoh_connect = fleet.gcs_port, [fleet.zenoh]
         say(f"spawned sim-vehicles ({len(scenario.uavs)} UAVs, speed-up {args.speedup:g}x) on UDP {fleet.base}+ and {fleet.zenoh}")
     else:
@@ -125,6 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--speedup", type=_positive_float, default=speedup, help=f"simulated seconds per wall second (default {speedup:g})")
         p.add_argument("--out", default="gcs-output", help="directory for the report, picture, logs and plans (default gcs-output)")
         p.add_argument("--quiet", action="store_true", help="no live view")
+        p.add_argument("--avoider", default="safe", help="the spawned vehicles' avoider (default safe)")
         p.add_argument("--connect-timeout", type=_positive_float, default=20.0, help="seconds to wait for the vehicles (default 20)")
 
     demo = sub.add_parser("demo", help="the paper's IV.C experiment on embedded defaults")

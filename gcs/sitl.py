@@ -59,6 +59,7 @@ class SpawnedFleet:
     uav_ids: list[int] = field(default_factory=list)
     separate: bool = False
     extra: list[str] = field(default_factory=list)
+    avoider: str = "safe"
     processes: dict[int, subprocess.Popen] = field(default_factory=dict)  # UAV id (0: the whole fleet) -> process
     base: int = 0
     zenoh: str = ""
@@ -69,7 +70,7 @@ class SpawnedFleet:
 
     def _spawn(self, *args: str, listen: str) -> subprocess.Popen:
         command = [sys.executable, "-m", "sim_vehicles", str(self.scenario), "--speedup", str(self.speedup),
-                   "--base-port", str(self.base), "--zenoh-listen", listen, "--quiet", *self.extra, *args]
+                   "--base-port", str(self.base), "--zenoh-listen", listen, "--avoider", self.avoider, "--quiet", *self.extra, *args]
         return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_die_with_parent)
 
     def start(self) -> "SpawnedFleet":

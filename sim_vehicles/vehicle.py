@@ -21,6 +21,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from planner.geodesy import LocalFrame
 from planner.scenario import Scenario, Uav
+from planner.world import Circle, Polygon, Rectangle
 from sim_vehicles.avoider import Avoider, Neighbour, Observation
 from sim_vehicles.dynamics import PointMass, Status, separation_lost, wind_crash_reason
 from sim_vehicles.mission import MissionItem
@@ -69,6 +70,7 @@ class Vehicle:
         self.items: list[MissionItem] = []
         self.mission_version = 0  # bumped whenever a new mission is accepted
         self._targets: dict[tuple[int, int], np.ndarray] = {}
+        self._shapes: tuple | None = None
         self.current = 0
         self.events = Events()
         self.separation_losses = 0
@@ -194,6 +196,40 @@ class Vehicle:
             self.body.status = Status.FLYING
 
     # -- world ---------------------------------------------------------------------------
+    def _static_shapes(self) -> tuple[np.ndarray, list[tuple[float, float, float]], list[np.ndarray]]:
+        """Rectangles (static ones and the regions above zeta), circles and polygons of the true world."""
+        rects = [[o.x_min, o.y_min, o.x_max, o.y_max] for o in self.scenario.obstacles if isinstance(o, Rectangle)]
+        rects += self.scenario.world.region_bounds()[self.scenario.world.strong_regions(self.wind)].tolist()
+        circles = [(o.x, o.y, o.radius) for o in self.scenario.obstacles if isinstance(o, Circle)]
+        polygons = [np.asarray(o.vertices, dtype=float) for o in self.scenario.obstacles if isinstance(o, Polygon)]
+        return np.asarray(rects, dtype=float).reshape(-1, 4), circles, polygons
+
+    def static_neighbours(self) -> list[Neighbour]:
+        """Paper III.C: static obstacles and strong-wind areas enter as zero-velocity objects,
+        here the closest point of each boundary within sensing range."""
+        if self._shapes is None:
+            self._shapes = self._static_shapes()
+        rects, circles, polygons = self._shapes
+        p = self.body.position
+        reach = self.tracks.sensing_range
+        points = []
+        if len(rects):
+            nearest = np.column_stack([np.clip(p[0], rects[:, 0], rects[:, 2]), np.clip(p[1], rects[:, 1], rects[:, 3])])
+            points += [q for q in nearest if 0 < math.dist(q, p) <= reach]
+        for cx, cy, r in circles:
+            d = math.hypot(p[0] - cx, p[1] - cy)
+            if r < d <= r + reach:
+                points.append(np.array([cx, cy]) + (p - (cx, cy)) * (r / d))
+        for vertices in polygons:
+            a, b = vertices, np.roll(vertices, -1, axis=0)
+            ab = b - a
+            t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12), 0, 1)
+            edge_points = a + t[:, None] * ab
+            q = edge_points[int(np.argmin(np.hypot(*(edge_points - p).T)))]
+            if 0 < math.dist(q, p) <= reach:
+                points.append(q)
+        return [Neighbour(np.asarray(q, dtype=float), np.zeros(2), 0.0, "static") for q in points]
+
     def observe(self, s: Sighting) -> None:
         self.tracks.ingest(s, self.body.position)
 
@@ -231,7 +267,7 @@ class Vehicle:
             return
         tracked = [(key, n) for key, n in zip(self.tracks.tracks, self.tracks.neighbours(t))]
         if b.status == Status.FLYING:
-            self._fly(dt, [n for _, n in tracked])
+            self._fly(dt, [n for _, n in tracked] + self.static_neighbours())
         else:
             b.hold()
         self._check_world()

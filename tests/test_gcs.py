@@ -96,3 +96,19 @@ def test_no_vehicles_is_a_clear_error(tmp_path):
     result = gcs("fly", str(SMALL), "--gcs-port", str(free_port()), "--zenoh-connect", f"tcp/127.0.0.1:{free_port()}",
                  "--db", str(tmp_path / "h.sqlite"), "--quiet", "--connect-timeout", "2", timeout=120)
     assert result.returncode == 1 and "no heartbeat from vehicle(s) [1, 2, 3]" in result.stderr
+
+
+def test_paper_iv_c_three_uavs_and_the_head_on_obstacle(tmp_path):
+    """Paper IV.C through `gcs fly --spawn-sitl`: all reach their targets, nothing collides or crashes."""
+    out = tmp_path / "out"
+    result = gcs("fly", str(SCENARIOS / "paper.toml"), "--spawn-sitl", "--speedup", "50", "--db", str(tmp_path / "h.sqlite"),
+                 "--out", str(out), "--quiet")
+    assert result.returncode == 0, result.stdout + result.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["all_reached"]
+    for uav in report["uavs"]:
+        assert uav["outcome"] == "completed" and uav["separation_violations"] == 0
+        assert not uav["entered_strong_wind"]
+        assert uav["min_separation_to_uavs_m"] > 0
+        assert uav["min_separation_to_obstacles_m"] is None or uav["min_separation_to_obstacles_m"] > 0
+    assert report["uavs"][0]["min_separation_to_obstacles_m"] is not None  # UAV 1 met the obstacle head-on

@@ -17,7 +17,7 @@ HEADON = ROOT / "tests" / "data" / "headon.toml"
 
 
 def test_obstacle_flies_uav_1s_mission_backwards_and_the_straight_avoider_loses_separation(sitl):
-    fleet = sitl(HEADON, speedup=10.0)
+    fleet = sitl(HEADON, "--avoider", "straight", speedup=10.0)
     frame = frame_of(HEADON)
     obstacle: list = []
     session = zenoh.open(make_config([], [fleet.zenoh]))
@@ -38,6 +38,18 @@ def test_obstacle_flies_uav_1s_mission_backwards_and_the_straight_avoider_loses_
     finally:
         sub.undeclare()
         session.close()
+
+
+def test_the_safety_filter_dodges_the_head_on_obstacle_and_still_arrives(sitl):
+    fleet = sitl(HEADON, "--avoider", "safe", speedup=10.0)
+    frame = frame_of(HEADON)
+    with MavlinkClient(fleet.gcs_port) as client:
+        client.wait_heartbeats([1], timeout=20)
+        client.upload_mission(1, items_for(client, 1, frame, [(5.0, 10.0), (35.0, 10.0)]))
+        client.arm(1)
+        client.set_mission_mode(1)
+        wait_for(lambda: client.vehicles[1].mission_state == mavlink.MISSION_STATE_COMPLETE, 60, "the mission to complete")
+        assert not any("lost separation" in t for _, t in client.vehicles[1].texts)
 
 
 def test_ctrl_c_stops_the_fleet_cleanly(sitl):

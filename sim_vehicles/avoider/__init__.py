@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 from sim_vehicles.avoider.base import Avoider, Command, Neighbour, Observation
+from sim_vehicles.avoider.safety import SafetyFilter
 from sim_vehicles.avoider.straight import StraightAvoider
 
-AVOIDERS = {"straight": StraightAvoider}
+AVOIDERS = {
+    "straight": StraightAvoider,
+    "safe": lambda: SafetyFilter(StraightAvoider(), name="safe"),  # straight, with the safety filter
+}
 
 
 def make_avoider(name: str) -> Avoider:
@@ -15,4 +19,4 @@ def make_avoider(name: str) -> Avoider:
         raise ValueError(f"unknown avoider {name!r} (known: {', '.join(sorted(AVOIDERS))})") from None
 
 
-__all__ = ["AVOIDERS", "Avoider", "Command", "Neighbour", "Observation", "StraightAvoider", "make_avoider"]
+__all__ = ["AVOIDERS", "Avoider", "Command", "Neighbour", "Observation", "SafetyFilter", "StraightAvoider", "make_avoider"]

@@ -1,0 +1,79 @@
+"""A safety filter around any avoider (beyond the paper; see the avoider issue).
+
+Each step it checks the inner avoider's command: flown for ``horizon`` seconds at constant
+velocity, would it come within ``margin`` of any neighbour's combined radius (neighbours also
+moving at their tracked velocities), or of a static obstacle or strong-wind boundary (the
+zero-velocity objects of paper III.C)? If not, the command stands. Otherwise the filter picks,
+among speed fractions x heading changes, the safe command closest to the inner one (heading
+first, then speed); if none is safe for the whole horizon, the one that stays safe longest.
+How often it overrides is counted, so its influence can be reported.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from sim_vehicles.avoider.base import Avoider, Command, Observation
+
+SPEEDS = (1.0, 0.75, 0.5, 0.25, 0.0)
+TURNS = tuple(math.radians(d) for d in (0, 15, -15, 30, -30, 45, -45, 60, -60, 90, -90, 120, -120, 150, -150, 180))
+
+
+def time_to_conflict(rel_position: np.ndarray, rel_velocity: np.ndarray, distance: float) -> np.ndarray:
+    """Earliest t >= 0 at which |p + v t| < distance, per row (inf when never; 0 when already)."""
+    p, v = np.atleast_2d(rel_position), np.atleast_2d(rel_velocity)
+    a = np.einsum("ij,ij->i", v, v)
+    b = 2.0 * np.einsum("ij,ij->i", p, v)
+    c = np.einsum("ij,ij->i", p, p) - np.square(distance)
+    out = np.full(len(p), np.inf)
+    inside = c < 0
+    out[inside] = 0.0
+    disc = b * b - 4 * a * c
+    hit = ~inside & (a > 1e-12) & (disc >= 0)
+    t = (-b[hit] - np.sqrt(disc[hit])) / (2 * a[hit])
+    out[hit] = np.where(t >= 0, t, np.inf)
+    return out
+
+
+class SafetyFilter:
+    def __init__(self, inner: Avoider, horizon: float = 2.0, margin: float = 0.3, name: str | None = None) -> None:
+        self.inner, self.horizon, self.margin = inner, horizon, margin
+        self.name = name or f"safe-{inner.name}"
+        self.decisions = 0
+        self.overrides = 0
+
+    @property
+    def override_rate(self) -> float:
+        return self.overrides / self.decisions if self.decisions else 0.0
+
+    def _first_conflict(self, obs: Observation, velocities: np.ndarray) -> np.ndarray:
+        """For each candidate velocity (K, 2), the earliest conflict time over all neighbours."""
+        worst = np.full(len(velocities), np.inf)
+        for n in obs.neighbours:
+            rel_p = np.broadcast_to(n.position - obs.position, velocities.shape)
+            rel_v = n.velocity - velocities  # the neighbour as seen from us
+            # planned paths keep exactly the radius from static things; movers get a margin on top
+            reach = n.radius + obs.radius + (0.0 if n.kind == "static" else self.margin)
+            worst = np.minimum(worst, time_to_conflict(rel_p, rel_v, reach * (0.999 if n.kind == "static" else 1.0)))
+        return worst
+
+    def decide(self, observation: Observation) -> Command:
+        self.decisions += 1
+        wanted = self.inner.decide(observation)
+        if not observation.neighbours:
+            return wanted
+        nominal = np.array([[wanted.speed * math.cos(wanted.heading), wanted.speed * math.sin(wanted.heading)]])
+        current = self._first_conflict(observation, np.zeros((1, 2)))[0]
+        if self._first_conflict(observation, nominal)[0] > self.horizon and current > 0:
+            return wanted
+        base_speed = max(wanted.speed, 0.25 * observation.max_speed)
+        candidates = [(s * base_speed, wanted.heading + turn) for turn in TURNS for s in SPEEDS]
+        velocities = np.array([[s * math.cos(h), s * math.sin(h)] for s, h in candidates])
+        conflict = self._first_conflict(observation, velocities)
+        self.overrides += 1
+        safe = np.flatnonzero(conflict > self.horizon)
+        best = int(safe[0]) if len(safe) else int(np.argmax(conflict))  # candidates are ordered by preference
+        speed, heading = candidates[best]
+        return Command(speed, heading)

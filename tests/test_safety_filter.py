@@ -1,0 +1,41 @@
+"""The safety filter's geometry and decisions, without processes."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sim_vehicles.avoider import Neighbour, Observation, SafetyFilter, StraightAvoider
+from sim_vehicles.avoider.safety import time_to_conflict
+
+
+def test_time_to_conflict_solves_the_closing_quadratic():
+    t = time_to_conflict(np.array([[10.0, 0.0], [10.0, 5.0], [0.5, 0.0]]), np.array([[-2.0, 0.0], [-2.0, 0.0], [1.0, 0.0]]), 1.0)
+    assert t[0] == pytest.approx(4.5)  # 10 m closing at 2 m/s, contact at 1 m
+    assert math.isinf(t[1])  # passes 5 m abeam
+    assert t[2] == 0.0  # already inside
+
+
+def observation(neighbours, heading_to=(10.0, 0.0)):
+    return Observation(np.zeros(2), np.zeros(2), 0.6, 5.0, 0.0, np.array(heading_to), False, 0.05, tuple(neighbours))
+
+
+def test_a_clear_path_is_left_alone_and_a_head_on_one_is_overridden():
+    f = SafetyFilter(StraightAvoider())
+    clear = f.decide(observation([Neighbour(np.array([5.0, 6.0]), np.zeros(2), 0.6)]))
+    assert (clear.speed, clear.heading) == (5.0, 0.0)
+    head_on = Neighbour(np.array([6.0, 0.0]), np.array([-5.0, 0.0]), 0.6, "obstacle")
+    dodge = f.decide(observation([head_on]))
+    assert dodge.heading != 0.0
+    velocity = np.array([[dodge.speed * math.cos(dodge.heading), dodge.speed * math.sin(dodge.heading)]])
+    assert time_to_conflict(head_on.position[None], head_on.velocity - velocity, 1.5)[0] > 2.0
+    assert f.overrides == 1 and f.override_rate == 0.5
+
+
+def test_static_boundaries_at_exactly_the_planned_clearance_do_not_trigger_it():
+    f = SafetyFilter(StraightAvoider())
+    wall = Neighbour(np.array([3.0, 0.6]), np.zeros(2), 0.0, "static")  # flying along a wall 0.6 m away
+    command = f.decide(observation([wall]))
+    assert (command.speed, command.heading) == (5.0, 0.0) and f.overrides == 0
