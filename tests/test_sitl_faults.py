@@ -86,7 +86,7 @@ def test_garbage_floods_and_foreign_messages_do_not_stall_a_vehicle(sitl):
 
 
 def test_a_vehicle_flown_into_strong_wind_reports_a_crash(sitl):
-    fleet = sitl(WINDY, speedup=20.0)
+    fleet = sitl(WINDY, "--avoider", "straight", speedup=20.0)  # the safety filter would refuse to go in
     frame = frame_of(WINDY)
     with MavlinkClient(fleet.gcs_port) as client:
         client.wait_heartbeats([1], timeout=20)
@@ -123,3 +123,17 @@ def test_two_processes_see_each_other_over_zenoh_and_drop_a_silent_neighbour(tmp
         session.close()
         first.stop()
         second.stop()
+
+
+def test_the_safety_filter_will_not_fly_into_strong_wind(sitl):
+    fleet = sitl(WINDY, "--avoider", "safe", speedup=20.0)
+    frame = frame_of(WINDY)
+    with MavlinkClient(fleet.gcs_port) as client:
+        client.wait_heartbeats([1], timeout=20)
+        client.upload_mission(1, items_for(client, 1, frame, [(10.0, 10.0), (30.0, 10.0)]))
+        client.arm(1)
+        client.set_mission_mode(1)
+        time.sleep(3.0)  # 60 simulated seconds: enough to have crossed into the eastern region
+        assert client.vehicles[1].system_status != mavlink.MAV_STATE_EMERGENCY
+        x, _, _ = frame.to_local(client.vehicles[1].lat, client.vehicles[1].lon)
+        assert 18.0 < x < 20.0  # waiting at the boundary (x = 20) with its radius of clearance
