@@ -50,10 +50,10 @@ def _positive_int(text: str) -> int:
 
 
 def plan_scenario(scenario: Scenario, wind: np.ndarray) -> list[UavPath]:
-    world = scenario.world
+    """Fresh A* (Algorithm 1) for every UAV, C_free built once per radius."""
     planning = scenario.planning
     return plan_all(
-        lambda radius: world.free_space(wind, radius), scenario.uavs, planning.epsilon, planning.heuristic, planning.shortcut, planning.search
+        scenario.world.free_spaces(wind), scenario.uavs, planning.epsilon, planning.heuristic, planning.shortcut, planning.search
     )
 
 

@@ -24,7 +24,7 @@ from planner.database import PathRecord, Store
 from planner.scenario import Scenario
 from planner.similarity import Match, SimilarityIndex, SimilarityParams
 from planner.tuning import tune_path
-from planner.world import FreeSpace, Raster
+from planner.world import Raster
 
 
 @dataclass(frozen=True)
@@ -133,8 +133,7 @@ class PlanningService:
         timings = {"query_s": time.perf_counter() - began}
 
         planning = scenario.planning
-        spaces: dict[float, FreeSpace] = {}
-        space_for = lambda r: spaces.setdefault(r, scenario.world.free_space(wind, r))  # noqa: E731
+        space_for = scenario.world.free_spaces(wind)
         uavs: list[UavPlan] = []
         tuning_s = fresh_s = 0.0
         for uav in scenario.uavs:

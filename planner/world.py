@@ -15,6 +15,7 @@ the cells they touch and then dilated by the clearance.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -474,6 +475,17 @@ class World:
     def free_space(self, wind: np.ndarray, radius: float) -> FreeSpace:
         strong = self.region_bounds()[self.strong_regions(wind)]
         return FreeSpace(self.grid, self.static_blocked(radius), radius, strong, clearance_margin(radius, self.beta))
+
+    def free_spaces(self, wind: np.ndarray) -> Callable[[float], FreeSpace]:
+        """C_free for one wind scenario, built once per UAV radius on first use."""
+        spaces: dict[float, FreeSpace] = {}
+
+        def space_for(radius: float) -> FreeSpace:
+            if radius not in spaces:
+                spaces[radius] = self.free_space(wind, radius)
+            return spaces[radius]
+
+        return space_for
 
     def in_obstacle(self, x: float, y: float) -> bool:
         """Whether a point lies inside a static obstacle itself (no clearance)."""
