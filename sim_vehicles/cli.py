@@ -114,11 +114,52 @@ def run_router(argv: list[str]) -> int:
     return 0
 
 
+def run_avoider(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="sim-vehicles avoider", description="Train and evaluate the onboard DRL avoider.")
+    sub = p.add_subparsers(dest="action", required=True)
+    train_p = sub.add_parser("train", help="train the policy with PPO (resumes from DIR/checkpoint.pt)")
+    train_p.add_argument("--out", default="avoider-training", help="directory for the checkpoint, log.csv and curve.png")
+    train_p.add_argument("--iterations", type=int, default=400)
+    train_p.add_argument("--seed", type=int, default=0)
+    train_p.add_argument("--weights", default=None, help="also write the final weights here (and their provenance beside them)")
+    train_p.add_argument("--quiet", action="store_true")
+    eval_p = sub.add_parser("eval", help="evaluate a policy on a case file")
+    eval_p.add_argument("--cases", required=True, help="JSON {\"cases\": [[[sx, sy, gx, gy, pref_speed, radius], ...], ...]}")
+    eval_p.add_argument("--policy", default="drl", choices=["drl", "orca", "straight", "safe"])
+    eval_p.add_argument("--dt", type=float, default=0.05, help="simulation step (default 0.05 s, the 20 Hz control rate)")
+    eval_p.add_argument("--limit", type=int, default=None, help="evaluate only the first N cases")
+    eval_p.add_argument("--json", action="store_true")
+    args = p.parse_args(argv)
+    if args.action == "train":
+        import subprocess
+        from pathlib import Path
+
+        from sim_vehicles.avoider.train import TrainConfig, train
+
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip() or "unknown"
+        provenance = {"command": "sim-vehicles avoider " + " ".join(argv), "commit": commit}
+        checkpoint = train(Path(args.out), TrainConfig(iterations=args.iterations, seed=args.seed), not args.quiet,
+                           Path(args.weights) if args.weights else None, provenance)
+        print(f"checkpoint {checkpoint}; log {Path(args.out) / 'log.csv'}; curve {Path(args.out) / 'curve.png'}")
+        return 0
+    from sim_vehicles.avoider.evaluate import evaluate_file, format_metrics
+
+    try:
+        metrics = evaluate_file(args.cases, args.policy, args.dt, args.limit)
+    except (OSError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    print(__import__("json").dumps(metrics) if args.json else format_metrics(metrics))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
         if argv and argv[0] == "router":
             return run_router(argv[1:])
+        if argv and argv[0] == "avoider":
+            return run_avoider(argv[1:])
         return run_fleet(argv)
     except ScenarioError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -1,0 +1,84 @@
+"""The GA3C-CADRL observation (paper III.C; Everett, Chen and How, IROS 2018), in the host's goal frame.
+
+The x axis points from the host to its current waypoint. The host is
+    [distance to the waypoint, heading relative to it, preferred speed, radius]
+and each other object within sensing range is
+    [relative position (2), its velocity (2), its radius, combined radius, gap]
+with gap = centre distance minus both radii. The others are ordered farthest first, closest
+last (as GA3C-CADRL's released policy feeds its LSTM), at most ``MAX_OTHERS`` of them.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+HOST_SIZE = 4
+OTHER_SIZE = 7
+MAX_OTHERS = 10
+
+
+def wrap(angle: np.ndarray | float) -> np.ndarray | float:
+    return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
+
+
+def build(
+    position: np.ndarray, heading: float, goal: np.ndarray, pref_speed: float, radius: float,
+    others_p: np.ndarray, others_v: np.ndarray, others_r: np.ndarray, sensing_range: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """One host's (host vector, others matrix (k, 7)), k <= MAX_OTHERS."""
+    to_goal = goal - position
+    angle = math.atan2(to_goal[1], to_goal[0])
+    c, s = math.cos(angle), math.sin(angle)
+    host = np.array([math.hypot(*to_goal), float(wrap(heading - angle)), pref_speed, radius])
+    if len(others_p) == 0:
+        return host, np.zeros((0, OTHER_SIZE))
+    rel = others_p - position
+    dist = np.hypot(rel[:, 0], rel[:, 1])
+    keep = np.flatnonzero(dist - others_r <= sensing_range)
+    keep = keep[np.argsort(-dist[keep], kind="stable")][-MAX_OTHERS:]  # farthest first, closest last
+    rot = np.array([[c, s], [-s, c]])
+    p = rel[keep] @ rot.T
+    v = others_v[keep] @ rot.T
+    r = others_r[keep]
+    combined = r + radius
+    rows = np.column_stack([p, v, r, combined, dist[keep] - combined])
+    return host, rows
+
+
+def build_batch(
+    position: np.ndarray, heading: np.ndarray, goal: np.ndarray, pref_speed: np.ndarray, radius: np.ndarray,
+    velocity: np.ndarray, visible: np.ndarray, sensing_range: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Vectorised over (E, N) agents: host (E, N, 4), others (E, N, MAX_OTHERS, 7), counts (E, N).
+
+    `visible[e, i]` says whether agent i of environment e can be seen by the others at all.
+    """
+    E, N = heading.shape
+    to_goal = goal - position
+    angle = np.arctan2(to_goal[..., 1], to_goal[..., 0])
+    host = np.stack([np.hypot(to_goal[..., 0], to_goal[..., 1]), wrap(heading - angle), pref_speed, radius], axis=-1)
+    rel = position[:, None, :, :] - position[:, :, None, :]  # (E, host, other, 2)
+    dist = np.hypot(rel[..., 0], rel[..., 1])
+    combined = radius[:, :, None] + radius[:, None, :]
+    seen = visible[:, None, :] & (dist - radius[:, None, :] <= sensing_range)
+    seen &= ~np.eye(N, dtype=bool)[None]
+    order = np.argsort(np.where(seen, -dist, np.inf), axis=-1, kind="stable")  # seen farthest first, unseen last
+    counts = np.minimum(seen.sum(axis=-1), MAX_OTHERS)
+    c, s = np.cos(angle)[..., None], np.sin(angle)[..., None]
+    take = lambda a: np.take_along_axis(a, order, axis=-1)  # noqa: E731
+    px, py = take(rel[..., 0]), take(rel[..., 1])
+    vx, vy = take(np.broadcast_to(velocity[:, None, :, 0], (E, N, N))), take(np.broadcast_to(velocity[:, None, :, 1], (E, N, N)))
+    r_o = take(np.broadcast_to(radius[:, None, :], (E, N, N)))
+    comb, d = take(combined), take(dist)
+    rows = np.stack([c * px + s * py, -s * px + c * py, c * vx + s * vy, -s * vx + c * vy, r_o, comb, d - comb], axis=-1)
+    total = seen.sum(axis=-1)
+    # keep the closest MAX_OTHERS of the seen ones, still farthest first: shift so the last seen lands at count-1
+    out = np.zeros((E, N, MAX_OTHERS, OTHER_SIZE))
+    for k in range(MAX_OTHERS):
+        src = np.clip(total - counts + k, 0, N - 1)
+        valid = k < counts
+        picked = np.take_along_axis(rows, src[..., None, None].repeat(OTHER_SIZE, axis=-1), axis=2)[:, :, 0, :]
+        out[:, :, k, :] = np.where(valid[..., None], picked, 0.0)
+    return host, out, counts
