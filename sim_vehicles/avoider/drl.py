@@ -1,0 +1,73 @@
+"""The onboard DRL avoider: the trained GA3C-CADRL-style policy, with the safety filter around it.
+
+Every ``DECISION_PERIOD`` (0.1 s, the period it was trained at) the policy picks the most
+probable of its 11 actions from the GA3C-CADRL observation of the current waypoint and the
+tracked neighbours (static obstacles and strong-wind boundaries among them, as zero-velocity
+objects); the command is held in between. The forward pass is plain numpy (``NumpyPolicy``).
+The weights ship in this package (``weights/policy.pt``, with the command and commit that made
+them in ``weights/policy.json``).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from sim_vehicles.avoider.base import Command, Observation
+from sim_vehicles.avoider.network import ACTIONS, NumpyPolicy
+from sim_vehicles.avoider.observation import build
+from sim_vehicles.avoider.safety import SafetyFilter
+
+WEIGHTS = Path(__file__).resolve().parent / "weights" / "policy.pt"
+DECISION_PERIOD = 0.1
+
+
+def load_policy(path: Path = WEIGHTS) -> NumpyPolicy:
+    import torch
+
+    if not path.exists():
+        raise FileNotFoundError(f"no trained weights at {path}: run `sim-vehicles avoider train --weights {path}`")
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    return NumpyPolicy({k: v.numpy() for k, v in state.items()})
+
+
+class DrlPolicy:
+    """The bare learned policy (no filter), as evaluated against the baselines."""
+
+    name = "drl-raw"
+
+    def __init__(self, policy: NumpyPolicy | None = None, sensing_range: float = 8.0) -> None:
+        self.policy = policy or load_policy()
+        self.sensing_range = sensing_range
+        self._held: Command | None = None
+        self._since = math.inf
+        self.decision_seconds = 0.0
+        self.decisions = 0
+
+    def decide(self, observation: Observation) -> Command:
+        self._since += observation.dt
+        if self._held is not None and self._since < DECISION_PERIOD - 1e-9:
+            return self._held
+        import time
+
+        began = time.perf_counter()
+        n = observation.neighbours
+        others_p = np.array([x.position for x in n]).reshape(-1, 2)
+        others_v = np.array([x.velocity for x in n]).reshape(-1, 2)
+        others_r = np.array([x.radius for x in n])
+        host, others = build(observation.position, observation.heading, observation.waypoint, observation.max_speed,
+                             observation.radius, others_p, others_v, others_r, self.sensing_range)
+        fraction, turn = ACTIONS[int(np.argmax(self.policy.logits(host, others)))]
+        distance = float(np.hypot(*(observation.waypoint - observation.position)))
+        speed = min(fraction * observation.max_speed, distance / observation.dt)
+        self._held = Command(speed, observation.heading + turn)
+        self._since = 0.0
+        self.decision_seconds += time.perf_counter() - began
+        self.decisions += 1
+        return self._held
+
+
+def make_drl() -> SafetyFilter:
+    return SafetyFilter(DrlPolicy(), name="drl")

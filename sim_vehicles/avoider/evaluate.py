@@ -1,0 +1,181 @@
+"""Evaluating avoiders on GA3C-CADRL-style case files (``sim-vehicles avoider eval``).
+
+A case file holds ``{"cases": [[[start_x, start_y, goal_x, goal_y, pref_speed, radius], ...], ...]}``,
+one row per agent. Every agent of a case runs the same policy at the control step ``dt``; an
+agent that reaches its goal (within 0.2 m) stops there. A case succeeds when every agent
+arrives without any collision before 8x the longest straight-line time; it is a collision if
+two agents come closer than the sum of their radii, and stuck otherwise. Policies: ``drl`` (the
+trained policy with the safety filter), ``drl-raw`` (without it), ``safe`` (straight with the
+filter), ``straight`` and ``orca`` (ORCA through pyrvo, all agents stepped jointly).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from sim_vehicles.avoider.base import Neighbour, Observation
+from sim_vehicles.avoider.straight import StraightAvoider
+
+GOAL_TOLERANCE = 0.2
+SENSING_RANGE = 8.0
+
+
+def load_cases(path: str | Path) -> list[np.ndarray]:
+    try:
+        data = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise ValueError(f"{path}: no such case file") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: not JSON ({exc})") from None
+    cases = data.get("cases") if isinstance(data, dict) else None
+    if not isinstance(cases, list) or not cases:
+        raise ValueError(f"{path}: needs a non-empty list under 'cases'")
+    out = []
+    for i, case in enumerate(cases):
+        rows = np.asarray(case, dtype=float)
+        if rows.ndim != 2 or rows.shape[1] != 6 or len(rows) < 1 or np.any(rows[:, 4:] <= 0):
+            raise ValueError(f"{path}: case {i} must be rows of [start_x, start_y, goal_x, goal_y, pref_speed > 0, radius > 0]")
+        out.append(rows)
+    return out
+
+
+def _avoiders(name: str, n: int) -> list:
+    if name == "straight":
+        return [StraightAvoider() for _ in range(n)]
+    from sim_vehicles.avoider.safety import SafetyFilter
+
+    if name == "safe":
+        return [SafetyFilter(StraightAvoider(), name="safe") for _ in range(n)]
+    from sim_vehicles.avoider.drl import DrlPolicy, load_policy
+
+    policy = load_policy()
+    if name == "drl-raw":
+        return [DrlPolicy(policy) for _ in range(n)]
+    return [SafetyFilter(DrlPolicy(policy), name="drl") for _ in range(n)]
+
+
+def run_case(rows: np.ndarray, policy: str, dt: float) -> dict:
+    """Simulate one case; returns its outcome, each agent's arrival time and the decision time."""
+    n = len(rows)
+    position, goal = rows[:, 0:2].copy(), rows[:, 2:4].copy()
+    speed, radius = rows[:, 4], rows[:, 5]
+    straight = np.hypot(*(goal - position).T) / speed
+    limit = 8 * max(float(straight.max()), dt)
+    velocity = np.zeros((n, 2))
+    heading = np.arctan2(*(goal - position).T[::-1])
+    arrived = np.full(n, np.nan)
+    decision, decisions = 0.0, 0
+    orca = _orca_sim(rows, dt) if policy == "orca" else None
+    avoiders = None if orca is not None else _avoiders(policy, n)
+    t = 0.0
+    outcome = "stuck"
+    while t < limit:
+        done = ~np.isnan(arrived)
+        began = time.perf_counter()
+        if orca is not None:
+            new_velocity = _orca_step(orca, position, goal, speed, done, dt)
+        else:
+            new_velocity = np.zeros((n, 2))
+            for i in np.flatnonzero(~done):
+                others = [Neighbour(position[j], velocity[j], radius[j], "vehicle") for j in range(n)
+                          if j != i and math.dist(position[i], position[j]) - radius[j] <= SENSING_RANGE]
+                obs = Observation(position[i], velocity[i], radius[i], speed[i], heading[i], goal[i], True, dt, tuple(others))
+                cmd = avoiders[i].decide(obs)
+                v = min(max(cmd.speed, 0.0), speed[i])
+                heading[i] = cmd.heading
+                new_velocity[i] = (v * math.cos(cmd.heading), v * math.sin(cmd.heading))
+        decision += time.perf_counter() - began
+        decisions += int((~done).sum())
+        velocity = np.where(done[:, None], 0.0, new_velocity)
+        position = position + velocity * dt
+        t += dt
+        gaps = np.hypot(*(position[:, None] - position[None]).transpose(2, 0, 1)) - (radius[:, None] + radius[None])
+        np.fill_diagonal(gaps, np.inf)
+        if (gaps < 0).any():
+            outcome = "collision"
+            break
+        reach = np.isnan(arrived) & (np.hypot(*(goal - position).T) <= GOAL_TOLERANCE)
+        arrived[reach] = t
+        if not np.isnan(arrived).any():
+            outcome = "success"
+            break
+    return {"outcome": outcome, "extra": (arrived - straight).tolist(), "decision_s": decision, "decisions": decisions}
+
+
+def _orca_sim(rows: np.ndarray, dt: float):
+    import pyrvo
+
+    sim = pyrvo.RVOSimulator(dt, 8.0, 10, 2.0, 2.0, 0.5, 1.0)
+    for x, y, _, _, v, r in rows:
+        # a safety margin on the radius, as ORCA is usually run: agents that have arrived stop and do
+        # not reciprocate, and the discrete step lets the others graze them
+        sim.add_agent([float(x), float(y)], 8.0, 10, 2.0, 2.0, float(r) * 1.1 + 0.05, float(v))
+    return sim
+
+
+def _orca_step(sim, position: np.ndarray, goal: np.ndarray, speed: np.ndarray, done: np.ndarray, dt: float) -> np.ndarray:
+    n = len(position)
+    for i in range(n):
+        sim.set_agent_position(i, [float(position[i][0]), float(position[i][1])])
+        gap = goal[i] - position[i]
+        d = float(np.hypot(*gap))
+        pref = np.zeros(2) if done[i] or d < 1e-9 else gap / d * min(speed[i], d / dt)
+        sim.set_agent_pref_velocity(i, [float(pref[0]), float(pref[1])])
+    sim.do_step()
+    out = np.zeros((n, 2))
+    for i in range(n):
+        v = sim.get_agent_velocity(i)
+        out[i] = (v.x(), v.y()) if callable(getattr(v, "x", None)) else (v.x, v.y)
+    return out
+
+
+def evaluate(cases: list[np.ndarray], policy: str, dt: float) -> dict:
+    results = [run_case(rows, policy, dt) for rows in cases]
+    count = len(results)
+    share = lambda k: 100.0 * sum(r["outcome"] == k for r in results) / count  # noqa: E731
+    decisions = sum(r["decisions"] for r in results)
+    return {
+        "policy": policy, "cases": count, "agents": int(np.median([len(c) for c in cases])),
+        "success_pct": share("success"), "collision_pct": share("collision"), "stuck_pct": share("stuck"),
+        "decision_ms": 1e3 * sum(r["decision_s"] for r in results) / max(decisions, 1),
+        "results": results,
+    }
+
+
+def extra_time_percentiles(runs: list[dict]) -> dict[str, dict[str, float | None]]:
+    """Extra time to goal over the cases every compared policy solved (p50, p75, p90); a policy that
+    solves no case at all (straight-to-goal, usually) is left out of the intersection."""
+    solving = [r for r in runs if r["success_pct"] > 0]
+    solved = [i for i in range(runs[0]["cases"]) if all(r["results"][i]["outcome"] == "success" for r in solving)]
+    out = {}
+    for r in runs:
+        extra = [e for i in solved for e in r["results"][i]["extra"] if math.isfinite(e)]
+        out[r["policy"]] = {f"p{q}": (round(float(np.percentile(extra, q)), 3) if extra else None) for q in (50, 75, 90)}
+    return out
+
+
+def evaluate_file(path: str | Path, policy: str, dt: float, limit: int | None = None, baselines: tuple[str, ...] = ("orca", "straight")) -> dict:
+    cases = load_cases(path)[:limit]
+    names = [policy] + [b for b in baselines if b != policy]
+    runs = [evaluate(cases, name, dt) for name in names]
+    extra = extra_time_percentiles(runs)
+    summary = []
+    for r in runs:
+        summary.append({k: (round(v, 3) if isinstance(v, float) else v) for k, v in r.items() if k != "results"} | {"extra_time_s": extra[r["policy"]]})
+    return {"file": str(path), "dt": dt, "policies": summary}
+
+
+def format_metrics(metrics: dict) -> str:
+    lines = [f"{metrics['file']} (dt = {metrics['dt']:g} s)",
+             f"{'policy':>9} {'cases':>6} {'success %':>10} {'collision %':>12} {'stuck %':>8} {'extra p50/p75/p90 s':>22} {'decision ms':>12}"]
+    for p in metrics["policies"]:
+        e = p["extra_time_s"]
+        extra = "/".join("-" if e[k] is None else f"{e[k]:.2f}" for k in ("p50", "p75", "p90"))
+        lines.append(f"{p['policy']:>9} {p['cases']:>6} {p['success_pct']:>10.1f} {p['collision_pct']:>12.1f} {p['stuck_pct']:>8.1f} "
+                     f"{extra:>22} {p['decision_ms']:>12.3f}")
+    return "\n".join(lines)

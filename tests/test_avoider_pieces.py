@@ -1,0 +1,141 @@
+"""The DRL avoider's pieces: observation, network, environment, training loop, evaluation."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from sim_vehicles.avoider.env import LEARNER, STATIC, MultiAgentEnv, sample_case
+from sim_vehicles.avoider.evaluate import evaluate_file, load_cases, run_case
+from sim_vehicles.avoider.network import ACTIONS, NumpyPolicy, PolicyNetwork
+from sim_vehicles.avoider.observation import MAX_OTHERS, build, build_batch
+from sim_vehicles.avoider.train import TrainConfig, advantages, train
+from tests.conftest import ROOT
+
+
+def test_observation_is_in_the_goal_frame_and_orders_the_farthest_first():
+    host, others = build(np.zeros(2), math.pi / 2, np.array([0.0, 10.0]), 1.2, 0.5,
+                         np.array([[0.0, 3.0], [2.0, 0.0], [0.0, 50.0]]), np.array([[0.0, -1.0], [0.0, 0.0], [0.0, 0.0]]),
+                         np.array([0.4, 0.3, 0.5]), 8.0)
+    assert host == pytest.approx([10.0, 0.0, 1.2, 0.5])  # heading along the goal direction
+    assert len(others) == 2  # the one 50 m away is out of sensing range
+    np.testing.assert_allclose(others[0], [3.0, 0.0, -1.0, 0.0, 0.4, 0.9, 3.0 - 0.9], atol=1e-12)  # farthest first: ahead
+    np.testing.assert_allclose(others[1, :2], [0.0, -2.0], atol=1e-12)  # closest last: (2, 0) is 2 m to the right
+
+
+def test_batch_observation_matches_the_single_one():
+    rng = np.random.default_rng(4)
+    E, N = 3, 6
+    position = rng.uniform(-5, 5, (E, N, 2))
+    goal = rng.uniform(-5, 5, (E, N, 2))
+    heading = rng.uniform(-3, 3, (E, N))
+    speed, radius, velocity = rng.uniform(0.5, 1.5, (E, N)), rng.uniform(0.2, 0.8, (E, N)), rng.normal(0, 1, (E, N, 2))
+    host, others, counts = build_batch(position, heading, goal, speed, radius, velocity, np.ones((E, N), bool), 4.0)
+    for e in range(E):
+        for i in range(N):
+            mask = np.arange(N) != i
+            h, o = build(position[e, i], heading[e, i], goal[e, i], speed[e, i], radius[e, i],
+                         position[e, mask], velocity[e, mask], radius[e, mask], 4.0)
+            np.testing.assert_allclose(host[e, i], h, atol=1e-9)
+            assert counts[e, i] == len(o)
+            np.testing.assert_allclose(others[e, i, : len(o)], o, atol=1e-9)
+            assert not others[e, i, len(o):].any()
+
+
+def test_numpy_forward_pass_equals_torch():
+    torch.manual_seed(1)
+    net = PolicyNetwork()
+    ours = NumpyPolicy({k: v.detach().numpy() for k, v in net.state_dict().items()})
+    rng = np.random.default_rng(2)
+    for k in (0, 1, 4, MAX_OTHERS):
+        host = rng.normal(size=4)
+        others = rng.normal(size=(k, 7))
+        padded = np.zeros((1, MAX_OTHERS, 7))
+        padded[0, :k] = others
+        with torch.no_grad():
+            logits, _ = net(torch.tensor(host[None], dtype=torch.float32), torch.tensor(padded, dtype=torch.float32), torch.tensor([k]))
+        np.testing.assert_allclose(ours.logits(host, others), logits[0].numpy(), rtol=1e-4, atol=1e-5)
+
+
+def test_cases_start_apart_and_statics_stay_put():
+    rng = np.random.default_rng(0)
+    for n in (1, 2, 4, 10):
+        start, goal, speed, radius, kind = sample_case(rng, n)
+        gaps = np.hypot(*(start[:, None] - start[None]).transpose(2, 0, 1)) - (radius[:, None] + radius[None])
+        np.fill_diagonal(gaps, 1.0)
+        assert (gaps > 0).all() and kind[0] == LEARNER
+        assert np.allclose(start[kind == STATIC], goal[kind == STATIC])
+
+
+def test_environment_rewards_arrival_and_punishes_collision():
+    env = MultiAgentEnv(1, 2, np.random.default_rng(0))
+    env.position[0] = [[0.0, 0.0], [5.0, 0.0]]
+    env.goal[0] = [[0.15, 0.0], [-5.0, 0.0]]
+    env.heading[0] = [0.0, math.pi]
+    env.kind[0] = LEARNER
+    env.active[0] = True
+    env.speed[0] = 1.0
+    still = ACTIONS.index((0.0, 0.0))
+    reward, done, learner = env.step(np.array([[still, still]]))
+    assert done[0, 0] and reward[0, 0] > 0.9  # within 0.2 m of its goal
+    env = MultiAgentEnv(1, 2, np.random.default_rng(0))
+    env.position[0] = [[0.0, 0.0], [1.3, 0.0]]
+    env.goal[0] = [[5.0, 0.0], [-5.0, 0.0]]
+    env.heading[0] = [0.0, math.pi]
+    env.radius[0] = 0.6
+    env.kind[0] = LEARNER
+    env.active[0] = True
+    env.speed[0] = 1.0
+    ahead = ACTIONS.index((1.0, 0.0))
+    reward, done, _ = env.step(np.array([[ahead, ahead]]))
+    assert done.all() and (reward < -0.2).all()
+
+
+def test_gae_stops_at_an_agents_done():
+    batch = {"rewards": np.array([[[0.0]], [[1.0]], [[0.0]]]), "values": np.zeros((3, 1, 1)),
+             "dones": np.array([[[False]], [[True]], [[False]]]), "masks": np.ones((3, 1, 1), bool), "last_value": np.full((1, 1), 100.0)}
+    adv, _ = advantages(batch, 0.9, 1.0)
+    assert adv[1, 0, 0] == pytest.approx(1.0)  # no bootstrap past the done
+    assert adv[0, 0, 0] == pytest.approx(0.9)
+    assert adv[2, 0, 0] == pytest.approx(90.0)  # the new episode bootstraps from the last value
+
+
+def test_training_runs_checkpoints_and_resumes(tmp_path):
+    cfg = TrainConfig(iterations=2, envs=4, steps=8, minibatch=64, checkpoint_every=1, threads=1)
+    train(tmp_path, cfg, progress=False)
+    first = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
+    assert first["iteration"] == 2 and len(first["history"]) == 2
+    train(tmp_path, TrainConfig(**{**cfg.__dict__, "iterations": 3}), progress=False, weights=tmp_path / "w.pt", provenance={"command": "test"})
+    again = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
+    assert again["iteration"] == 3 and len(again["history"]) == 3
+    assert (tmp_path / "log.csv").read_text().count("\n") == 4 and (tmp_path / "curve.png").exists()
+    assert json.loads((tmp_path / "w.json").read_text())["command"] == "test"
+
+
+def test_orca_and_straight_baselines_on_a_swap(tmp_path):
+    case = np.array([[-3.0, 0.2, 3.0, 0.2, 1.0, 0.5], [3.0, 0.0, -3.0, 0.0, 1.0, 0.5]])  # ORCA deadlocks on an exact mirror
+    assert run_case(case, "straight", 0.05)["outcome"] == "collision"
+    orca = run_case(case, "orca", 0.05)
+    assert orca["outcome"] == "success" and min(orca["extra"]) >= 0
+    path = tmp_path / "cases.json"
+    path.write_text(json.dumps({"cases": [case.tolist(), (case * [1, 1, 1, 1, 1, 0.8]).tolist()]}))
+    metrics = evaluate_file(path, "safe", 0.05)
+    names = [p["policy"] for p in metrics["policies"]]
+    assert names == ["safe", "orca", "straight"]
+    assert metrics["policies"][2]["collision_pct"] == 100.0
+
+
+def test_eval_cli_refuses_a_bad_case_file(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"cases": [[[0, 0, 1, 1, -1, 0.5]]]}))
+    result = subprocess.run([sys.executable, "-m", "sim_vehicles", "avoider", "eval", "--cases", str(bad), "--policy", "straight"],
+                            capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert result.returncode == 2 and "case 0 must be rows" in result.stderr
+    with pytest.raises(ValueError, match="no such case file"):
+        load_cases(tmp_path / "none.json")
