@@ -24,7 +24,7 @@ from typing import Protocol
 import numba
 import numpy as np
 
-from planner.gridsearch import WORKSPACE, Workspace, heap_pop, heap_push, heap_reserve, heuristic, trace_cells
+from planner.gridsearch import WORKSPACE, Workspace, heap_pop, heap_push, heap_reserve, heuristic, open_start, trace_cells
 from planner.jps import jps_search
 from planner.world import FreeSpace
 
@@ -69,17 +69,7 @@ def _search(padded, g, parent, stamp, seen, start, goal, eps, kind, corner_cutti
     width = padded.shape[1]
     flat = padded.ravel()
     closed = seen + 1
-    keys = np.empty(4096)
-    tie = np.empty(4096)
-    nodes = np.empty(4096, dtype=np.int32)
-    size = 0
-    gr, gc = goal // width, goal % width
-    g[start] = 0.0
-    parent[start] = start
-    stamp[start] = seen
-    h0 = heuristic(kind, start // width, start % width, gr, gc, eps)
-    heap_push(keys, tie, nodes, size, h0, h0, start)
-    size += 1
+    keys, tie, nodes, size, gr, gc = open_start(g, parent, stamp, seen, start, goal, width, eps, kind)
     steps = np.array([-width - 1, -width, -width + 1, -1, 1, width - 1, width, width + 1])
     side_a = np.array([-width, 0, -width, 0, 0, width, 0, width])  # the two cells a diagonal passes
     side_b = np.array([-1, 0, 1, 0, 0, -1, 0, 1])

@@ -154,3 +154,18 @@ def trace_cells(parent, start, goal, width):
             cells[i] = (r - 1) * inner + (c - 1)
         node = prev
     return cells
+
+
+@numba.njit(cache=True)
+def open_start(g, parent, stamp, seen, start, goal, width, eps, kind):
+    """A fresh open list holding the start (g = 0, its own parent): (keys, tie, nodes, size, goal row, goal col)."""
+    keys = np.empty(4096)
+    tie = np.empty(4096)
+    nodes = np.empty(4096, dtype=np.int32)
+    gr, gc = goal // width, goal % width
+    g[start] = 0.0
+    parent[start] = start
+    stamp[start] = seen
+    h0 = heuristic(kind, start // width, start % width, gr, gc, eps)
+    heap_push(keys, tie, nodes, 0, h0, h0, start)
+    return keys, tie, nodes, 1, gr, gc

@@ -18,7 +18,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from planner.gridsearch import heap_pop, heap_push, heap_reserve, heuristic
+from planner.gridsearch import heap_pop, heap_push, heap_reserve, heuristic, open_start
 
 SQRT2 = 1.4142135623730951
 
@@ -126,17 +126,7 @@ def jps_search(padded, g, parent, stamp, seen, start, goal, eps, kind, cut):
     width = padded.shape[1]
     flat = padded.ravel()
     closed = seen + 1
-    keys = np.empty(4096)
-    tie = np.empty(4096)
-    nodes = np.empty(4096, dtype=np.int32)
-    size = 0
-    gr, gc = goal // width, goal % width
-    g[start] = 0.0
-    parent[start] = start
-    stamp[start] = seen
-    h0 = heuristic(kind, start // width, start % width, gr, gc, eps)
-    heap_push(keys, tie, nodes, size, h0, h0, start)
-    size += 1
+    keys, tie, nodes, size, gr, gc = open_start(g, parent, stamp, seen, start, goal, width, eps, kind)
     dirs = np.empty((8, 2), dtype=np.int64)
     expanded = 0
     while size > 0:

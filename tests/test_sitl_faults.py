@@ -14,7 +14,7 @@ from planner.geodesy import LocalFrame
 from planner.scenario import load_scenario
 from tests.conftest import ROOT, SCENARIOS, Sitl, free_port
 from tests.helpers.relay import LossyRelay
-from tests.test_sitl_pymavlink import items_for, wait_for
+from tests.test_sitl_pymavlink import items_for, start_mission, wait_for
 
 SMALL = SCENARIOS / "small.toml"
 WINDY = ROOT / "tests" / "data" / "windy.toml"
@@ -90,9 +90,7 @@ def test_a_vehicle_flown_into_strong_wind_reports_a_crash(sitl):
     frame = frame_of(WINDY)
     with MavlinkClient(fleet.gcs_port) as client:
         client.wait_heartbeats([1], timeout=20)
-        client.upload_mission(1, items_for(client, 1, frame, [(10.0, 10.0), (30.0, 10.0)]))
-        client.arm(1)
-        client.set_mission_mode(1)
+        start_mission(client, 1, frame, [(10.0, 10.0), (30.0, 10.0)])
         wait_for(lambda: client.vehicles[1].system_status == mavlink.MAV_STATE_EMERGENCY, 30, "the crash")
         texts = [t for _, t in client.vehicles[1].texts]
         assert any("crashed: wind 9 m/s exceeds zeta 7 m/s" in t for t in texts)
@@ -130,9 +128,7 @@ def test_the_safety_filter_will_not_fly_into_strong_wind(sitl):
     frame = frame_of(WINDY)
     with MavlinkClient(fleet.gcs_port) as client:
         client.wait_heartbeats([1], timeout=20)
-        client.upload_mission(1, items_for(client, 1, frame, [(10.0, 10.0), (30.0, 10.0)]))
-        client.arm(1)
-        client.set_mission_mode(1)
+        start_mission(client, 1, frame, [(10.0, 10.0), (30.0, 10.0)])
         time.sleep(3.0)  # 60 simulated seconds: enough to have crossed into the eastern region
         assert client.vehicles[1].system_status != mavlink.MAV_STATE_EMERGENCY
         x, _, _ = frame.to_local(client.vehicles[1].lat, client.vehicles[1].lon)

@@ -11,7 +11,7 @@ from gcs.link import MavlinkClient
 from sim_vehicles.bus import decode_state, make_config
 from tests.conftest import ROOT, SCENARIOS
 from tests.test_sitl_faults import frame_of
-from tests.test_sitl_pymavlink import items_for, wait_for
+from tests.test_sitl_pymavlink import items_for, start_mission, wait_for
 
 HEADON = ROOT / "tests" / "data" / "headon.toml"
 
@@ -45,9 +45,7 @@ def test_the_safety_filter_dodges_the_head_on_obstacle_and_still_arrives(sitl):
     frame = frame_of(HEADON)
     with MavlinkClient(fleet.gcs_port) as client:
         client.wait_heartbeats([1], timeout=20)
-        client.upload_mission(1, items_for(client, 1, frame, [(5.0, 10.0), (35.0, 10.0)]))
-        client.arm(1)
-        client.set_mission_mode(1)
+        start_mission(client, 1, frame, [(5.0, 10.0), (35.0, 10.0)])
         wait_for(lambda: client.vehicles[1].mission_state == mavlink.MISSION_STATE_COMPLETE, 60, "the mission to complete")
         assert not any("lost separation" in t for _, t in client.vehicles[1].texts)
 

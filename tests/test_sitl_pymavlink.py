@@ -24,6 +24,13 @@ def items_for(client: MavlinkClient, sysid: int, frame: LocalFrame, points, alt:
     return [client.waypoint_item(sysid, i, *frame.to_geodetic(x, y)[:2], alt) for i, (x, y) in enumerate(points)]
 
 
+def start_mission(client: MavlinkClient, sysid: int, frame: LocalFrame, points) -> None:
+    """Upload a waypoint mission, arm and switch to PX4's mission mode."""
+    client.upload_mission(sysid, items_for(client, sysid, frame, points))
+    client.arm(sysid)
+    client.set_mission_mode(sysid)
+
+
 def wait_for(predicate, timeout: float, what: str) -> None:
     deadline = time.time() + timeout
     while time.time() < deadline:
