@@ -133,3 +133,13 @@ def test_the_safety_filter_will_not_fly_into_strong_wind(sitl):
         assert client.vehicles[1].system_status != mavlink.MAV_STATE_EMERGENCY
         x, _, _ = frame.to_local(client.vehicles[1].lat, client.vehicles[1].lon)
         assert 18.0 < x < 20.0  # waiting at the boundary (x = 20) with its radius of clearance
+
+
+def test_a_vehicle_flown_into_a_building_reports_a_crash(sitl):
+    fleet = sitl(SMALL, "--avoider", "straight", "--no-obstacles", "--only", "1", speedup=20.0)
+    frame = frame_of(SMALL)
+    with MavlinkClient(fleet.gcs_port) as client:
+        client.wait_heartbeats([1], timeout=20)
+        start_mission(client, 1, frame, [(0.0, 0.0), (5.0, 2.5), (10.0, 5.0)])  # through the circular building at (5, 2.5)
+        wait_for(lambda: client.vehicles[1].system_status == mavlink.MAV_STATE_EMERGENCY, 30, "the crash")
+        assert any("crashed: flew into a static obstacle" in t for _, t in client.vehicles[1].texts)
