@@ -122,6 +122,8 @@ def run_avoider(argv: list[str]) -> int:
     train_p.add_argument("--iterations", type=int, default=400)
     train_p.add_argument("--seed", type=int, default=0)
     train_p.add_argument("--weights", default=None, help="also write the final weights here (and their provenance beside them)")
+    train_p.add_argument("--warm-start", type=int, default=0, metavar="STEPS",
+                         help="first imitate ORCA (pyrvo) for STEPS decisions per agent count (default 0: no warm start)")
     train_p.add_argument("--quiet", action="store_true")
     eval_p = sub.add_parser("eval", help="evaluate a policy on a case file")
     eval_p.add_argument("--cases", required=True, help="JSON {\"cases\": [[[sx, sy, gx, gy, pref_speed, radius], ...], ...]}")
@@ -138,7 +140,7 @@ def run_avoider(argv: list[str]) -> int:
 
         commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip() or "unknown"
         provenance = {"command": "sim-vehicles avoider " + " ".join(argv), "commit": commit}
-        checkpoint = train(Path(args.out), TrainConfig(iterations=args.iterations, seed=args.seed), not args.quiet,
+        checkpoint = train(Path(args.out), TrainConfig(iterations=args.iterations, seed=args.seed, warm_start=args.warm_start), not args.quiet,
                            Path(args.weights) if args.weights else None, provenance)
         print(f"checkpoint {checkpoint}; log {Path(args.out) / 'log.csv'}; curve {Path(args.out) / 'curve.png'}")
         return 0

@@ -38,6 +38,7 @@ class TrainConfig:
     seed: int = 0
     checkpoint_every: int = 10
     threads: int = 2
+    warm_start: int = 0  # decisions of ORCA demonstrations per agent count for a supervised start (0: none)
 
 
 def agents_for(iteration: int, total: int, rng: np.random.Generator) -> int:
@@ -156,6 +157,19 @@ def train(out: Path, cfg: TrainConfig, progress: bool = True, weights: Path | No
         start, history = state["iteration"], state["history"]
         rng.bit_generator.state = state["rng"]
         torch.set_rng_state(state["torch_rng"])
+    if start == 0 and cfg.warm_start > 0:
+        from sim_vehicles.avoider.imitation import demonstrations, warm_start
+
+        parts = [demonstrations(cfg.envs, n, cfg.warm_start, rng) for n in (2, 3, 4, 6, 8, 10)]
+        data = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+        accuracy = warm_start(net, data, rng=rng)
+        for group in optim.param_groups:  # fine-tune the imitated policy gently
+            group["lr"] = cfg.lr / 3
+        history.append({"iteration": 0, "agents": 0, "seconds": 0.0, "mean_reward": 0.0, "goal": 0.0, "collision": 0.0, "stuck": 0.0,
+                        "policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "warm_start_accuracy": accuracy,
+                        "demonstrations": len(data["labels"])})
+        if progress:
+            print(f"warm start on {len(data['labels'])} ORCA decisions: accuracy {accuracy:.2f}")
     bar = tqdm(range(start, cfg.iterations), initial=start, total=cfg.iterations, desc="training", disable=not progress)
     env = None
     for iteration in bar:
@@ -183,10 +197,14 @@ def train(out: Path, cfg: TrainConfig, progress: bool = True, weights: Path | No
 
 
 def write_log(out: Path, history: list[dict]) -> None:
+    fields = list(dict.fromkeys(k for row in history for k in row))
     with open(out / "log.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(history[0]))
+        writer = csv.DictWriter(f, fieldnames=fields)
         writer.writeheader()
         writer.writerows(history)
+    history = [h for h in history if h["iteration"] > 0]
+    if not history:
+        return
     from planner.plots import plt
 
     fig, ax = plt.subplots(figsize=(7, 4))
