@@ -20,6 +20,9 @@ from planner.scenario import Scenario
 from sim_vehicles.tracks import Sighting
 
 
+BUS_CRASH = "crashed (reported on the bus)"  # until the vehicle's own STATUSTEXT says why
+
+
 def cross_track(point: np.ndarray, polyline: np.ndarray) -> float:
     """Distance from a point to the nearest segment of a polyline."""
     a, b = polyline[:-1], polyline[1:]
@@ -111,7 +114,7 @@ class Monitor:
                 record.finished = s.t
                 self.events.append(f"UAV {s.id} reached its target at t = {s.t:.1f} s")
             if s.status == "crashed" and not record.crash_reason:
-                record.crash_reason = "crashed (reported on the bus)"
+                record.crash_reason = BUS_CRASH
             record.status = s.status
             self._separations(s)
 
@@ -140,7 +143,7 @@ class Monitor:
                 if state is None:
                     continue
                 for _, text in state.texts:
-                    if "crashed" in text and not record.crash_reason:
+                    if "crashed" in text and record.crash_reason in ("", BUS_CRASH):
                         record.crash_reason = text.split("crashed:", 1)[-1].strip() or text
                         self.events.append(text)
                 if not record.lost and record.finished is None and now - state.last_heartbeat > self.lost_after:

@@ -204,6 +204,18 @@ class Vehicle:
         polygons = [np.asarray(o.vertices, dtype=float) for o in self.scenario.obstacles if isinstance(o, Polygon)]
         return np.asarray(rects, dtype=float).reshape(-1, 4), circles, polygons
 
+    def blocked_rects(self) -> np.ndarray:
+        """The static and strong-wind rectangles within sensing range (for exact safety checks)."""
+        if self._shapes is None:
+            self._shapes = self._static_shapes()
+        rects = self._shapes[0]
+        if len(rects) == 0:
+            return rects
+        p = self.body.position
+        dx = np.maximum(np.maximum(rects[:, 0] - p[0], 0.0), p[0] - rects[:, 2])
+        dy = np.maximum(np.maximum(rects[:, 1] - p[1], 0.0), p[1] - rects[:, 3])
+        return rects[np.hypot(dx, dy) <= self.tracks.sensing_range]
+
     def static_neighbours(self) -> list[Neighbour]:
         """Paper III.C: static obstacles and strong-wind areas enter as zero-velocity objects,
         here the closest point of each boundary within sensing range."""
@@ -293,7 +305,8 @@ class Vehicle:
             return
         final = self.current == len(self.items) - 1
         observation = Observation(
-            b.position, np.array([b.vx, b.vy]), b.radius, self.cruise_speed, b.heading, target, final, dt, tuple(neighbours)
+            b.position, np.array([b.vx, b.vy]), b.radius, self.cruise_speed, b.heading, target, final, dt, tuple(neighbours),
+            self.blocked_rects(),
         )
         command = self.avoider.decide(observation)
         b.step(command.speed, command.heading, dt)

@@ -9,7 +9,7 @@ from sim_vehicles.avoider.straight import StraightAvoider
 AVOIDERS = {
     "straight": StraightAvoider,
     "safe": lambda: SafetyFilter(StraightAvoider(), name="safe"),  # straight, with the safety filter
-    "drl": lambda: __import__("sim_vehicles.avoider.drl", fromlist=["make_drl"]).make_drl(),  # trained policy + filter
+    "drl": lambda: __import__("sim_vehicles.avoider.drl", fromlist=["make_drl"]).make_drl(),  # learned policy + filter
 }
 
 

@@ -34,6 +34,9 @@ class Observation:
     final_waypoint: bool
     dt: float
     neighbours: tuple[Neighbour, ...] = field(default_factory=tuple)
+    # nearby static rectangles (obstacles and regions above zeta) as rows (x_min, y_min, x_max, y_max),
+    # for exact checks; the policy sees their closest points among the neighbours
+    blocked_rects: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
 
 
 @dataclass(frozen=True)

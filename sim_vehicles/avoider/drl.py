@@ -1,9 +1,11 @@
 """The onboard DRL avoider: the trained GA3C-CADRL-style policy, with the safety filter around it.
 
-Every ``DECISION_PERIOD`` (0.1 s, the period it was trained at) the policy picks the most
-probable of its 11 actions from the GA3C-CADRL observation of the current waypoint and the
+Every ``DECISION_PERIOD`` (0.1 s, the period it was trained at) the policy draws one of its 11
+actions from its softmax (the stochastic policy pi of paper III.C; each vehicle's draws are
+seeded, so runs repeat) given the GA3C-CADRL observation of the current waypoint and the
 tracked neighbours (static obstacles and strong-wind boundaries among them, as zero-velocity
-objects); the command is held in between. The forward pass is plain numpy (``NumpyPolicy``).
+objects); the command is held in between. ``greedy=True`` takes the most probable action
+instead (measured worse with the shipped weights: see README). The forward pass is plain numpy (``NumpyPolicy``).
 The weights ship in this package (``weights/policy.pt``, with the command and commit that made
 them in ``weights/policy.json``).
 """
@@ -22,6 +24,7 @@ from sim_vehicles.avoider.safety import SafetyFilter
 
 WEIGHTS = Path(__file__).resolve().parent / "weights" / "policy.pt"
 DECISION_PERIOD = 0.1
+LOOKAHEAD = 10.0  # the policy was trained on goals up to ~20 m away: a farther waypoint is seen 10 m ahead on its line
 
 
 def load_policy(path: Path = WEIGHTS) -> NumpyPolicy:
@@ -38,9 +41,11 @@ class DrlPolicy:
 
     name = "drl-raw"
 
-    def __init__(self, policy: NumpyPolicy | None = None, sensing_range: float = 8.0) -> None:
+    def __init__(self, policy: NumpyPolicy | None = None, sensing_range: float = 8.0, greedy: bool = False, seed: int = 0) -> None:
         self.policy = policy or load_policy()
         self.sensing_range = sensing_range
+        self.greedy = greedy
+        self.rng = np.random.default_rng(seed)
         self._held: Command | None = None
         self._since = math.inf
         self.decision_seconds = 0.0
@@ -57,10 +62,20 @@ class DrlPolicy:
         others_p = np.array([x.position for x in n]).reshape(-1, 2)
         others_v = np.array([x.velocity for x in n]).reshape(-1, 2)
         others_r = np.array([x.radius for x in n])
-        host, others = build(observation.position, observation.heading, observation.waypoint, observation.max_speed,
+        target = observation.waypoint
+        gap = target - observation.position
+        distance = float(np.hypot(*gap))
+        if distance > LOOKAHEAD:
+            target = observation.position + gap * (LOOKAHEAD / distance)
+        host, others = build(observation.position, observation.heading, target, observation.max_speed,
                              observation.radius, others_p, others_v, others_r, self.sensing_range)
-        fraction, turn = ACTIONS[int(np.argmax(self.policy.logits(host, others)))]
-        distance = float(np.hypot(*(observation.waypoint - observation.position)))
+        logits = self.policy.logits(host, others)
+        if self.greedy:
+            choice = int(np.argmax(logits))
+        else:
+            p = np.exp(logits - logits.max())
+            choice = int(self.rng.choice(len(p), p=p / p.sum()))
+        fraction, turn = ACTIONS[choice]
         speed = min(fraction * observation.max_speed, distance / observation.dt)
         self._held = Command(speed, observation.heading + turn)
         self._since = 0.0
@@ -69,5 +84,5 @@ class DrlPolicy:
         return self._held
 
 
-def make_drl() -> SafetyFilter:
-    return SafetyFilter(DrlPolicy(), name="drl")
+def make_drl(seed: int = 0) -> SafetyFilter:
+    return SafetyFilter(DrlPolicy(seed=seed), name="drl")

@@ -55,8 +55,8 @@ def _avoiders(name: str, n: int) -> list:
 
     policy = load_policy()
     if name == "drl-raw":
-        return [DrlPolicy(policy) for _ in range(n)]
-    return [SafetyFilter(DrlPolicy(policy), name="drl") for _ in range(n)]
+        return [DrlPolicy(policy, seed=i) for i in range(n)]
+    return [SafetyFilter(DrlPolicy(policy, seed=i), name="drl") for i in range(n)]
 
 
 def run_case(rows: np.ndarray, policy: str, dt: float) -> dict:

@@ -2,8 +2,9 @@
 
 Each step it checks the inner avoider's command: flown for ``horizon`` seconds at constant
 velocity, would it come within ``margin`` of any neighbour's combined radius (neighbours also
-moving at their tracked velocities), or of a static obstacle or strong-wind boundary (the
-zero-velocity objects of paper III.C)? If not, the command stands. Otherwise the filter picks,
+moving at their tracked velocities), or within its own radius of a static obstacle or
+strong-wind boundary (the zero-velocity objects of paper III.C; rectangles are checked
+exactly, other shapes by their closest points)? If not, the command stands. Otherwise the filter picks,
 among speed fractions x heading changes, the safe command closest to the inner one (heading
 first, then speed); if none is safe for the whole horizon, the one that stays safe longest.
 How often it overrides is counted, so its influence can be reported.
@@ -49,8 +50,8 @@ class SafetyFilter:
         return self.overrides / self.decisions if self.decisions else 0.0
 
     def _first_conflict(self, obs: Observation, velocities: np.ndarray) -> np.ndarray:
-        """For each candidate velocity (K, 2), the earliest conflict time over all neighbours."""
-        worst = np.full(len(velocities), np.inf)
+        """For each candidate velocity (K, 2), the earliest conflict time over all neighbours and rectangles."""
+        worst = self._first_entry(obs, velocities)
         for n in obs.neighbours:
             rel_p = np.broadcast_to(n.position - obs.position, velocities.shape)
             rel_v = n.velocity - velocities  # the neighbour as seen from us
@@ -59,10 +60,22 @@ class SafetyFilter:
             worst = np.minimum(worst, time_to_conflict(rel_p, rel_v, reach * (0.999 if n.kind == "static" else 1.0)))
         return worst
 
+    def _first_entry(self, obs: Observation, velocities: np.ndarray) -> np.ndarray:
+        """For each candidate velocity, when its straight flight first comes within the radius of a blocked rectangle."""
+        rects = obs.blocked_rects
+        if len(rects) == 0:
+            return np.full(len(velocities), np.inf)
+        times = np.linspace(0.0, self.horizon, int(self.horizon / 0.05) + 1)[1:]
+        points = obs.position + velocities[:, None, :] * times[None, :, None]  # (K, S, 2)
+        dx = np.maximum(np.maximum(rects[:, 0] - points[..., 0, None], 0.0), points[..., 0, None] - rects[:, 2])
+        dy = np.maximum(np.maximum(rects[:, 1] - points[..., 1, None], 0.0), points[..., 1, None] - rects[:, 3])
+        inside = (np.hypot(dx, dy) < obs.radius * 0.999).any(axis=-1)  # (K, S)
+        return np.where(inside.any(axis=1), times[np.argmax(inside, axis=1)], np.inf)
+
     def decide(self, observation: Observation) -> Command:
         self.decisions += 1
         wanted = self.inner.decide(observation)
-        if not observation.neighbours:
+        if not observation.neighbours and len(observation.blocked_rects) == 0:
             return wanted
         nominal = np.array([[wanted.speed * math.cos(wanted.heading), wanted.speed * math.sin(wanted.heading)]])
         current = self._first_conflict(observation, np.zeros((1, 2)))[0]

@@ -1,0 +1,36 @@
+"""The shipped policy weights: they load, they match their provenance, and they fly a small evaluation."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import torch
+
+from sim_vehicles.avoider.drl import WEIGHTS, load_policy
+from sim_vehicles.avoider.evaluate import evaluate, load_cases
+from sim_vehicles.avoider.network import PolicyNetwork
+from tests.conftest import ROOT
+
+CASES = ROOT.parent / "shared" / "benchmarks" / "ga3c-test-cases" / "2_agents.json"
+
+
+def test_weights_load_into_the_network_and_say_how_they_were_made():
+    net = PolicyNetwork()
+    net.load_state_dict(torch.load(WEIGHTS, weights_only=True))  # every tensor present, every shape right
+    provenance = json.loads(WEIGHTS.with_suffix(".json").read_text())
+    assert provenance["command"].startswith("sim-vehicles avoider train") and len(provenance["commit"]) == 40
+    assert WEIGHTS.stat().st_size < 5_000_000
+    policy = load_policy()
+    host, others = np.array([5.0, 0.2, 1.0, 0.5]), np.array([[3.0, 0.5, -1.0, 0.0, 0.5, 1.0, 2.0]])
+    with torch.no_grad():
+        logits, _ = net(torch.tensor(host[None], dtype=torch.float32), torch.tensor(others[None], dtype=torch.float32), torch.tensor([1]))
+    np.testing.assert_allclose(policy.logits(host, others), logits[0].numpy(), rtol=1e-4, atol=1e-5)
+
+
+def test_the_filtered_policy_solves_most_two_agent_cases():
+    cases = load_cases(CASES)[:20]
+    drl = evaluate(cases, "drl", 0.05)
+    assert drl["success_pct"] >= 70.0 and drl["collision_pct"] <= 10.0
+    raw = evaluate(cases, "drl-raw", 0.05)
+    assert raw["success_pct"] >= 10.0  # the bare policy heads for its goals (a random network would not)
