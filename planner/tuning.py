@@ -79,8 +79,6 @@ def tune_path(
     for label, point in (("start", start), ("goal", goal)):
         if not space.point_is_free(*point):
             raise NoPathError(uav_id, f"its {label} ({point[0]:g}, {point[1]:g}) is not in the current free space")
-    if space.first_blocked_run(points) is None:  # the whole path is still free: Algorithm 2 keeps every waypoint
-        return TunedPath(GridPath(points, GridPath.polyline_length(points)), 0)
     kept = [points[0]]
     repaired = 0
     k = 1
