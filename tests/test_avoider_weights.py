@@ -12,7 +12,7 @@ from sim_vehicles.avoider.evaluate import evaluate, load_cases
 from sim_vehicles.avoider.network import PolicyNetwork
 from tests.conftest import ROOT
 
-CASES = ROOT.parent / "shared" / "benchmarks" / "ga3c-test-cases" / "2_agents.json"
+CASES = ROOT / "tests" / "data" / "two_agent_cases.json"  # 20 cases of our own generator (env.sample_case, seed 123)
 
 
 def test_weights_load_into_the_network_and_say_how_they_were_made():
@@ -29,8 +29,8 @@ def test_weights_load_into_the_network_and_say_how_they_were_made():
 
 
 def test_the_filtered_policy_solves_most_two_agent_cases():
-    cases = load_cases(CASES)[:20]
+    cases = load_cases(CASES)
     drl = evaluate(cases, "drl", 0.05)
-    assert drl["success_pct"] >= 70.0 and drl["collision_pct"] <= 10.0
+    assert drl["success_pct"] >= 80.0 and drl["collision_pct"] <= 10.0  # shipped weights: 100 / 0
     raw = evaluate(cases, "drl-raw", 0.05)
-    assert raw["success_pct"] >= 10.0  # the bare policy heads for its goals (a random network would not)
+    assert raw["success_pct"] >= 50.0  # the bare policy: 80; an untrained network: 0 (with or without the filter)
