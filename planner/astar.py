@@ -83,7 +83,6 @@ def _search(padded, g, parent, stamp, seen, start, goal, eps, kind, corner_cutti
         expanded += 1
         if node == goal:
             return True, expanded
-        r, c = node // width, node % width
         g_node = g[node]
         for k in range(8):
             nb = node + steps[k]
@@ -96,12 +95,11 @@ def _search(padded, g, parent, stamp, seen, start, goal, eps, kind, corner_cutti
                 cand = g_node + 1.4142135623730951
             else:
                 cand = g_node + 1.0
-            if stamp[nb] != seen or cand < g[nb]:
+            if stamp[nb] != seen or cand < g[nb]:  # gridsearch.relax, written out: the call costs 40% in this loop
                 g[nb] = cand
                 parent[nb] = node
                 stamp[nb] = seen
-                rr, cc = nb // width, nb % width
-                h = heuristic(kind, rr, cc, gr, gc, eps)
+                h = heuristic(kind, nb // width, nb % width, gr, gc, eps)
                 keys, tie, nodes = heap_reserve(keys, tie, nodes, size)
                 heap_push(keys, tie, nodes, size, cand + h, h, nb)
                 size += 1

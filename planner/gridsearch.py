@@ -169,3 +169,17 @@ def open_start(g, parent, stamp, seen, start, goal, width, eps, kind):
     h0 = heuristic(kind, start // width, start % width, gr, gc, eps)
     heap_push(keys, tie, nodes, 0, h0, h0, start)
     return keys, tie, nodes, 1, gr, gc
+
+
+@numba.njit(cache=True)
+def relax(g, parent, stamp, seen, keys, tie, nodes, size, node, nb, cand, kind, gr, gc, width, eps):
+    """Algorithm 1 lines 11-17: if `cand` improves g of `nb`, record it and (re)open `nb`. Returns the heap."""
+    if stamp[nb] == seen and cand >= g[nb]:
+        return keys, tie, nodes, size
+    g[nb] = cand
+    parent[nb] = node
+    stamp[nb] = seen
+    h = heuristic(kind, nb // width, nb % width, gr, gc, eps)
+    keys, tie, nodes = heap_reserve(keys, tie, nodes, size)
+    heap_push(keys, tie, nodes, size, cand + h, h, nb)
+    return keys, tie, nodes, size + 1

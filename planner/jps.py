@@ -18,7 +18,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from planner.gridsearch import heap_pop, heap_push, heap_reserve, heuristic, open_start
+from planner.gridsearch import heap_pop, open_start, relax
 
 SQRT2 = 1.4142135623730951
 
@@ -151,12 +151,5 @@ def jps_search(padded, g, parent, stamp, seen, start, goal, eps, kind, cut):
                 continue
             run = max(abs(jump // width - node // width), abs(jump % width - node % width))
             cand = g[node] + run * (SQRT2 if dx != 0 and dy != 0 else 1.0)
-            if stamp[jump] != seen or cand < g[jump]:
-                g[jump] = cand
-                parent[jump] = node
-                stamp[jump] = seen
-                h = heuristic(kind, jump // width, jump % width, gr, gc, eps)
-                keys, tie, nodes = heap_reserve(keys, tie, nodes, size)
-                heap_push(keys, tie, nodes, size, cand + h, h, jump)
-                size += 1
+            keys, tie, nodes, size = relax(g, parent, stamp, seen, keys, tie, nodes, size, node, jump, cand, kind, gr, gc, width, eps)
     return False, expanded
