@@ -15,12 +15,14 @@ from __future__ import annotations
 import hashlib
 import json
 import time
+import weakref
+from collections import OrderedDict
 from dataclasses import asdict, dataclass, field, is_dataclass
 
 import numpy as np
 
 from planner.astar import NoPathError, astar, shortcut
-from planner.database import PathRecord, Store
+from planner.database import PathRecord, PlanRecord, Store
 from planner.scenario import Scenario
 from planner.similarity import Match, SimilarityIndex, SimilarityParams
 from planner.tuning import tune_path
@@ -104,7 +106,28 @@ class PlanningService:
         self.store = store
         self.params = params
         self._indexes: dict[int, tuple[SimilarityIndex, int]] = {}  # mission id -> (index, last plan id)
+        self._plans: OrderedDict[int, PlanRecord] = OrderedDict()  # stored plans never change: a small LRU of loaded ones
+        self._keys: dict[int, tuple[weakref.ref, tuple[str, dict]]] = {}  # id(scenario) -> (its weak reference, mission key)
         SimilarityIndex.warm_up()
+
+    def mission_key(self, scenario: Scenario) -> tuple[str, dict]:
+        """mission_key(scenario), computed once per scenario object."""
+        cached = self._keys.get(id(scenario))
+        if cached is not None and cached[0]() is scenario:
+            return cached[1]
+        key = mission_key(scenario)
+        self._keys[id(scenario)] = (weakref.ref(scenario), key)
+        return key
+
+    def load_plan(self, plan_id: int) -> PlanRecord:
+        record = self._plans.get(plan_id)
+        if record is None:
+            record = self._plans[plan_id] = self.store.load_plan(plan_id)
+            if len(self._plans) > 256:
+                self._plans.popitem(last=False)
+        else:
+            self._plans.move_to_end(plan_id)
+        return record
 
     def index(self, mission_id: int, rows: int, cols: int) -> SimilarityIndex:
         """The mission's index, brought up to date with plans stored since (by anyone)."""
@@ -119,7 +142,7 @@ class PlanningService:
         return index
 
     def query(self, scenario: Scenario, wind: np.ndarray) -> tuple[int | None, Match | None]:
-        key, _ = mission_key(scenario)
+        key, _ = self.mission_key(scenario)
         mission_id = self.store.find_mission(key)
         if mission_id is None:
             return None, None
@@ -129,7 +152,7 @@ class PlanningService:
         began = time.perf_counter()
         wind = np.asarray(wind, dtype=float)
         mission_id, match = self.query(scenario, wind)
-        record = self.store.load_plan(match.id) if match else None
+        record = self.load_plan(match.id) if match else None
         timings = {"query_s": time.perf_counter() - began}
 
         planning = scenario.planning
@@ -173,7 +196,7 @@ class PlanningService:
         self, scenario: Scenario, wind: np.ndarray, uavs: list[UavPlan], seconds: float,
         tuned_from: int | None = None, match: Match | None = None,
     ) -> int:
-        key, description = mission_key(scenario)
+        key, description = self.mission_key(scenario)
         mission_id = self.store.mission_id(key, description)
         paths = [PathRecord(u.uav_id, u.waypoints, u.length, u.method, u.repaired) for u in uavs]
         any_tuned = any(u.method == "tuned" for u in uavs)

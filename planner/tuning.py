@@ -37,7 +37,7 @@ def _window_pad(space: FreeSpace) -> float:
         extent = float(np.max(np.maximum(space.rects[:, 2] - space.rects[:, 0], space.rects[:, 3] - space.rects[:, 1])))
     else:
         extent = 0.0
-    return max(extent + 2 * space.margin, 20 * space.grid.beta)
+    return max(0.6 * extent + 2 * space.margin, 20 * space.grid.beta)
 
 
 def _bridge(space: FreeSpace, a: tuple[float, float], b: tuple[float, float], uav_id, epsilon, heuristic, search) -> GridPath:
@@ -79,9 +79,11 @@ def tune_path(
     for label, point in (("start", start), ("goal", goal)):
         if not space.point_is_free(*point):
             raise NoPathError(uav_id, f"its {label} ({point[0]:g}, {point[1]:g}) is not in the current free space")
-    kept = [points[0]]
+    k = space.first_unsafe(points)  # the loop below from the first waypoint it would not keep
+    if k == len(points):
+        return TunedPath(GridPath(points, GridPath.polyline_length(points)), 0)
+    kept = list(points[:k])
     repaired = 0
-    k = 1
     while k < len(points):
         here = tuple(kept[-1])
         if space.point_is_free(*points[k]) and space.segment_is_free(here, tuple(points[k])):

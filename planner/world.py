@@ -367,6 +367,20 @@ def _line_of_sight(static, rects, margin, x0, y0, beta, points):
     return kept[:count]
 
 
+@numba.njit(cache=True)
+def _first_unsafe(static, rects, margin, x0, y0, beta, points):
+    """Index of the first waypoint (from 1) that, or whose segment from the previous one, leaves C_free; n if none."""
+    ny, nx = static.shape
+    for k in range(1, points.shape[0]):
+        col = min(max(int(math.floor((points[k, 0] - x0) / beta)), 0), nx - 1)
+        row = min(max(int(math.floor((points[k, 1] - y0) / beta)), 0), ny - 1)
+        if _cell_blocked(static, rects, margin, x0, y0, beta, row, col):
+            return k
+        if not _segment_clear(static, rects, margin, x0, y0, beta, points[k - 1, 0], points[k - 1, 1], points[k, 0], points[k, 1]):
+            return k
+    return points.shape[0]
+
+
 NO_RECTS = np.zeros((0, 4))
 
 
@@ -423,6 +437,10 @@ class FreeSpace:
             *self._args(), np.ascontiguousarray(polyline, dtype=float), self.grid.beta / 2.0
         )
         return (int(s_in), (x_in, y_in), int(s_out), (x_out, y_out)) if found else None
+
+    def first_unsafe(self, points: np.ndarray) -> int:
+        """The first waypoint k >= 1 that, or whose segment from waypoint k - 1, is not free; len(points) if none."""
+        return int(_first_unsafe(*self._args(), np.ascontiguousarray(points, dtype=float)))
 
     def line_of_sight(self, points: np.ndarray) -> np.ndarray:
         """Indices of the points a line-of-sight pass keeps (first and last included)."""
