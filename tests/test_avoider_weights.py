@@ -32,5 +32,6 @@ def test_the_filtered_policy_solves_most_two_agent_cases():
     cases = load_cases(CASES)
     drl = evaluate(cases, "drl", 0.05)
     assert drl["success_pct"] >= 80.0 and drl["collision_pct"] <= 10.0  # shipped weights: 100 / 0
+    assert 0.0 < drl["filter_override_pct"] < 100.0  # the filter steps in, but it is not doing all the flying
     raw = evaluate(cases, "drl-raw", 0.05)
     assert raw["success_pct"] >= 50.0  # the bare policy: 80; an untrained network: 0 (with or without the filter)

@@ -74,6 +74,7 @@ def run_case(rows: np.ndarray, policy: str, dt: float) -> dict:
     avoiders = None if orca is not None else _avoiders(policy, n)
     t = 0.0
     outcome = "stuck"
+    filters = [a for a in (avoiders or []) if hasattr(a, "override_rate")]
     while t < limit:
         done = ~np.isnan(arrived)
         began = time.perf_counter()
@@ -104,7 +105,10 @@ def run_case(rows: np.ndarray, policy: str, dt: float) -> dict:
         if not np.isnan(arrived).any():
             outcome = "success"
             break
-    return {"outcome": outcome, "extra": (arrived - straight).tolist(), "decision_s": decision, "decisions": decisions}
+    overrides = sum(f.overrides for f in filters)
+    checked = sum(f.decisions for f in filters)
+    return {"outcome": outcome, "extra": (arrived - straight).tolist(), "decision_s": decision, "decisions": decisions,
+            "filter_overrides": overrides, "filter_decisions": checked}
 
 
 def _orca_sim(rows: np.ndarray, dt: float):
@@ -143,6 +147,8 @@ def evaluate(cases: list[np.ndarray], policy: str, dt: float) -> dict:
         "policy": policy, "cases": count, "agents": int(np.median([len(c) for c in cases])),
         "success_pct": share("success"), "collision_pct": share("collision"), "stuck_pct": share("stuck"),
         "decision_ms": 1e3 * sum(r["decision_s"] for r in results) / max(decisions, 1),
+        "filter_override_pct": (100.0 * sum(r["filter_overrides"] for r in results) / checked
+                                if (checked := sum(r["filter_decisions"] for r in results)) else None),
         "results": results,
     }
 
@@ -172,10 +178,12 @@ def evaluate_file(path: str | Path, policy: str, dt: float, limit: int | None = 
 
 def format_metrics(metrics: dict) -> str:
     lines = [f"{metrics['file']} (dt = {metrics['dt']:g} s)",
-             f"{'policy':>9} {'cases':>6} {'success %':>10} {'collision %':>12} {'stuck %':>8} {'extra p50/p75/p90 s':>22} {'decision ms':>12}"]
+             f"{'policy':>9} {'cases':>6} {'success %':>10} {'collision %':>12} {'stuck %':>8} {'extra p50/p75/p90 s':>22} "
+             f"{'decision ms':>12} {'filter overrides %':>19}"]
     for p in metrics["policies"]:
         e = p["extra_time_s"]
         extra = "/".join("-" if e[k] is None else f"{e[k]:.2f}" for k in ("p50", "p75", "p90"))
+        override = "-" if p["filter_override_pct"] is None else f"{p['filter_override_pct']:.1f}"
         lines.append(f"{p['policy']:>9} {p['cases']:>6} {p['success_pct']:>10.1f} {p['collision_pct']:>12.1f} {p['stuck_pct']:>8.1f} "
-                     f"{extra:>22} {p['decision_ms']:>12.3f}")
+                     f"{extra:>22} {p['decision_ms']:>12.3f} {override:>19}")
     return "\n".join(lines)
