@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import struct
-import sys
 import threading
 import time
 from collections.abc import Callable
@@ -235,6 +234,3 @@ def summary_table(data: dict) -> str:
     lines.append(f"J = sum of flight times = {j:.1f} s" if j is not None else "J undefined: not every UAV reached its target")
     return "\n".join(lines)
 
-
-def eprint(text: str) -> None:
-    print(text, file=sys.stderr)
