@@ -64,7 +64,8 @@ def free_base(count: int) -> int:
 
 def run_ours(count: int, seconds: float, speedup: float, measure_latency: bool) -> tuple[float, list[float]]:
     endpoint = f"tcp/127.0.0.1:{30000 + os.getpid() % 1000 + count}"
-    options = FleetOptions(speedup=speedup, ports=Ports.from_base(free_base(count), count), listen=[endpoint], obstacles=False)
+    options = FleetOptions(speedup=speedup, ports=Ports.from_base(free_base(count), count), listen=[endpoint], obstacles=False,
+                           avoider="straight")
     fleet = Fleet(scenario_for(count), options)
     start_missions(fleet)
     ages: list[float] = []
