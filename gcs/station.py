@@ -8,7 +8,6 @@ its target, crashed or gone silent -> report, picture, telemetry logs and .plan 
 
 from __future__ import annotations
 
-import json
 import struct
 import threading
 import time
@@ -27,7 +26,8 @@ from gcs.report import report, trajectory_figure, write_report
 from planner.database import open_store
 from planner.scenario import Scenario
 from planner.service import PlanningService, PlanResult
-from sim_vehicles.bus import DEFAULT_ENDPOINT, decode_state, make_config
+from sim_vehicles.bus import DEFAULT_ENDPOINT, Bus, make_config
+from sim_vehicles.tracks import Sighting
 
 
 @dataclass
@@ -51,7 +51,7 @@ class GroundStation:
     def __init__(self, scenario: Scenario, options: StationOptions, say: Callable[[str], None] = print) -> None:
         self.scenario, self.options, self.say = scenario, options, say
         self.client: MavlinkClient | None = None
-        self.session: Any = None
+        self.bus: Bus | None = None
         self.monitor: Monitor | None = None
         self._pending: list = []
         self._tlogs: dict[int, Any] = {}
@@ -59,15 +59,13 @@ class GroundStation:
 
     # -- connections ---------------------------------------------------------------------
     def connect(self) -> None:
-        import zenoh
-
         try:
             self.client = MavlinkClient(self.options.gcs_port)
         except OSError as exc:
             raise StationError(f"cannot listen for vehicles on UDP port {self.options.gcs_port}: {exc}") from None
         self.client.on_message(self._log_tlog)
-        self.session = zenoh.open(make_config([], self.options.zenoh_connect))
-        self._subscriber = self.session.declare_subscriber("utm/*/*/state", self._on_bus)
+        self.bus = Bus(make_config([], self.options.zenoh_connect))
+        self.bus.on_states(self._on_state)
         ids = [u.id for u in self.scenario.uavs]
         try:
             self.client.wait_heartbeats(ids, timeout=self.options.heartbeat_timeout)
@@ -82,21 +80,15 @@ class GroundStation:
         self.say(f"connected to {len(ids)} vehicles on UDP {self.client.port} (system ids {ids}) and on zenoh")
 
     def close(self) -> None:
-        if self.session is not None:
-            try:
-                self._subscriber.undeclare()
-            except Exception:
-                pass
-            self.session.close()
+        if self.bus is not None:
+            self.bus.close()
         if self.client is not None:
             self.client.close()
         for f in self._tlogs.values():
             f.close()
 
-    def _on_bus(self, sample: Any) -> None:
-        s = decode_state(sample.payload.to_bytes())
-        if s is None:
-            return
+    def _on_state(self, s: Sighting) -> None:
+        """A state heard on the bus (zenoh's thread): held until the flight starts, then monitored."""
         with self._lock:
             if self.monitor is None:
                 self._pending.append(s)
@@ -116,15 +108,14 @@ class GroundStation:
     # -- planning ------------------------------------------------------------------------
     def current_wind(self) -> tuple[np.ndarray, str]:
         source = self.options.wind_source
-        if source in ("auto", "forecast") and self.session is not None:
-            for reply in self.session.get("utm/wind/forecast", timeout=3.0):
-                try:
-                    d = json.loads(reply.ok.payload.to_bytes())
-                    speeds = np.asarray(d["speeds"], dtype=float)
-                except (AttributeError, ValueError, KeyError, TypeError):
-                    continue
-                if speeds.size == self.scenario.wind.rows * self.scenario.wind.cols:
-                    return speeds, "zenoh forecast (utm/wind/forecast)"
+        if source in ("auto", "forecast") and self.bus is not None:
+            forecast = self.bus.get_wind_forecast(timeout=3.0)
+            try:
+                speeds = np.asarray(forecast["speeds"], dtype=float) if forecast else np.empty(0)
+            except (KeyError, TypeError, ValueError):
+                speeds = np.empty(0)
+            if speeds.size == self.scenario.wind.rows * self.scenario.wind.cols:
+                return speeds, "zenoh forecast (utm/wind/forecast)"
             if source == "forecast":
                 raise StationError("no wind forecast answered on utm/wind/forecast")
         return self.scenario.current_wind(), f"scenario file (seed {self.scenario.wind.seed})"

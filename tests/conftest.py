@@ -71,35 +71,16 @@ def store_url(request, tmp_path):
 
 
 def free_port() -> int:
-    import socket
+    from gcs.sitl import free_tcp_port
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    return free_tcp_port()
 
 
-def free_base_port(span: int = 10) -> int:
+def free_base_port(count: int = 3) -> int:
     """A base port P whose whole SITL layout (see sim_vehicles.link.Ports.from_base) is free."""
-    import random
-    import socket
+    from gcs.sitl import free_layout
 
-    rng = random.Random()
-    for _ in range(200):
-        base = rng.randrange(20000, 50000, 10)
-        ports = [base + i for i in range(span + 1)] + [base + 4030 + i for i in range(span)] + [base + 2 * span + i for i in range(span)]
-        try:
-            socks = []
-            for port in ports:
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", port))
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-        return base
-    raise RuntimeError("no free UDP port range found")
+    return free_layout(count)
 
 
 class Sitl:
