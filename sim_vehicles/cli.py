@@ -124,6 +124,9 @@ def run_avoider(argv: list[str]) -> int:
     train_p.add_argument("--weights", default=None, help="also write the final weights here (and their provenance beside them)")
     train_p.add_argument("--warm-start", type=int, default=0, metavar="STEPS",
                          help="first imitate ORCA (pyrvo) for STEPS decisions per agent count (default 0: no warm start)")
+    train_p.add_argument("--init", default=None, metavar="WEIGHTS",
+                         help="start from these weights (e.g. the shipped ones) and fine-tune gently; ignored when resuming")
+    train_p.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
     train_p.add_argument("--quiet", action="store_true")
     eval_p = sub.add_parser("eval", help="evaluate a policy on a case file")
     eval_p.add_argument("--cases", required=True, help="JSON {\"cases\": [[[sx, sy, gx, gy, pref_speed, radius], ...], ...]}")
@@ -140,8 +143,12 @@ def run_avoider(argv: list[str]) -> int:
 
         commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip() or "unknown"
         provenance = {"command": "sim-vehicles avoider " + " ".join(argv), "commit": commit}
-        checkpoint = train(Path(args.out), TrainConfig(iterations=args.iterations, seed=args.seed, warm_start=args.warm_start), not args.quiet,
-                           Path(args.weights) if args.weights else None, provenance)
+        cfg = TrainConfig(iterations=args.iterations, seed=args.seed, warm_start=args.warm_start, threads=args.threads)
+        if args.init and not Path(args.init).is_file():
+            print(f"error: --init {args.init}: no such weights file", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        checkpoint = train(Path(args.out), cfg, not args.quiet, Path(args.weights) if args.weights else None, provenance,
+                           Path(args.init) if args.init else None)
         print(f"checkpoint {checkpoint}; log {Path(args.out) / 'log.csv'}; curve {Path(args.out) / 'curve.png'}")
         return 0
     from sim_vehicles.avoider.evaluate import evaluate_file, format_metrics

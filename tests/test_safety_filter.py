@@ -18,8 +18,8 @@ def test_time_to_conflict_solves_the_closing_quadratic():
     assert t[2] == 0.0  # already inside
 
 
-def observation(neighbours, heading_to=(10.0, 0.0)):
-    return Observation(np.zeros(2), np.zeros(2), 0.6, 5.0, 0.0, np.array(heading_to), False, 0.05, tuple(neighbours))
+def observation(neighbours, heading_to=(10.0, 0.0), final=False):
+    return Observation(np.zeros(2), np.zeros(2), 0.6, 5.0, 0.0, np.array(heading_to), final, 0.05, tuple(neighbours))
 
 
 def test_a_clear_path_is_left_alone_and_a_head_on_one_is_overridden():
@@ -39,3 +39,21 @@ def test_static_boundaries_at_exactly_the_planned_clearance_do_not_trigger_it():
     wall = Neighbour(np.array([3.0, 0.6]), np.zeros(2), 0.0, "static")  # flying along a wall 0.6 m away
     command = f.decide(observation([wall]))
     assert (command.speed, command.heading) == (5.0, 0.0) and f.overrides == 0
+
+
+def test_inside_the_margin_it_steers_out_instead_of_holding_course():
+    f = SafetyFilter(StraightAvoider())
+    # a vehicle crossing just ahead, already within the 0.3 m margin (gap 0.1 m), coming our way
+    crossing = Neighbour(np.array([1.3, 0.0]), np.array([0.0, 0.0]) + np.array([-0.5, 0.0]), 0.6)
+    command = f.decide(observation([crossing]))
+    velocity = np.array([command.speed * math.cos(command.heading), command.speed * math.sin(command.heading)])
+    closing_rate = np.dot(crossing.position, crossing.velocity - velocity)
+    assert closing_rate >= 0.0, "the chosen command must not close the distance"
+
+
+def test_a_goal_beside_a_stopped_vehicle_stays_reachable():
+    # the goal lies 0.1 m outside the combined radius of a vehicle that has stopped there (closer than the mover margin)
+    stopped = Neighbour(np.array([3.0, 1.4]), np.zeros(2), 0.6)
+    f = SafetyFilter(StraightAvoider())
+    command = f.decide(observation([stopped], heading_to=(3.0, 0.1), final=True))
+    assert f.overrides == 0 and command.speed > 0

@@ -138,8 +138,13 @@ def save_weights(net: PolicyNetwork, path: Path, provenance: dict) -> None:
     path.with_suffix(".json").write_text(json.dumps(provenance, indent=2))
 
 
-def train(out: Path, cfg: TrainConfig, progress: bool = True, weights: Path | None = None, provenance: dict | None = None) -> Path:
-    """Train (or resume) into `out`: checkpoint.pt, log.csv, curve.png; returns the checkpoint path."""
+def train(out: Path, cfg: TrainConfig, progress: bool = True, weights: Path | None = None, provenance: dict | None = None,
+          init: Path | None = None) -> Path:
+    """Train (or resume) into `out`: checkpoint.pt, log.csv, curve.png; returns the checkpoint path.
+
+    `init` starts a new run from existing weights (fine-tuning at a third of the learning rate,
+    no warm start); a checkpoint in `out` takes precedence over it.
+    """
     from tqdm import tqdm
 
     torch.set_num_threads(cfg.threads)
@@ -157,7 +162,11 @@ def train(out: Path, cfg: TrainConfig, progress: bool = True, weights: Path | No
         start, history = state["iteration"], state["history"]
         rng.bit_generator.state = state["rng"]
         torch.set_rng_state(state["torch_rng"])
-    if start == 0 and cfg.warm_start > 0:
+    if start == 0 and init is not None:
+        net.load_state_dict(torch.load(init, map_location="cpu", weights_only=True))
+        for group in optim.param_groups:
+            group["lr"] = cfg.lr / 3
+    elif start == 0 and cfg.warm_start > 0:
         from sim_vehicles.avoider.imitation import demonstrations, warm_start
 
         parts = [demonstrations(cfg.envs, n, cfg.warm_start, rng) for n in (2, 3, 4, 6, 8, 10)]
