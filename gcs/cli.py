@@ -1,7 +1,7 @@
 """`gcs` command line: plan and fly scenarios against MAVLink vehicles.
 
   gcs demo                       the paper's IV.C experiment on embedded defaults
-  gcs fly SCENARIO [--db URL] [--spawn-sitl] [--speedup X] [--out DIR]
+  gcs fly SCENARIO [--db URL] [--spawn-sitl] [--speedup X] [--out DIR] [--direct] [--time-limit S]
   gcs plan SCENARIO [--db URL] [--out DIR]
 
 Exit status: 0 flown and every UAV reached its target, 1 a UAV did not (crashed, lost,
@@ -11,7 +11,6 @@ unfinished) or the flight could not go on, 2 bad input, 3 no feasible path, 4 da
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from pathlib import Path
 
@@ -45,11 +44,6 @@ def ensure_database(scenario: Scenario, db: str | None, count: int, say) -> None
         raise StoreError(f"{where}: building the database failed")
 
 
-def expected_wall_seconds(scenario: Scenario, speedup: float, paths) -> float:
-    longest = max(sum(math.dist(a, b) for a, b in zip(p, p[1:])) / u.max_speed for u, p in zip(scenario.uavs, paths))
-    return 3.0 * longest / speedup + 30.0
-
-
 def fly(scenario: Scenario, args: argparse.Namespace, say=print) -> int:
     from gcs.sitl import SpawnedFleet
     from gcs.station import GroundStation, StationError, StationOptions, summary_table
@@ -67,13 +61,7 @@ def fly(scenario: Scenario, args: argparse.Namespace, say=print) -> int:
     station = GroundStation(scenario, options, say)
     try:
         station.connect()
-        wind, source = station.current_wind()
-        say(f"wind: {source}; {len(scenario.world.strong_regions(wind))} regions above zeta = {scenario.wind.zeta:g} m/s")
-        result = station.plan(wind)
-        paths = {u.uav_id: u.waypoints for u in result.uavs}
-        station.upload(paths)
-        monitor = station.fly(paths, wind, expected_wall_seconds(scenario, args.speedup, list(paths.values())))
-        data = station.outputs(monitor, wind, result, source)
+        data = station.run(direct=args.direct, time_limit=args.time_limit)
     except StationError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
@@ -127,6 +115,10 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--quiet", action="store_true", help="no live view")
         p.add_argument("--avoider", default="safe", help="the spawned vehicles' avoider (default safe)")
         p.add_argument("--connect-timeout", type=_positive_float, default=20.0, help="seconds to wait for the vehicles (default 20)")
+        p.add_argument("--time-limit", type=_positive_float, default=None, metavar="S",
+                       help="simulated seconds the flight may take (default 3x the longest mission at top speed, plus 10)")
+        p.add_argument("--direct", action="store_true",
+                       help="no path planning: each mission is the goal alone, the avoider steers straight at it (paper IV.D)")
 
     demo = sub.add_parser("demo", help="the paper's IV.C experiment on embedded defaults")
     flight_options(demo, 50.0)

@@ -83,6 +83,7 @@ class Monitor:
         self._latest: dict[tuple[str, int], Sighting] = {}
         self._lock = threading.Lock()
         self.events: list[str] = []
+        self.sim_time = 0.0  # the latest simulated time heard
 
     def on_state(self, s: Sighting) -> None:
         """Called for every state heard on the bus (from zenoh's thread)."""
@@ -92,6 +93,7 @@ class Monitor:
             if previous is not None and s.t <= previous.t:
                 return
             self._latest[key] = s
+            self.sim_time = max(self.sim_time, s.t)
             if s.kind == "obstacle":
                 self.obstacles.setdefault(s.id, []).append((s.t, float(s.position[0]), float(s.position[1])))
                 self._separations(s)

@@ -1,4 +1,4 @@
-"""The flight report: JSON per UAV and the sum of flight times J, and a picture like Figure 6."""
+"""The flight report: JSON per UAV and the sum of flight times J, and a picture like Figures 6 to 8."""
 
 from __future__ import annotations
 
@@ -50,11 +50,12 @@ def write_report(out: Path, data: dict) -> Path:
     return out
 
 
-def trajectory_figure(out: Path, monitor: Monitor, scenario: Scenario, wind: np.ndarray) -> Path:
+def trajectory_figure(out: Path, monitor: Monitor, scenario: Scenario, wind: np.ndarray,
+                      title: str = "flown trajectories (planned dashed)") -> Path:
     from planner.plots import PATH_COLOURS, draw_plan, plt
 
     fig, ax = plt.subplots(figsize=(7.5, 6.5))
-    draw_plan(ax, scenario, wind, {}, f"{scenario.name}: flown trajectories (planned dashed)")
+    draw_plan(ax, scenario, wind, {}, f"{scenario.name}: {title}")
     for i, uav in enumerate(scenario.uavs):
         record = monitor.uavs.get(uav.id)
         if record is None:

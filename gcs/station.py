@@ -4,6 +4,9 @@ connect -> current wind (zenoh forecast or the scenario) -> plan (database query
 insert, fresh A* fallback) -> missions (WGS84 items) uploaded to every vehicle in parallel and
 read back to verify -> arm and start (PX4 mission mode) -> monitor until every UAV has reached
 its target, crashed or gone silent -> report, picture, telemetry logs and .plan files.
+
+``direct=True`` skips planning: each mission is the goal alone, so the onboard avoider steers
+straight at it (the "DRL alone" runs of paper IV.D, Figures 7 and 8).
 """
 
 from __future__ import annotations
@@ -45,6 +48,18 @@ class StationOptions:
 
 class StationError(Exception):
     """The flight cannot go on; the message says why."""
+
+
+def direct_paths(scenario: Scenario) -> dict[int, np.ndarray]:
+    """One straight leg from each UAV's start to its goal: no path planning (paper IV.D)."""
+    return {u.id: np.array([u.start, u.goal], dtype=float) for u in scenario.uavs}
+
+
+def flight_time_limit(scenario: Scenario, paths: dict[int, np.ndarray]) -> float:
+    """Simulated seconds a flight may take: 3x the longest mission at its UAV's top speed, plus 10 s."""
+    speed = {u.id: u.max_speed for u in scenario.uavs}
+    longest = max(float(np.hypot(*np.diff(p, axis=0).T).sum()) / speed[i] for i, p in paths.items())
+    return 3.0 * longest + 10.0
 
 
 class GroundStation:
@@ -165,22 +180,51 @@ class GroundStation:
                 raise StationError(str(exc)) from None
         self.say("armed; missions started (PX4 AUTO.MISSION)")
 
+    # -- the whole mission ----------------------------------------------------------------
+    def run(self, direct: bool = False, time_limit: float | None = None,
+            on_tick: Callable[[Monitor], None] | None = None) -> dict:
+        """Wind -> plan (or the direct legs) -> upload -> fly -> outputs; returns the report.
+
+        The flight ends when every UAV has finished, or after `time_limit` simulated seconds
+        (default `flight_time_limit`), when the unfinished ones are reported so.
+        """
+        wind, source = self.current_wind()
+        self.say(f"wind: {source}; {len(self.scenario.world.strong_regions(wind))} regions above zeta = {self.scenario.wind.zeta:g} m/s")
+        if direct:
+            paths = direct_paths(self.scenario)
+            planning = {"wind_source": source, "method": "direct: no path planning, the avoider steers straight at each goal"}
+            self.say("no path planning (direct): each mission is its goal alone")
+        else:
+            result = self.plan(wind)
+            paths = {u.uav_id: u.waypoints for u in result.uavs}
+            planning = planning_record(result, source)
+        self.upload(paths)
+        limit = time_limit if time_limit is not None else flight_time_limit(self.scenario, paths)
+        monitor = self.fly(paths, wind, limit, on_tick)
+        return self.outputs(monitor, wind, paths, planning, direct)
+
     # -- flight --------------------------------------------------------------------------
-    def fly(self, paths: dict[int, np.ndarray], wind: np.ndarray, timeout_wall: float,
+    def fly(self, paths: dict[int, np.ndarray], wind: np.ndarray, time_limit: float,
             on_tick: Callable[[Monitor], None] | None = None) -> Monitor:
+        """Start the missions and monitor them until all have finished or `time_limit` simulated
+        seconds have passed (or, should the vehicles' clock stall, that long in wall time plus 20 s)."""
         with self._lock:
             self.monitor = Monitor(self.scenario, paths, self.client, wind, self.options.lost_after)
             pending, self._pending = [], []  # states from before the flight are not part of it
         for s in pending:
             self.monitor.on_state(s)
         self.start()
-        deadline = time.time() + timeout_wall
+        began = self.monitor.sim_time
+        deadline = time.time() + time_limit / self.options.speedup + 20.0
         next_line = 0.0
         while time.time() < deadline:
             self.monitor.check_links()
             if on_tick is not None:
                 on_tick(self.monitor)
             if self.monitor.finished():
+                break
+            if self.monitor.sim_time - began >= time_limit:
+                self.say(f"time limit: {time_limit:.0f} s of flight, unfinished UAVs stay so")
                 break
             if self.options.live and time.time() >= next_line:
                 next_line = time.time() + 1.0
@@ -192,27 +236,33 @@ class GroundStation:
             self.say(f"  event: {event}")
         return self.monitor
 
-    def outputs(self, monitor: Monitor, wind: np.ndarray, result: PlanResult, wind_source: str) -> dict:
+    def outputs(self, monitor: Monitor, wind: np.ndarray, paths: dict[int, np.ndarray], planning: dict, direct: bool = False) -> dict:
         out = self.options.out
-        planning = {
-            "wind_source": wind_source,
-            "retrieved_plan": result.match.id if result.match else None,
-            "distance": round(result.match.distance, 6) if result.match else None,
-            "stored_plan": result.plan_id,
-            "timings": {k: round(v, 6) for k, v in result.timings.items()},
-            "methods": {str(u.uav_id): u.method for u in result.uavs},
-        }
         data = report(monitor, self.scenario, planning)
         for f in self._tlogs.values():
             f.flush()
+        title = "flown trajectories, no path planning (direct)" if direct else "flown trajectories (planned dashed)"
         data["files"] = {
             "report": str(write_report(out / "report.json", data)),
-            "figure": str(trajectory_figure(out / "trajectories.png", monitor, self.scenario, wind)),
-            "plans": [str(p) for p in write_plans(out, self.scenario, {u.uav_id: u.waypoints for u in result.uavs})],
+            "figure": str(trajectory_figure(out / "trajectories.png", monitor, self.scenario, wind, title)),
+            "plans": [str(p) for p in write_plans(out, self.scenario, paths)],
             "tlogs": [str(out / f"uav{i}.tlog") for i in sorted(self._tlogs)],
         }
         write_report(out / "report.json", data)
         return data
+
+
+def planning_record(result: PlanResult, wind_source: str) -> dict:
+    """What the report says of the planning: where the wind came from, the plan retrieved and stored, timings."""
+    return {
+        "wind_source": wind_source,
+        "method": "database query, tuning, A*",
+        "retrieved_plan": result.match.id if result.match else None,
+        "distance": round(result.match.distance, 6) if result.match else None,
+        "stored_plan": result.plan_id,
+        "timings": {k: round(v, 6) for k, v in result.timings.items()},
+        "methods": {str(u.uav_id): u.method for u in result.uavs},
+    }
 
 
 def summary_table(data: dict) -> str:

@@ -5,11 +5,12 @@
         report = flight.fly()
         assert report["all_reached"]
 
-``sitl_fleet(scenario, speedup=20, separate=False, db=None)`` starts `sim-vehicles` for the
+``sitl_fleet(scenario, speedup=20, separate=False, db=None, avoider="safe")`` starts `sim-vehicles` for the
 scenario on free loopback ports (each fleet its own ports and zenoh endpoint, so tests may run in
 parallel), connects a ground station to it and returns a ``Flight``. ``flight.fly()`` plans
 (database query -> tuning -> insert, or fresh A*), uploads, flies and returns the report dict;
-``fly(on_tick=...)`` calls back with the monitor during the flight, and with ``separate=True``
+``fly(on_tick=...)`` calls back with the monitor during the flight, ``fly(direct=True)`` skips
+planning (each mission is its goal alone), ``fly(time_limit=S)`` stops after S simulated seconds; with ``separate=True``
 ``flight.kill(uav_id)`` kills one vehicle's process mid-flight. Everything is stopped after the
 test; outputs go to the test's tmp_path.
 """
@@ -21,7 +22,6 @@ from pathlib import Path
 
 import pytest
 
-from gcs.cli import expected_wall_seconds
 from gcs.monitor import Monitor
 from gcs.sitl import SpawnedFleet
 from gcs.station import GroundStation, StationOptions
@@ -29,9 +29,10 @@ from planner.scenario import load_scenario
 
 
 class Flight:
-    def __init__(self, scenario_path: str | Path, speedup: float, out: Path, separate: bool, db: str | None) -> None:
+    def __init__(self, scenario_path: str | Path, speedup: float, out: Path, separate: bool, db: str | None, avoider: str = "safe") -> None:
         self.scenario = load_scenario(scenario_path)
-        self.fleet = SpawnedFleet(self.scenario.path, speedup, len(self.scenario.uavs), [u.id for u in self.scenario.uavs], separate).start()
+        self.fleet = SpawnedFleet(self.scenario.path, speedup, len(self.scenario.uavs), [u.id for u in self.scenario.uavs], separate,
+                                  avoider=avoider).start()
         options = StationOptions(db=db or str(out / "history.sqlite"), gcs_port=self.fleet.gcs_port,
                                  zenoh_connect=[self.fleet.zenoh], out=out, live=False, speedup=speedup)
         self.messages: list[str] = []
@@ -46,14 +47,8 @@ class Flight:
     def kill(self, uav_id: int) -> None:
         self.fleet.kill(uav_id)
 
-    def fly(self, on_tick: Callable[[Monitor], None] | None = None) -> dict:
-        wind, source = self.station.current_wind()
-        result = self.station.plan(wind)
-        paths = {u.uav_id: u.waypoints for u in result.uavs}
-        self.station.upload(paths)
-        timeout = expected_wall_seconds(self.scenario, self.speedup, list(paths.values()))
-        monitor = self.station.fly(paths, wind, timeout, on_tick)
-        return self.station.outputs(monitor, wind, result, source)
+    def fly(self, on_tick: Callable[[Monitor], None] | None = None, direct: bool = False, time_limit: float | None = None) -> dict:
+        return self.station.run(direct, time_limit, on_tick)
 
     def close(self) -> None:
         self.station.close()
@@ -64,8 +59,8 @@ class Flight:
 def sitl_fleet(tmp_path):
     flights: list[Flight] = []
 
-    def start(scenario: str | Path, speedup: float = 20.0, separate: bool = False, db: str | None = None) -> Flight:
-        flight = Flight(scenario, speedup, tmp_path / f"flight{len(flights)}", separate, db)
+    def start(scenario: str | Path, speedup: float = 20.0, separate: bool = False, db: str | None = None, avoider: str = "safe") -> Flight:
+        flight = Flight(scenario, speedup, tmp_path / f"flight{len(flights)}", separate, db, avoider)
         flights.append(flight)
         return flight
 
