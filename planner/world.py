@@ -14,6 +14,7 @@ the cells they touch and then dilated by the clearance.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -33,6 +34,9 @@ class Rectangle:
     x_max: float
     y_max: float
 
+    def contains(self, x: float, y: float) -> bool:
+        return self.x_min <= x <= self.x_max and self.y_min <= y <= self.y_max
+
 
 @dataclass(frozen=True)
 class Circle:
@@ -40,10 +44,22 @@ class Circle:
     y: float
     radius: float
 
+    def contains(self, x: float, y: float) -> bool:
+        return math.hypot(x - self.x, y - self.y) <= self.radius
+
 
 @dataclass(frozen=True)
 class Polygon:
     vertices: tuple[tuple[float, float], ...]
+
+    @functools.cached_property
+    def _path(self):
+        from matplotlib.path import Path as MplPath
+
+        return MplPath(np.asarray(self.vertices, dtype=float))
+
+    def contains(self, x: float, y: float) -> bool:
+        return bool(self._path.contains_point((x, y)))
 
 
 @dataclass(frozen=True, eq=False)
@@ -53,6 +69,13 @@ class Raster:
     occupied: np.ndarray
     bounds: tuple[float, float, float, float]
     source: str = ""
+
+    def contains(self, x: float, y: float) -> bool:
+        """Whether (x, y) lies on an occupied pixel (row 0 is the northern edge)."""
+        x0, x1, y0, y1 = self.bounds
+        h, w = self.occupied.shape
+        col, row = math.floor((x - x0) / (x1 - x0) * w), h - 1 - math.floor((y - y0) / (y1 - y0) * h)
+        return 0 <= col < w and 0 <= row < h and bool(self.occupied[row, col])
 
 
 Obstacle = Rectangle | Circle | Polygon | Raster
@@ -507,8 +530,4 @@ class World:
 
     def in_obstacle(self, x: float, y: float) -> bool:
         """Whether a point lies inside a static obstacle itself (no clearance)."""
-        grid = Grid(x - 0.5, y - 0.5, 1.0, 1, 1)
-        mask = np.zeros((1, 1), dtype=bool)
-        for obstacle in self.obstacles:
-            mark_obstacle(mask, grid, obstacle, 1e-9)
-        return bool(mask[0, 0])
+        return any(obstacle.contains(x, y) for obstacle in self.obstacles)

@@ -102,3 +102,14 @@ def test_occupancy_raster_from_file(tmp_path, suffix):
     assert not space.point_is_free(69.5, 95)  # within the clearance
     assert space.point_is_free(85, 5)
     assert space.point_is_free(50, 50)
+
+
+def test_in_obstacle_is_the_shape_itself_without_clearance():
+    occupied = np.zeros((10, 10), dtype=bool)
+    occupied[0, 9] = True  # the north-east pixel: x 90-100, y 90-100
+    world = world_with([Rectangle(10, 10, 20, 20), Circle(50, 50, 5), Polygon(((60, 10), (80, 10), (70, 30))),
+                        Raster(occupied, (0.0, 100.0, 0.0, 100.0))])
+    inside = [(15, 15), (20, 20), (53, 53), (70, 20), (95, 95)]
+    outside = [(21, 15), (54, 54), (62, 25), (85, 95), (95, 85), (0.5, 0.5)]
+    assert all(world.in_obstacle(x, y) for x, y in inside)
+    assert not any(world.in_obstacle(x, y) for x, y in outside)
