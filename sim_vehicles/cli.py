@@ -130,7 +130,8 @@ def run_avoider(argv: list[str]) -> int:
     train_p.add_argument("--quiet", action="store_true")
     eval_p = sub.add_parser("eval", help="evaluate a policy on a case file")
     eval_p.add_argument("--cases", required=True, help="JSON {\"cases\": [[[sx, sy, gx, gy, pref_speed, radius], ...], ...]}")
-    eval_p.add_argument("--policy", default="drl", choices=["drl", "orca", "straight", "safe"])
+    eval_p.add_argument("--policy", default="drl", choices=["drl", "drl-raw", "orca", "straight", "safe"],
+                        help="drl: the learned policy with the safety filter (default); drl-raw: without it")
     eval_p.add_argument("--dt", type=float, default=0.05, help="simulation step (default 0.05 s, the 20 Hz control rate)")
     eval_p.add_argument("--limit", type=int, default=None, help="evaluate only the first N cases")
     eval_p.add_argument("--json", action="store_true")

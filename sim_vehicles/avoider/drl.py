@@ -73,8 +73,8 @@ class DrlPolicy:
         if self.greedy:
             choice = int(np.argmax(logits))
         else:
-            p = np.exp(logits - logits.max())
-            choice = int(self.rng.choice(len(p), p=p / p.sum()))
+            cumulative = np.cumsum(np.exp(logits - logits.max()))
+            choice = min(int(np.searchsorted(cumulative, self.rng.random() * cumulative[-1], side="right")), len(logits) - 1)
         fraction, turn = ACTIONS[choice]
         speed = min(fraction * observation.max_speed, distance / observation.dt)
         self._held = Command(speed, observation.heading + turn)

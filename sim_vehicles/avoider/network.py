@@ -61,14 +61,14 @@ class NumpyPolicy:
     def logits(self, host: np.ndarray, others: np.ndarray) -> np.ndarray:
         h = np.zeros(HIDDEN)
         c = np.zeros(HIDDEN)
-        x_all = others / OTHER_SCALE
-        for x in x_all:
-            gates = self.w_ih @ x + self.w_hh @ h + self.b
-            i, f, g, o = np.split(gates, 4)
-            i, f, o = 1 / (1 + np.exp(-i)), 1 / (1 + np.exp(-f)), 1 / (1 + np.exp(-o))
-            c = f * c + i * np.tanh(g)
-            h = o * np.tanh(c)
-        z = np.concatenate([h if len(x_all) else np.zeros(HIDDEN), host / HOST_SCALE])
+        inputs = (others / OTHER_SCALE) @ self.w_ih.T + self.b  # every step's input term at once
+        H = HIDDEN
+        for x in inputs:
+            gates = x + self.w_hh @ h  # PyTorch's gate order: input, forget, cell, output
+            sig = 1.0 / (1.0 + np.exp(-gates))
+            c = sig[H:2 * H] * c + sig[:H] * np.tanh(gates[2 * H:3 * H])
+            h = sig[3 * H:] * np.tanh(c)
+        z = np.concatenate([h, host / HOST_SCALE])
         for w, b in self.layers:
             z = np.maximum(w @ z + b, 0.0)
         return self.w_pi @ z + self.b_pi

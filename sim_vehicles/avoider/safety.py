@@ -13,30 +13,73 @@ How often it overrides is counted, so its influence can be reported.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
-from sim_vehicles.avoider.base import Avoider, Command, Neighbour, Observation
+from sim_vehicles.avoider.base import Avoider, Command, Observation
 
 STOPPED_SPEED = 0.05  # m/s: slower than this, a vehicle counts as stopped
-SPEEDS = (1.0, 0.75, 0.5, 0.25, 0.0)
-TURNS = tuple(math.radians(d) for d in (0, 15, -15, 30, -30, 45, -45, 60, -60, 90, -90, 120, -120, 150, -150, 180))
+SPEEDS = np.array([1.0, 0.75, 0.5, 0.25, 0.0])
+TURNS = np.radians([0, 15, -15, 30, -30, 45, -45, 60, -60, 90, -90, 120, -120, 150, -150, 180])
+# candidates in order of preference: the smallest heading change first, then the highest speed
+CANDIDATE_TURNS, CANDIDATE_SPEEDS = np.repeat(TURNS, len(SPEEDS)), np.tile(SPEEDS, len(TURNS))
 
 
-def time_to_conflict(rel_position: np.ndarray, rel_velocity: np.ndarray, distance: float) -> np.ndarray:
-    """Earliest t >= 0 at which |p + v t| < distance, per row (inf when never; 0 when already)."""
+def time_to_conflict(rel_position: np.ndarray, rel_velocity: np.ndarray, distance: np.ndarray | float) -> np.ndarray:
+    """Earliest t >= 0 at which |p + v t| < distance, over the leading axes of p, v (..., 2) and
+    distance (inf when never; 0 when already)."""
     p, v = np.atleast_2d(rel_position), np.atleast_2d(rel_velocity)
-    a = np.einsum("ij,ij->i", v, v)
-    b = 2.0 * np.einsum("ij,ij->i", p, v)
-    c = np.einsum("ij,ij->i", p, p) - np.square(distance)
-    out = np.full(len(p), np.inf)
-    inside = c < 0
-    out[inside] = 0.0
+    a = np.einsum("...i,...i->...", v, v)
+    b = 2.0 * np.einsum("...i,...i->...", p, v)
+    c = np.einsum("...i,...i->...", p, p) - np.square(distance)
     disc = b * b - 4 * a * c
-    hit = ~inside & (a > 1e-12) & (disc >= 0)
-    t = (-b[hit] - np.sqrt(disc[hit])) / (2 * a[hit])
-    out[hit] = np.where(t >= 0, t, np.inf)
-    return out
+    t = (-b - np.sqrt(np.maximum(disc, 0.0))) / (2 * np.maximum(a, 1e-12))
+    hit = (a > 1e-12) & (disc >= 0) & (t >= 0)
+    return np.where(c < 0, 0.0, np.where(hit, t, np.inf))
+
+
+@dataclass(frozen=True)
+class _Neighbours:
+    """The neighbours of one decision as arrays: relative positions, velocities, conflict distances.
+
+    Planned paths keep exactly the radius from static things (no margin); a mover gets
+    ``margin`` on top, a stopped vehicle a tenth of it (it is predictable, and its goal may lie
+    close to ours). A neighbour already inside its conflict distance is ``inside``: for it a
+    candidate that opens the distance is safe and one that closes it conflicts now, so the
+    filter steers out instead of freezing.
+    """
+
+    position: np.ndarray  # (M, 2), relative to the host
+    velocity: np.ndarray  # (M, 2)
+    hard: np.ndarray  # (M,) both radii
+    reach: np.ndarray  # (M,) the conflict distance
+    inside: np.ndarray  # (M,) bool
+
+    @classmethod
+    def of(cls, obs: Observation, margin: float) -> "_Neighbours":
+        n = obs.neighbours
+        position = np.array([x.position for x in n], dtype=float).reshape(-1, 2) - obs.position
+        velocity = np.array([x.velocity for x in n], dtype=float).reshape(-1, 2)
+        hard = np.array([x.radius for x in n], dtype=float) + obs.radius
+        static = np.array([x.kind == "static" for x in n], dtype=bool)
+        moving = np.hypot(velocity[:, 0], velocity[:, 1]) > STOPPED_SPEED
+        reach = np.where(static, hard * 0.999, hard + np.where(moving, margin, 0.1 * margin))
+        inside = ~static & (np.hypot(position[:, 0], position[:, 1]) < reach)
+        return cls(position, velocity, hard, reach, inside)
+
+    def first_conflict(self, velocities: np.ndarray) -> np.ndarray:
+        """For each candidate velocity (K, 2), the earliest conflict time over all neighbours."""
+        if len(self.hard) == 0:
+            return np.full(len(velocities), np.inf)
+        rel_v = self.velocity[None] - velocities[:, None]  # (K, M, 2): each neighbour as seen from us
+        rel_p = self.position[None]  # broadcast against rel_v
+        t = time_to_conflict(rel_p, rel_v, self.reach[None])
+        if self.inside.any():
+            closing = np.einsum("...i,...i->...", rel_p, rel_v) < 0
+            escape = np.where(closing, 0.0, time_to_conflict(rel_p, rel_v, self.hard[None]))
+            t = np.where(self.inside[None], escape, t)
+        return t.min(axis=1)
 
 
 class SafetyFilter:
@@ -50,32 +93,9 @@ class SafetyFilter:
     def override_rate(self) -> float:
         return self.overrides / self.decisions if self.decisions else 0.0
 
-    def _first_conflict(self, obs: Observation, velocities: np.ndarray) -> np.ndarray:
+    def _first_conflict(self, obs: Observation, neighbours: _Neighbours, velocities: np.ndarray) -> np.ndarray:
         """For each candidate velocity (K, 2), the earliest conflict time over all neighbours and rectangles."""
-        worst = self._first_entry(obs, velocities)
-        for n in obs.neighbours:
-            worst = np.minimum(worst, self._neighbour_conflict(obs, n, velocities))
-        return worst
-
-    def _neighbour_conflict(self, obs: Observation, n: Neighbour, velocities: np.ndarray) -> np.ndarray:
-        """When each candidate first conflicts with one neighbour.
-
-        Planned paths keep exactly the radius from static things (no margin); a mover gets
-        ``margin`` on top, a stopped vehicle a tenth of it (it is predictable, and its goal may
-        lie close to ours). Once inside the margin, a candidate that opens the distance is safe
-        and one that closes it conflicts now, so the filter steers out instead of freezing.
-        """
-        rel_p = np.broadcast_to(n.position - obs.position, velocities.shape)
-        rel_v = n.velocity - velocities  # the neighbour as seen from us
-        hard = n.radius + obs.radius
-        if n.kind == "static":
-            return time_to_conflict(rel_p, rel_v, hard * 0.999)
-        moving = float(np.hypot(*n.velocity)) > STOPPED_SPEED
-        reach = hard + (self.margin if moving else 0.1 * self.margin)
-        if float(np.hypot(*rel_p[0])) >= reach:
-            return time_to_conflict(rel_p, rel_v, reach)
-        closing = np.einsum("ij,ij->i", rel_p, rel_v) < 0
-        return np.where(closing, 0.0, time_to_conflict(rel_p, rel_v, hard))
+        return np.minimum(self._first_entry(obs, velocities), neighbours.first_conflict(velocities))
 
     def _first_entry(self, obs: Observation, velocities: np.ndarray) -> np.ndarray:
         """For each candidate velocity, when its straight flight first comes within the radius of a blocked rectangle."""
@@ -95,18 +115,18 @@ class SafetyFilter:
         if not observation.neighbours and len(observation.blocked_rects) == 0:
             return wanted
         horizon = self._horizon(observation, wanted)
+        neighbours = _Neighbours.of(observation, self.margin)
         nominal = np.array([[wanted.speed * math.cos(wanted.heading), wanted.speed * math.sin(wanted.heading)]])
-        if self._first_conflict(observation, nominal)[0] > horizon:
+        if self._first_conflict(observation, neighbours, nominal)[0] > horizon:
             return wanted
-        base_speed = max(wanted.speed, 0.25 * observation.max_speed)
-        candidates = [(s * base_speed, wanted.heading + turn) for turn in TURNS for s in SPEEDS]
-        velocities = np.array([[s * math.cos(h), s * math.sin(h)] for s, h in candidates])
-        conflict = self._first_conflict(observation, velocities)
+        speeds = CANDIDATE_SPEEDS * max(wanted.speed, 0.25 * observation.max_speed)
+        headings = wanted.heading + CANDIDATE_TURNS
+        velocities = np.column_stack([speeds * np.cos(headings), speeds * np.sin(headings)])
+        conflict = self._first_conflict(observation, neighbours, velocities)
         self.overrides += 1
         safe = np.flatnonzero(conflict > horizon)
         best = int(safe[0]) if len(safe) else int(np.argmax(conflict))  # candidates are ordered by preference
-        speed, heading = candidates[best]
-        return Command(speed, heading)
+        return Command(float(speeds[best]), float(headings[best]))
 
     def _horizon(self, obs: Observation, wanted: Command) -> float:
         """How far ahead to look: the vehicle stops at its final waypoint, so no farther than that."""
