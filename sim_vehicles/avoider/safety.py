@@ -6,7 +6,8 @@ moving at their tracked velocities), or within its own radius of a static obstac
 strong-wind boundary (the zero-velocity objects of paper III.C; rectangles are checked
 exactly, other shapes by their closest points)? If not, the command stands. Otherwise the filter picks,
 among speed fractions x heading changes, the safe command closest to the inner one (heading
-first, then speed); if none is safe for the whole horizon, the one that stays safe longest.
+first, then speed; stopping only when no moving command is safe); if none is safe for the
+whole horizon, the one that stays safe longest.
 How often it overrides is counted, so its influence can be reported.
 """
 
@@ -20,10 +21,12 @@ import numpy as np
 from sim_vehicles.avoider.base import Avoider, Command, Observation
 
 STOPPED_SPEED = 0.05  # m/s: slower than this, a vehicle counts as stopped
-SPEEDS = np.array([1.0, 0.75, 0.5, 0.25, 0.0])
+SPEEDS = np.array([1.0, 0.75, 0.5, 0.25])
 TURNS = np.radians([0, 15, -15, 30, -30, 45, -45, 60, -60, 90, -90, 120, -120, 150, -150, 180])
-# candidates in order of preference: the smallest heading change first, then the highest speed
-CANDIDATE_TURNS, CANDIDATE_SPEEDS = np.repeat(TURNS, len(SPEEDS)), np.tile(SPEEDS, len(TURNS))
+# candidates in order of preference: the smallest heading change first, then the highest speed;
+# stopping comes last (were it preferred, a vehicle facing a stopped one would wait forever)
+CANDIDATE_TURNS = np.append(np.repeat(TURNS, len(SPEEDS)), 0.0)
+CANDIDATE_SPEEDS = np.append(np.tile(SPEEDS, len(TURNS)), 0.0)
 
 
 def time_to_conflict(rel_position: np.ndarray, rel_velocity: np.ndarray, distance: np.ndarray | float) -> np.ndarray:
