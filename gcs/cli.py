@@ -68,6 +68,8 @@ def fly(scenario: Scenario, args: argparse.Namespace, say=print) -> int:
     finally:
         station.close()
         if fleet is not None:
+            for failure in fleet.failures():
+                print(f"error: {failure}", file=sys.stderr)
             fleet.stop()
     say(summary_table(data))
     say(f"report {data['files']['report']}; picture {data['files']['figure']}; "

@@ -9,6 +9,7 @@ reports and liveness come over MAVLink. A vehicle whose heartbeat has been silen
 from __future__ import annotations
 
 import math
+import re
 import threading
 import time
 from dataclasses import dataclass, field
@@ -21,6 +22,7 @@ from sim_vehicles.tracks import Sighting
 
 
 BUS_CRASH = "crashed (reported on the bus)"  # until the vehicle's own STATUSTEXT says why
+FILTER_REPORT = re.compile(r"safety filter: ([0-9.]+)% of \d+ overridden")  # sim_vehicles.vehicle.filter_report
 
 
 def cross_track(point: np.ndarray, polyline: np.ndarray) -> float:
@@ -53,6 +55,7 @@ class UavRecord:
     cross_track_sum: float = 0.0
     cross_track_count: int = 0
     entered_strong_wind: bool = False
+    filter_override_pct: float | None = None  # from the vehicle's own report at the end of its mission
 
     @property
     def outcome(self) -> str:
@@ -103,7 +106,8 @@ class Monitor:
                 return
             if s.status == "flying" and record.started is None:
                 record.started = s.t
-            if record.started is not None and s.status in ("flying", "done"):
+            first_crash = s.status == "crashed" and record.status != "crashed"  # where it came down is part of the flight
+            if record.started is not None and (s.status in ("flying", "done") or first_crash):
                 record.trajectory.append((s.t, float(s.position[0]), float(s.position[1])))
                 deviation = cross_track(np.asarray(s.position, dtype=float), record.planned)
                 record.max_cross_track = max(record.max_cross_track, deviation)
@@ -145,6 +149,8 @@ class Monitor:
                 if state is None:
                     continue
                 for _, text in state.texts:
+                    if (match := FILTER_REPORT.search(text)) is not None:
+                        record.filter_override_pct = float(match.group(1))
                     if "crashed" in text and record.crash_reason in ("", BUS_CRASH):
                         record.crash_reason = text.split("crashed:", 1)[-1].strip() or text
                         self.events.append(text)

@@ -32,6 +32,7 @@ def report(monitor: Monitor, scenario: Scenario, planning: dict) -> dict:
             "max_cross_track_m": round(r.max_cross_track, 3),
             "mean_cross_track_m": round(r.cross_track_sum / r.cross_track_count, 3) if r.cross_track_count else None,
             "entered_strong_wind": r.entered_strong_wind,
+            "avoider_filter_override_pct": r.filter_override_pct,
         })
     times = [u["flight_time_s"] for u in uavs]
     return {

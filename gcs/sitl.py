@@ -92,6 +92,16 @@ class SpawnedFleet:
                 raise RuntimeError(f"sim-vehicles exited at once: {err.strip() or out.strip()}")
         return self
 
+    def failures(self) -> list[str]:
+        """The last words (stderr tail) of every spawned process that has exited with an error."""
+        out = []
+        for uav_id, process in self.processes.items():
+            if process.poll() is not None and process.returncode > 0:
+                _, err = process.communicate()
+                who = "sim-vehicles" if uav_id == 0 else f"sim-vehicles for UAV {uav_id}"
+                out.append(f"{who} exited with status {process.returncode}: {err.strip()[-800:]}")
+        return out
+
     def kill(self, uav_id: int) -> None:
         """SIGKILL the process of one UAV (separate mode): a vehicle dying without a word."""
         self.processes[uav_id].kill()

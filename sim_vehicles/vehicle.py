@@ -54,6 +54,11 @@ class Events:
         return out
 
 
+def filter_report(uav_id: int, avoider) -> str:
+    """The safety filter's share of overridden commands, as a STATUSTEXT (at most 50 characters)."""
+    return f"UAV {uav_id} safety filter: {100.0 * avoider.override_rate:.1f}% of {avoider.decisions} overridden"
+
+
 class Vehicle:
     def __init__(self, scenario: Scenario, uav: Uav, wind: np.ndarray, avoider: Avoider) -> None:
         self.scenario, self.uav, self.wind = scenario, uav, np.asarray(wind, dtype=float)
@@ -320,3 +325,5 @@ class Vehicle:
             self.body.status = Status.DONE
             self.body.hold()
             self.events.messages.append((mavlink.MAV_SEVERITY_INFO, f"UAV {self.id} mission complete"))
+            if getattr(self.avoider, "override_rate", None) is not None and self.avoider.decisions:
+                self.events.messages.append((mavlink.MAV_SEVERITY_INFO, filter_report(self.id, self.avoider)))

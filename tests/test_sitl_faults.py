@@ -143,3 +143,22 @@ def test_a_vehicle_flown_into_a_building_reports_a_crash(sitl):
         start_mission(client, 1, frame, [(0.0, 0.0), (5.0, 2.5), (10.0, 5.0)])  # through the circular building at (5, 2.5)
         wait_for(lambda: client.vehicles[1].system_status == mavlink.MAV_STATE_EMERGENCY, 30, "the crash")
         assert any("crashed: flew into a static obstacle" in t for _, t in client.vehicles[1].texts)
+
+
+def test_a_spawned_fleet_that_dies_of_an_error_says_why():
+    import subprocess
+    import sys
+
+    from gcs.sitl import SpawnedFleet
+
+    fleet = SpawnedFleet(SCENARIOS / "small.toml", 1.0)
+    fleet.processes = {
+        0: subprocess.Popen([sys.executable, "-c", "import sys; sys.exit('avoider blew up')"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True),
+        2: subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True),
+    }
+    fleet.processes[0].wait()
+    fleet.processes[2].kill()  # killed on purpose (a test's flight.kill): not an error
+    fleet.processes[2].wait()
+    assert fleet.failures() == ["sim-vehicles exited with status 1: avoider blew up"]
+    fleet.stop()

@@ -1,6 +1,9 @@
-"""Paper IV.D as scripted mission tests: the DRL avoider alone (no path planning) against A* + DRL.
+"""Paper IV.D as scripted mission tests: the DRL policy alone (no path planning) against A* + DRL.
 
-Each flight writes its trajectory picture (Figures 6 to 8 of the paper) to the test's tmp_path.
+The paper's "DRL alone" is the learned policy with nothing around it: here the `drl-raw`
+avoider, flying a mission that is the goal alone (`direct`). Our vehicles' `drl` avoider adds
+the safety filter, which is flown direct as well. Each flight writes its trajectory picture
+(Figures 6 to 8 of the paper) beside its report.
 """
 
 from pathlib import Path
@@ -16,41 +19,51 @@ def outcomes(report: dict) -> dict[int, str]:
 
 @pytest.fixture(scope="module")
 def paper_runs(tmp_path_factory):
-    """The 1000 m scenario flown twice by DRL vehicles: missions planned by A* (Figure 6), and direct (Figure 7)."""
+    """The 1000 m scenario (Figure 4(a) wind, head-on obstacle) flown three ways."""
     from gcs.testing import Flight
 
     runs = {}
-    for mode in ("planned", "direct"):
-        out = tmp_path_factory.mktemp(mode)
-        flight = Flight(SCENARIOS / "paper.toml", 100, out, False, str(out / "history.sqlite"), avoider="drl")
+    for name, avoider, direct in (("a_star_drl", "drl", False), ("drl_alone", "drl-raw", True), ("filtered_direct", "drl", True)):
+        out = tmp_path_factory.mktemp(name)
+        flight = Flight(SCENARIOS / "paper.toml", 100, out, False, str(out / "history.sqlite"), avoider=avoider)
         try:
-            runs[mode] = flight.fly(direct=mode == "direct", time_limit=450)
+            runs[name] = flight.fly(direct=direct, time_limit=450)
         finally:
             flight.close()
     return runs
 
 
 def test_a_star_with_drl_reaches_every_target_in_the_1000_m_scenario(paper_runs):
-    report = paper_runs["planned"]
+    report = paper_runs["a_star_drl"]
     assert report["all_reached"], outcomes(report)
     for uav in report["uavs"]:
         assert uav["separation_violations"] == 0 and not uav["entered_strong_wind"]
+        # each vehicle reported how often its safety filter overrode the policy (STATUSTEXT at the end)
+        assert 0.0 <= uav["avoider_filter_override_pct"] < 50.0
+    assert report["uavs"][0]["min_separation_to_obstacles_m"] > 0  # UAV 1 met the head-on obstacle (IV.C)
     assert Path(report["files"]["figure"]).stat().st_size > 10_000
 
 
 def test_drl_alone_fails_to_reach_the_targets_in_the_1000_m_scenario(paper_runs):
-    report = paper_runs["direct"]
+    report = paper_runs["drl_alone"]
     assert report["planning"]["method"].startswith("direct")
-    unfinished = [i for i, outcome in outcomes(report).items() if outcome != "completed"]
-    # strong-wind regions lie across the straight lines of UAVs 1 and 2: flying at the goal leaves them stranded
-    assert unfinished == [1, 2], outcomes(report)
-    for uav in report["uavs"]:
-        assert not uav["entered_strong_wind"]
+    # strong-wind regions lie across the straight lines of UAVs 1 and 2; UAV 3's line is clear
+    assert outcomes(report) == {1: "crashed", 2: "crashed", 3: "completed"}
+    for uav in report["uavs"][:2]:
+        assert "wind" in uav["crash_reason"] and uav["entered_strong_wind"]
     assert Path(report["files"]["figure"]).stat().st_size > 10_000
 
 
+def test_the_safety_filter_keeps_a_direct_flight_out_of_strong_wind_at_a_cost_in_flight_time(paper_runs):
+    report = paper_runs["filtered_direct"]
+    assert report["all_reached"], outcomes(report)
+    assert not any(u["entered_strong_wind"] for u in report["uavs"])
+    # sliding along the boundaries of the strong-wind regions is slower than the A* paths
+    assert report["J_total_flight_time_s"] > paper_runs["a_star_drl"]["J_total_flight_time_s"] * 1.05
+
+
 def test_drl_alone_suffices_in_the_20_m_case(sitl_fleet):
-    report = sitl_fleet(SCENARIOS / "small.toml", speedup=20, avoider="drl").fly(direct=True)
+    report = sitl_fleet(SCENARIOS / "small.toml", speedup=20, avoider="drl-raw").fly(direct=True)
     assert report["all_reached"], outcomes(report)
     for uav in report["uavs"]:
         assert uav["separation_violations"] == 0 and uav["min_separation_to_uavs_m"] > 0
