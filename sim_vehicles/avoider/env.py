@@ -3,7 +3,8 @@
 E environments of N agents each, with the vehicles' point-mass dynamics (eq. 2) at a decision
 period of ``dt`` (0.1 s). Cases are swaps, circles and random layouts with random preferred
 speeds (0.5-1.5 m/s) and radii (0.2-0.8 m); some agents are non-cooperative (they fly straight
-at their goals) and some are static. Sensing is limited to ``sensing_range``.
+at their goals) and some are static. Random layouts put starts and goals in a square of half
+side 2.5 to 3.5 + 0.45 N m. Sensing is limited to ``sensing_range``.
 
 Reward (after GA3C-CADRL): +1 on reaching the goal (within 0.2 m), -0.25 on a collision, and
 -0.1 + gap / 2 while the gap to another object is below 0.2 m; plus a small progress term
@@ -44,7 +45,7 @@ def sample_case(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarra
             start = np.column_stack([np.where(np.arange(n) % 2 == 0, -half, half), offsets])
             goal = start * np.array([-1.0, 1.0])
         else:
-            side = rng.uniform(4.0, 4.0 + 1.5 * n)
+            side = rng.uniform(2.5, 3.5 + 0.45 * n)  # as dense as GA3C-CADRL's random cases: ~4 m for 2-4 agents, ~8 m for 10
             start = rng.uniform(-side, side, (n, 2))
             goal = rng.uniform(-side, side, (n, 2))
         gap = np.hypot(*(start[:, None] - start[None]).transpose(2, 0, 1)) - (radius[:, None] + radius[None]) - 0.2
