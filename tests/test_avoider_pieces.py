@@ -139,3 +139,18 @@ def test_eval_cli_refuses_a_bad_case_file(tmp_path):
     assert result.returncode == 2 and "case 0 must be rows" in result.stderr
     with pytest.raises(ValueError, match="no such case file"):
         load_cases(tmp_path / "none.json")
+
+
+def test_extra_time_is_taken_over_the_cases_the_policy_and_orca_both_solved():
+    from sim_vehicles.avoider.evaluate import extra_time_percentiles
+
+    def run(name, outcomes, extras):
+        return {"policy": name, "cases": len(outcomes),
+                "results": [{"outcome": o, "extra": e} for o, e in zip(outcomes, extras)]}
+
+    runs = [run("drl", ["success", "success", "stuck"], [[1.0], [3.0], [9.0]]),
+            run("orca", ["success", "success", "success"], [[0.0], [2.0], [5.0]]),
+            run("straight", ["success", "collision", "collision"], [[-0.1], [math.nan], [math.nan]])]
+    extra = extra_time_percentiles(runs)
+    assert extra["drl"]["p50"] == 2.0 and extra["orca"]["p50"] == 1.0  # cases 0 and 1; case 2 is not drl's
+    assert extra["straight"]["p50"] == -0.1  # of those, the one it solved

@@ -154,25 +154,32 @@ def evaluate(cases: list[np.ndarray], policy: str, dt: float) -> dict:
 
 
 def extra_time_percentiles(runs: list[dict]) -> dict[str, dict[str, float | None]]:
-    """Extra time to goal over the cases every compared policy solved (p50, p75, p90); a policy that
-    solves no case at all (straight-to-goal, usually) is left out of the intersection."""
-    solving = [r for r in runs if r["success_pct"] > 0]
-    solved = [i for i in range(runs[0]["cases"]) if all(r["results"][i]["outcome"] == "success" for r in solving)]
+    """Extra time to goal (p50, p75, p90) over the cases that the evaluated policy (the first run)
+    and ORCA, the reference, both solved; the other baselines (straight-to-goal solves few cases)
+    over those of these cases that they solved too."""
+    reference = [r for r in runs[:1] + [r for r in runs if r["policy"] == "orca"]]
+    solved = [i for i in range(runs[0]["cases"]) if all(r["results"][i]["outcome"] == "success" for r in reference)]
     out = {}
     for r in runs:
-        extra = [e for i in solved for e in r["results"][i]["extra"] if math.isfinite(e)]
+        extra = [e for i in solved if r["results"][i]["outcome"] == "success" for e in r["results"][i]["extra"] if math.isfinite(e)]
         out[r["policy"]] = {f"p{q}": (round(float(np.percentile(extra, q)), 3) if extra else None) for q in (50, 75, 90)}
     return out
 
 
-def evaluate_file(path: str | Path, policy: str, dt: float, limit: int | None = None, baselines: tuple[str, ...] = ("orca", "straight")) -> dict:
+def evaluate_file(path: str | Path, policy: str, dt: float, limit: int | None = None, baselines: tuple[str, ...] = ("orca", "straight"),
+                  per_case: bool = False) -> dict:
+    """Evaluate `policy` and the baselines on a case file; `per_case` keeps every case's outcome and extra times."""
     cases = load_cases(path)[:limit]
     names = [policy] + [b for b in baselines if b != policy]
     runs = [evaluate(cases, name, dt) for name in names]
     extra = extra_time_percentiles(runs)
     summary = []
     for r in runs:
-        summary.append({k: (round(v, 3) if isinstance(v, float) else v) for k, v in r.items() if k != "results"} | {"extra_time_s": extra[r["policy"]]})
+        keep = {k: (round(v, 3) if isinstance(v, float) else v) for k, v in r.items() if k != "results"} | {"extra_time_s": extra[r["policy"]]}
+        if per_case:
+            keep["cases_detail"] = [{"outcome": c["outcome"], "extra_s": [round(e, 3) if math.isfinite(e) else None for e in c["extra"]]}
+                                    for c in r["results"]]
+        summary.append(keep)
     return {"file": str(path), "dt": dt, "policies": summary}
 
 
