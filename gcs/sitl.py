@@ -59,7 +59,7 @@ class SpawnedFleet:
     uav_ids: list[int] = field(default_factory=list)
     separate: bool = False
     extra: list[str] = field(default_factory=list)
-    avoider: str = "safe"
+    avoider: str = "drl"
     processes: dict[int, subprocess.Popen] = field(default_factory=dict)  # UAV id (0: the whole fleet) -> process
     base: int = 0
     zenoh: str = ""

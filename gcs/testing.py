@@ -5,7 +5,7 @@
         report = flight.fly()
         assert report["all_reached"]
 
-``sitl_fleet(scenario, speedup=20, separate=False, db=None, avoider="safe")`` starts `sim-vehicles` for the
+``sitl_fleet(scenario, speedup=20, separate=False, db=None, avoider="drl")`` starts `sim-vehicles` for the
 scenario on free loopback ports (each fleet its own ports and zenoh endpoint, so tests may run in
 parallel), connects a ground station to it and returns a ``Flight``. ``flight.fly()`` plans
 (database query -> tuning -> insert, or fresh A*), uploads, flies and returns the report dict;
@@ -29,7 +29,7 @@ from planner.scenario import load_scenario
 
 
 class Flight:
-    def __init__(self, scenario_path: str | Path, speedup: float, out: Path, separate: bool, db: str | None, avoider: str = "safe") -> None:
+    def __init__(self, scenario_path: str | Path, speedup: float, out: Path, separate: bool, db: str | None, avoider: str = "drl") -> None:
         self.scenario = load_scenario(scenario_path)
         self.fleet = SpawnedFleet(self.scenario.path, speedup, len(self.scenario.uavs), [u.id for u in self.scenario.uavs], separate,
                                   avoider=avoider).start()
@@ -59,7 +59,7 @@ class Flight:
 def sitl_fleet(tmp_path):
     flights: list[Flight] = []
 
-    def start(scenario: str | Path, speedup: float = 20.0, separate: bool = False, db: str | None = None, avoider: str = "safe") -> Flight:
+    def start(scenario: str | Path, speedup: float = 20.0, separate: bool = False, db: str | None = None, avoider: str = "drl") -> Flight:
         flight = Flight(scenario, speedup, tmp_path / f"flight{len(flights)}", separate, db, avoider)
         flights.append(flight)
         return flight

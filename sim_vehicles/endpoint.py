@@ -23,7 +23,8 @@ from sim_vehicles.clock import SimClock
 from sim_vehicles.dynamics import Status
 from sim_vehicles.link import Ports, UdpLink
 from sim_vehicles.mission import MissionServer
-from sim_vehicles.params import ParamTable, vehicle_params
+from sim_vehicles.avoider import make_avoider
+from sim_vehicles.params import AVOIDER_CODES, ParamTable, vehicle_params
 from sim_vehicles.vehicle import Vehicle
 
 DEFAULT_RATES_HZ = {
@@ -93,6 +94,10 @@ class Endpoint:
             self.vehicle.acceptance_radius = float(value)
         elif name == "UTM_SENS_RANGE":
             self.vehicle.tracks.sensing_range = float(value)
+        elif name == "UTM_AVOIDER":
+            chosen = {code: avoider for avoider, code in AVOIDER_CODES.items()}.get(int(value))
+            if chosen is not None:
+                self.vehicle.avoider = make_avoider(chosen)
 
     # -- incoming ------------------------------------------------------------------------
     def poll(self, wall: float) -> None:

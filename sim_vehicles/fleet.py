@@ -33,7 +33,7 @@ from sim_vehicles.vehicle import Vehicle
 class FleetOptions:
     speedup: float = 1.0
     ports: Ports = field(default_factory=Ports)
-    avoider: str = "safe"
+    avoider: str = "drl"
     listen: list[str] = field(default_factory=lambda: [DEFAULT_ENDPOINT])
     connect: list[str] = field(default_factory=list)
     wind_seed: int | None = None

@@ -41,7 +41,7 @@ def unpack(kind: int, wire: float) -> float | int:
     return float(wire)
 
 
-AVOIDER_CODES = {"straight": 0, "drl": 1, "orca": 2}
+AVOIDER_CODES = {"straight": 0, "drl": 1, "safe": 2, "drl-raw": 3}  # UTM_AVOIDER: setting it swaps the vehicle's avoider
 
 
 class ParamTable:
@@ -94,5 +94,5 @@ def vehicle_params(system_id: int, max_speed: float, acceptance_radius: float, r
         Param("NAV_ACC_RAD", REAL32, acceptance_radius, 0.05, 200.0, description="default waypoint acceptance radius (m)"),
         Param("UTM_RADIUS", REAL32, radius, 0.01, 50.0, writable=False, description="UAV radius r_i (m)"),
         Param("UTM_SENS_RANGE", REAL32, sensing_range, 0.0, 1000.0, description="sensing range for neighbours (m)"),
-        Param("UTM_AVOIDER", INT32, AVOIDER_CODES.get(avoider, 0), 0, max(AVOIDER_CODES.values()), description="0 straight, 1 drl, 2 orca"),
+        Param("UTM_AVOIDER", INT32, AVOIDER_CODES.get(avoider, 0), 0, max(AVOIDER_CODES.values()), description="0 straight, 1 drl, 2 safe, 3 drl-raw"),
     ]

@@ -94,3 +94,22 @@ def test_vehicles_join_through_a_zenoh_router():
             f.stop()
         router.terminate()
         router.wait(timeout=10)
+
+
+def test_setting_utm_avoider_swaps_the_vehicles_avoider():
+    from gcs.sitl import free_layout, free_tcp_port
+    from planner.scenario import load_scenario
+    from sim_vehicles.fleet import Fleet, FleetOptions
+    from sim_vehicles.link import Ports
+
+    fleet = Fleet(load_scenario(SMALL), FleetOptions(ports=Ports.from_base(free_layout(3), 3), listen=[f"tcp/127.0.0.1:{free_tcp_port()}"],
+                                                     serve_forecast=False))
+    try:
+        endpoint, vehicle = fleet.endpoints[1], fleet.vehicles[1]
+        assert vehicle.avoider.name == "drl"  # the default
+        endpoint.params.set("UTM_AVOIDER", pack(INT32, 2), INT32)
+        assert vehicle.avoider.name == "safe"
+        endpoint.params.set("UTM_AVOIDER", pack(INT32, 0), INT32)
+        assert vehicle.avoider.name == "straight"
+    finally:
+        fleet.close()

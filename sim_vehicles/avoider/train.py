@@ -221,6 +221,10 @@ def write_log(out: Path, history: list[dict]) -> None:
     smooth = lambda xs: np.convolve(xs, np.ones(10) / 10, mode="same") if len(xs) >= 10 else xs  # noqa: E731
     for key, colour in (("goal", "tab:green"), ("collision", "tab:red"), ("stuck", "tab:orange")):
         ax.plot(it, smooth([h[key] for h in history]), color=colour, label=f"{key} rate (learners)")
+    for before, after in zip(history, history[1:]):  # a log joined from several runs marks where each began
+        if after.get("stage", 1) != before.get("stage", 1):
+            ax.axvline(after["iteration"], color="grey", linestyle=":", linewidth=1)
+            ax.text(after["iteration"], 0.02, f" stage {after['stage']}", color="grey", fontsize=8)
     ax.set_xlabel("iteration")
     ax.set_ylim(0, 1)
     ax.legend()

@@ -6,7 +6,7 @@ SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
 
 
 def test_three_uavs_reach_their_targets_around_the_buildings(sitl_fleet):
-    flight = sitl_fleet(SCENARIOS / "small.toml", speedup=20)
+    flight = sitl_fleet(SCENARIOS / "small.toml", speedup=20, avoider="safe")
     report = flight.fly()
     assert report["all_reached"]
     for uav in report["uavs"]:
