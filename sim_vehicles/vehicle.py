@@ -77,6 +77,7 @@ class Vehicle:
         self._targets: dict[tuple[int, int], np.ndarray] = {}
         self._shapes: tuple | None = None
         self.current = 0
+        self._origin = self.body.position.copy()
         self.events = Events()
         self.separation_losses = 0
         self._in_conflict: set[tuple[str, int]] = set()
@@ -199,6 +200,15 @@ class Vehicle:
     def _maybe_start(self) -> None:
         if self.in_mission_mode and self.items and self.body.status == Status.ARMED and self.current < len(self.items):
             self.body.status = Status.FLYING
+            self._origin = self.body.position.copy()
+
+    def leg_start(self) -> np.ndarray:
+        """Where the current leg begins: the previous item with a position, else where the flight began."""
+        for item in reversed(self.items[:self.current]):
+            target = self.target_of(item)
+            if target is not None:
+                return target
+        return self._origin
 
     # -- world ---------------------------------------------------------------------------
     def _static_shapes(self) -> tuple[np.ndarray, list[tuple[float, float, float]], list[np.ndarray]]:
@@ -311,7 +321,7 @@ class Vehicle:
         final = self.current == len(self.items) - 1
         observation = Observation(
             b.position, np.array([b.vx, b.vy]), b.radius, self.cruise_speed, b.heading, target, final, dt, tuple(neighbours),
-            self.blocked_rects(),
+            self.blocked_rects(), self.leg_start(),
         )
         command = self.avoider.decide(observation)
         b.step(command.speed, command.heading, dt)

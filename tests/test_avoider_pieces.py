@@ -154,3 +154,13 @@ def test_extra_time_is_taken_over_the_cases_the_policy_and_orca_both_solved():
     extra = extra_time_percentiles(runs)
     assert extra["drl"]["p50"] == 2.0 and extra["orca"]["p50"] == 1.0  # cases 0 and 1; case 2 is not drl's
     assert extra["straight"]["p50"] == -0.1  # of those, the one it solved
+
+
+def test_a_far_waypoint_is_shown_ahead_on_the_planned_leg():
+    from sim_vehicles.avoider.drl import pursuit_target
+
+    start, waypoint = np.array([0.0, 0.0]), np.array([100.0, 0.0])
+    # pushed 6 m off the leg: the goal it is shown lies back on the leg, 10 m ahead of its foot
+    np.testing.assert_allclose(pursuit_target(np.array([30.0, 6.0]), start, waypoint, 10.0), [40.0, 0.0])
+    np.testing.assert_allclose(pursuit_target(np.array([95.0, 1.0]), start, waypoint, 10.0), waypoint)  # near the end
+    np.testing.assert_allclose(pursuit_target(np.array([0.0, 0.0]), None, np.array([0.0, 50.0]), 10.0), [0.0, 10.0])  # no leg

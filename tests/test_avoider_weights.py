@@ -31,7 +31,7 @@ def test_weights_load_into_the_network_and_say_how_they_were_made():
 def test_the_filtered_policy_solves_most_two_agent_cases():
     cases = load_cases(CASES)
     drl = evaluate(cases, "drl", 0.05)
-    assert drl["success_pct"] >= 80.0 and drl["collision_pct"] <= 10.0  # shipped weights: 100 / 0
+    assert drl["success_pct"] >= 95.0 and drl["collision_pct"] == 0.0  # shipped weights: 100 / 0
     assert 0.0 < drl["filter_override_pct"] < 100.0  # the filter steps in, but it is not doing all the flying
     raw = evaluate(cases, "drl-raw", 0.05)
-    assert raw["success_pct"] >= 50.0  # the bare policy: 80; an untrained network: 0 (with or without the filter)
+    assert raw["success_pct"] >= 80.0  # the bare policy: 95; an untrained network: 0 (with or without the filter)

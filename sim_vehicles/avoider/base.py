@@ -37,6 +37,7 @@ class Observation:
     # nearby static rectangles (obstacles and regions above zeta) as rows (x_min, y_min, x_max, y_max),
     # for exact checks; the policy sees their closest points among the neighbours
     blocked_rects: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
+    leg_start: np.ndarray | None = None  # where the leg to `waypoint` begins (the previous waypoint), when known
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,8 @@ Every ``DECISION_PERIOD`` (0.1 s, the period it was trained at) the policy draws
 actions from its softmax (the stochastic policy pi of paper III.C; each vehicle's draws are
 seeded, so runs repeat) given the GA3C-CADRL observation of the current waypoint and the
 tracked neighbours (static obstacles and strong-wind boundaries among them, as zero-velocity
-objects); the command is held in between. ``greedy=True`` takes the most probable action
+objects); the command is held in between. A far waypoint is shown LOOKAHEAD metres ahead on the
+planned leg (``pursuit_target``), so the vehicle keeps to its path. ``greedy=True`` takes the most probable action
 instead (measured worse with the shipped weights: see README). The forward pass is plain numpy (``NumpyPolicy``).
 The weights ship in this package (``weights/policy.pt``, with the command and commit that made
 them in ``weights/policy.json``).
@@ -25,6 +26,20 @@ from sim_vehicles.avoider.safety import SafetyFilter
 WEIGHTS = Path(__file__).resolve().parent / "weights" / "policy.pt"
 DECISION_PERIOD = 0.1
 LOOKAHEAD = 10.0  # the policy was trained on goals up to ~20 m away: a farther waypoint is seen 10 m ahead on its line
+
+
+def pursuit_target(position: np.ndarray, leg_start: np.ndarray | None, waypoint: np.ndarray, lookahead: float = LOOKAHEAD) -> np.ndarray:
+    """The goal the policy is shown for a far waypoint: ``lookahead`` metres ahead of the vehicle's
+    foot on the leg (pure pursuit, so a vehicle pushed aside comes back to the planned path), or,
+    with no leg, that far along the line to the waypoint."""
+    if leg_start is not None:
+        leg = waypoint - leg_start
+        length = float(np.hypot(*leg))
+        if length > 1e-9:
+            along = float(np.clip(np.dot(position - leg_start, leg) / length, 0.0, length)) + lookahead
+            return waypoint if along >= length else leg_start + leg * (along / length)
+    gap = waypoint - position
+    return position + gap * (lookahead / float(np.hypot(*gap)))
 
 
 def load_policy(path: Path = WEIGHTS) -> NumpyPolicy:
@@ -63,10 +78,9 @@ class DrlPolicy:
         others_v = np.array([x.velocity for x in n]).reshape(-1, 2)
         others_r = np.array([x.radius for x in n])
         target = observation.waypoint
-        gap = target - observation.position
-        distance = float(np.hypot(*gap))
+        distance = float(np.hypot(*(target - observation.position)))
         if distance > LOOKAHEAD:
-            target = observation.position + gap * (LOOKAHEAD / distance)
+            target = pursuit_target(observation.position, observation.leg_start, target)
         host, others = build(observation.position, observation.heading, target, observation.max_speed,
                              observation.radius, others_p, others_v, others_r, self.sensing_range)
         logits = self.policy.logits(host, others)

@@ -218,7 +218,11 @@ def write_log(out: Path, history: list[dict]) -> None:
 
     fig, ax = plt.subplots(figsize=(7, 4))
     it = [h["iteration"] for h in history]
-    smooth = lambda xs: np.convolve(xs, np.ones(10) / 10, mode="same") if len(xs) >= 10 else xs  # noqa: E731
+    window = np.ones(10)
+    def smooth(xs: list[float]) -> np.ndarray:  # a running mean of 10, narrower at the ends
+        if len(xs) < len(window):
+            return np.asarray(xs)
+        return np.convolve(xs, window, mode="same") / np.convolve(np.ones(len(xs)), window, mode="same")
     for key, colour in (("goal", "tab:green"), ("collision", "tab:red"), ("stuck", "tab:orange")):
         ax.plot(it, smooth([h[key] for h in history]), color=colour, label=f"{key} rate (learners)")
     for before, after in zip(history, history[1:]):  # a log joined from several runs marks where each began

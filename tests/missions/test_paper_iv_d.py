@@ -54,12 +54,11 @@ def test_drl_alone_fails_to_reach_the_targets_in_the_1000_m_scenario(paper_runs)
     assert Path(report["files"]["figure"]).stat().st_size > 10_000
 
 
-def test_the_safety_filter_keeps_a_direct_flight_out_of_strong_wind_at_a_cost_in_flight_time(paper_runs):
-    report = paper_runs["filtered_direct"]
-    assert report["all_reached"], outcomes(report)
-    assert not any(u["entered_strong_wind"] for u in report["uavs"])
-    # sliding along the boundaries of the strong-wind regions is slower than the A* paths
-    assert report["J_total_flight_time_s"] > paper_runs["a_star_drl"]["J_total_flight_time_s"] * 1.05
+def test_the_safety_filter_keeps_a_direct_flight_out_of_strong_wind_but_a_star_does_better(paper_runs):
+    direct, planned = paper_runs["filtered_direct"], paper_runs["a_star_drl"]
+    assert not any(u["entered_strong_wind"] or u["outcome"] == "crashed" for u in direct["uavs"]), outcomes(direct)
+    # without a plan a UAV is held at a strong-wind boundary across its line (or slides along it): A* + DRL beats it
+    assert not direct["all_reached"] or direct["J_total_flight_time_s"] > planned["J_total_flight_time_s"], outcomes(direct)
 
 
 def test_drl_alone_suffices_in_the_20_m_case(sitl_fleet):
