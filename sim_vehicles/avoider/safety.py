@@ -86,7 +86,7 @@ class _Neighbours:
 
 
 class SafetyFilter:
-    def __init__(self, inner: Avoider, horizon: float = 2.0, margin: float = 0.3, name: str | None = None) -> None:
+    def __init__(self, inner: Avoider, horizon: float = 1.0, margin: float = 0.2, name: str | None = None) -> None:
         self.inner, self.horizon, self.margin = inner, horizon, margin
         self.name = name or f"safe-{inner.name}"
         self.decisions = 0
