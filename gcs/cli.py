@@ -18,6 +18,7 @@ from planner.astar import NoPathError
 from planner.database import StoreError, open_store
 from planner.scenario import Scenario, ScenarioError, load_scenario
 from planner.service import PlanningService, mission_key
+from sim_vehicles.avoider import AVOIDERS
 
 PAPER = Path(__file__).resolve().parent.parent / "scenarios" / "paper.toml"
 
@@ -115,7 +116,8 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--speedup", type=_positive_float, default=speedup, help=f"simulated seconds per wall second (default {speedup:g})")
         p.add_argument("--out", default="gcs-output", help="directory for the report, picture, logs and plans (default gcs-output)")
         p.add_argument("--quiet", action="store_true", help="no live view")
-        p.add_argument("--avoider", default="drl", help="the spawned vehicles' avoider: drl (default), safe, drl-raw or straight")
+        p.add_argument("--avoider", default="drl", choices=sorted(AVOIDERS),
+                       help="the spawned vehicles' avoider: drl (default), safe, drl-raw or straight")
         p.add_argument("--connect-timeout", type=_positive_float, default=20.0, help="seconds to wait for the vehicles (default 20)")
         p.add_argument("--time-limit", type=_positive_float, default=None, metavar="S",
                        help="simulated seconds the flight may take (default 3x the longest mission at top speed, plus 10)")

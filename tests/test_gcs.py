@@ -79,6 +79,8 @@ def test_bad_scenario_unreachable_database_and_unroutable_goal_are_clear_errors(
     bad = write_scenario(MINIMAL.replace("goal = [95.0, 95.0]", "goal = [95.0]"))
     result = gcs("fly", str(bad), "--spawn-sitl")
     assert result.returncode == 2 and "uav[0].goal" in result.stderr and "Traceback" not in result.stderr
+    result = gcs("fly", str(SMALL), "--spawn-sitl", "--avoider", "orca")
+    assert result.returncode == 2 and "invalid choice: 'orca'" in result.stderr
 
     result = gcs("plan", str(SMALL), "--db", f"postgresql://postgres@127.0.0.1:{free_port()}/test")
     assert result.returncode == 4 and "cannot connect" in result.stderr and "Traceback" not in result.stderr
