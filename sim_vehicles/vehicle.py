@@ -22,7 +22,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from planner.geodesy import LocalFrame
 from planner.scenario import Scenario, Uav
 from planner.world import Circle, Polygon, Rectangle
-from sim_vehicles.avoider import Avoider, Neighbour, Observation
+from sim_vehicles.avoider import Avoider, Neighbour, Observation, SafetyFilter
 from sim_vehicles.dynamics import PointMass, Status, separation_lost, wind_crash_reason
 from sim_vehicles.mission import MissionItem
 from sim_vehicles.tracks import Sighting, TrackTable
@@ -54,7 +54,7 @@ class Events:
         return out
 
 
-def filter_report(uav_id: int, avoider) -> str:
+def filter_report(uav_id: int, avoider: SafetyFilter) -> str:
     """The safety filter's share of overridden commands, as a STATUSTEXT (at most 50 characters)."""
     return f"UAV {uav_id} safety filter: {100.0 * avoider.override_rate:.1f}% of {avoider.decisions} overridden"
 
@@ -78,6 +78,7 @@ class Vehicle:
         self._shapes: tuple | None = None
         self.current = 0
         self._origin = self.body.position.copy()
+        self._leg: tuple[tuple[int, int], np.ndarray] | None = None  # ((mission version, current item), its leg start)
         self.events = Events()
         self.separation_losses = 0
         self._in_conflict: set[tuple[str, int]] = set()
@@ -201,14 +202,15 @@ class Vehicle:
         if self.in_mission_mode and self.items and self.body.status == Status.ARMED and self.current < len(self.items):
             self.body.status = Status.FLYING
             self._origin = self.body.position.copy()
+            self._leg = None
 
     def leg_start(self) -> np.ndarray:
         """Where the current leg begins: the previous item with a position, else where the flight began."""
-        for item in reversed(self.items[:self.current]):
-            target = self.target_of(item)
-            if target is not None:
-                return target
-        return self._origin
+        key = (self.mission_version, self.current)
+        if self._leg is None or self._leg[0] != key:
+            previous = (self.target_of(item) for item in reversed(self.items[:self.current]))
+            self._leg = (key, next((t for t in previous if t is not None), self._origin))
+        return self._leg[1]
 
     # -- world ---------------------------------------------------------------------------
     def _static_shapes(self) -> tuple[np.ndarray, list[tuple[float, float, float]], list[np.ndarray]]:
@@ -335,5 +337,5 @@ class Vehicle:
             self.body.status = Status.DONE
             self.body.hold()
             self.events.messages.append((mavlink.MAV_SEVERITY_INFO, f"UAV {self.id} mission complete"))
-            if getattr(self.avoider, "override_rate", None) is not None and self.avoider.decisions:
+            if isinstance(self.avoider, SafetyFilter) and self.avoider.decisions:
                 self.events.messages.append((mavlink.MAV_SEVERITY_INFO, filter_report(self.id, self.avoider)))

@@ -25,7 +25,7 @@ from sim_vehicles.avoider.safety import SafetyFilter
 
 WEIGHTS = Path(__file__).resolve().parent / "weights" / "policy.pt"
 DECISION_PERIOD = 0.1
-LOOKAHEAD = 10.0  # the policy was trained on goals up to ~20 m away: a farther waypoint is seen 10 m ahead on its line
+LOOKAHEAD = 10.0  # the policy was trained on goals up to ~20 m away: a farther waypoint is seen 10 m ahead on its leg
 
 
 def pursuit_target(position: np.ndarray, leg_start: np.ndarray | None, waypoint: np.ndarray, lookahead: float = LOOKAHEAD) -> np.ndarray:

@@ -157,7 +157,7 @@ def extra_time_percentiles(runs: list[dict]) -> dict[str, dict[str, float | None
     """Extra time to goal (p50, p75, p90) over the cases that the evaluated policy (the first run)
     and ORCA, the reference, both solved; the other baselines (straight-to-goal solves few cases)
     over those of these cases that they solved too."""
-    reference = [r for r in runs[:1] + [r for r in runs if r["policy"] == "orca"]]
+    reference = runs[:1] + [r for r in runs[1:] if r["policy"] == "orca"]
     solved = [i for i in range(runs[0]["cases"]) if all(r["results"][i]["outcome"] == "success" for r in reference)]
     out = {}
     for r in runs:

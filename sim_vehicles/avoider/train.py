@@ -164,21 +164,20 @@ def train(out: Path, cfg: TrainConfig, progress: bool = True, weights: Path | No
         torch.set_rng_state(state["torch_rng"])
     if start == 0 and init is not None:
         net.load_state_dict(torch.load(init, map_location="cpu", weights_only=True))
-        for group in optim.param_groups:
-            group["lr"] = cfg.lr / 3
     elif start == 0 and cfg.warm_start > 0:
         from sim_vehicles.avoider.imitation import demonstrations, warm_start
 
         parts = [demonstrations(cfg.envs, n, cfg.warm_start, rng) for n in (2, 3, 4, 6, 8, 10)]
         data = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
         accuracy = warm_start(net, data, rng=rng)
-        for group in optim.param_groups:  # fine-tune the imitated policy gently
-            group["lr"] = cfg.lr / 3
         history.append({"iteration": 0, "agents": 0, "seconds": 0.0, "mean_reward": 0.0, "goal": 0.0, "collision": 0.0, "stuck": 0.0,
                         "policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "warm_start_accuracy": accuracy,
                         "demonstrations": len(data["labels"])})
         if progress:
             print(f"warm start on {len(data['labels'])} ORCA decisions: accuracy {accuracy:.2f}")
+    if start == 0 and (init is not None or cfg.warm_start > 0):
+        for group in optim.param_groups:  # fine-tune a policy that already flies (given or imitated) gently
+            group["lr"] = cfg.lr / 3
     bar = tqdm(range(start, cfg.iterations), initial=start, total=cfg.iterations, desc="training", disable=not progress)
     env = None
     for iteration in bar:
