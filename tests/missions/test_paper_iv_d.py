@@ -25,7 +25,8 @@ def paper_runs(tmp_path_factory):
     runs = {}
     for name, avoider, direct in (("a_star_drl", "drl", False), ("drl_alone", "drl-raw", True), ("filtered_direct", "drl", True)):
         out = tmp_path_factory.mktemp(name)
-        flight = Flight(SCENARIOS / "paper.toml", 100, out, False, str(out / "history.sqlite"), avoider=avoider)
+        # 50x, not faster: the flights must not depend on how promptly states cross zenoh on a busy machine
+        flight = Flight(SCENARIOS / "paper.toml", 50, out, False, str(out / "history.sqlite"), avoider=avoider)
         try:
             runs[name] = flight.fly(direct=direct, time_limit=450)
         finally:
