@@ -115,6 +115,16 @@ def run_router(argv: list[str]) -> int:
     return 0
 
 
+def _agent_range(text: str) -> tuple[int, int]:
+    try:
+        low, high = (int(x) for x in text.split("-"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a range LO-HI such as 3-8") from None
+    if not 2 <= low <= high <= 10:
+        raise argparse.ArgumentTypeError(f"{text!r}: needs 2 <= LO <= HI <= 10")
+    return low, high
+
+
 def run_avoider(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="sim-vehicles avoider", description="Train and evaluate the onboard DRL avoider.")
     sub = p.add_subparsers(dest="action", required=True)
@@ -127,6 +137,8 @@ def run_avoider(argv: list[str]) -> int:
                          help="first imitate ORCA (pyrvo) for STEPS decisions per agent count (default 0: no warm start)")
     train_p.add_argument("--init", default=None, metavar="WEIGHTS",
                          help="start from these weights (e.g. the shipped ones) and fine-tune gently; ignored when resuming")
+    train_p.add_argument("--agents", type=_agent_range, default=None, metavar="LO-HI",
+                         help="agents per case drawn uniformly from LO-HI (2 <= LO <= HI <= 10) instead of the 2-4 then 2-10 curriculum")
     train_p.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
     train_p.add_argument("--quiet", action="store_true")
     eval_p = sub.add_parser("eval", help="evaluate a policy on a case file")
@@ -145,7 +157,8 @@ def run_avoider(argv: list[str]) -> int:
 
         commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip() or "unknown"
         provenance = {"command": "sim-vehicles avoider " + " ".join(argv), "commit": commit}
-        cfg = TrainConfig(iterations=args.iterations, seed=args.seed, warm_start=args.warm_start, threads=args.threads)
+        cfg = TrainConfig(iterations=args.iterations, seed=args.seed, warm_start=args.warm_start, threads=args.threads,
+                          agents=args.agents)
         if args.init and not Path(args.init).is_file():
             print(f"error: --init {args.init}: no such weights file", file=sys.stderr)
             return EXIT_BAD_INPUT

@@ -39,10 +39,13 @@ class TrainConfig:
     checkpoint_every: int = 10
     threads: int = 2
     warm_start: int = 0  # decisions of ORCA demonstrations per agent count for a supervised start (0: none)
+    agents: tuple[int, int] | None = None  # a fixed range of agents per case instead of the curriculum (fine-tuning)
 
 
-def agents_for(iteration: int, total: int, rng: np.random.Generator) -> int:
-    """The curriculum: 2-4 agents for the first third, then up to 10."""
+def agents_for(iteration: int, total: int, rng: np.random.Generator, fixed: tuple[int, int] | None = None) -> int:
+    """The curriculum: 2-4 agents for the first third, then up to 10; or uniform over a `fixed` range."""
+    if fixed is not None:
+        return int(rng.integers(fixed[0], fixed[1] + 1))
     if iteration < total // 3:
         return int(rng.integers(2, 5))
     return int(rng.integers(2, 11))
@@ -183,7 +186,7 @@ def train(out: Path, cfg: TrainConfig, progress: bool = True, weights: Path | No
     for iteration in bar:
         began = time.time()
         if env is None or iteration % 5 == 0:  # a new number of agents every 5 iterations; episodes run on across rollouts
-            env = MultiAgentEnv(cfg.envs, agents_for(iteration, cfg.iterations, rng), rng)
+            env = MultiAgentEnv(cfg.envs, agents_for(iteration, cfg.iterations, rng, cfg.agents), rng)
         env.outcomes = {"goal": 0, "collision": 0, "stuck": 0}
         batch = rollout(env, net, cfg.steps)
         adv, ret = advantages(batch, cfg.gamma, cfg.lam)
