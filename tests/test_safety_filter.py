@@ -30,7 +30,7 @@ def test_a_clear_path_is_left_alone_and_a_head_on_one_is_overridden():
     dodge = f.decide(observation([head_on]))
     assert dodge.heading != 0.0
     velocity = np.array([[dodge.speed * math.cos(dodge.heading), dodge.speed * math.sin(dodge.heading)]])
-    assert time_to_conflict(head_on.position[None], head_on.velocity - velocity, 1.5)[0] > 2.0
+    assert time_to_conflict(head_on.position[None], head_on.velocity - velocity, 1.2 + f.margin)[0] > f.horizon  # safe for the horizon
     assert f.overrides == 1 and f.override_rate == 0.5
 
 

@@ -1,12 +1,17 @@
 """The onboard DRL avoider: the trained GA3C-CADRL-style policy, with the safety filter around it.
 
 Every ``DECISION_PERIOD`` (0.1 s, the period it was trained at) the policy draws one of its 11
-actions from its softmax (the stochastic policy pi of paper III.C; each vehicle's draws are
-seeded, so runs repeat) given the GA3C-CADRL observation of the current waypoint and the
+actions from its softmax at ``TEMPERATURE`` (the stochastic policy pi of paper III.C, sharpened;
+each vehicle's draws are seeded, so runs repeat) given the GA3C-CADRL observation of the current waypoint and the
 tracked neighbours (static obstacles and strong-wind boundaries among them, as zero-velocity
 objects); the command is held in between. A far waypoint is shown LOOKAHEAD metres ahead on the
-planned leg (``pursuit_target``), so the vehicle keeps to its path. ``greedy=True`` takes the most probable action
-instead (measured worse with the shipped weights: see README). The forward pass is plain numpy (``NumpyPolicy``).
+planned leg (``pursuit_target``), so the vehicle keeps to its path. The forward pass is plain numpy (``NumpyPolicy``).
+
+Why a temperature: training keeps the softmax wide (its entropy bonus), and drawn at 1 a vehicle
+with nothing near weaves 15 degrees either side of its line (it keeps straight in 37% of draws
+9 m from its goal), which costs time. At 0.25 it keeps straight in about three draws of four;
+at 0 (the most probable action) symmetric encounters deadlock more often. Chosen on cases of
+our own generator (``env.sample_case``), not the shared test cases.
 The weights ship in this package (``weights/policy.pt``, with the command and commit that made
 them in ``weights/policy.json``).
 """
@@ -25,6 +30,7 @@ from sim_vehicles.avoider.safety import SafetyFilter
 
 WEIGHTS = Path(__file__).resolve().parent / "weights" / "policy.pt"
 DECISION_PERIOD = 0.1
+TEMPERATURE = 0.25  # the softmax is drawn at logits / TEMPERATURE; 0 takes the most probable action
 LOOKAHEAD = 10.0  # the policy was trained on goals up to ~20 m away: a farther waypoint is seen 10 m ahead on its leg
 
 
@@ -56,10 +62,11 @@ class DrlPolicy:
 
     name = "drl-raw"
 
-    def __init__(self, policy: NumpyPolicy | None = None, sensing_range: float = 8.0, greedy: bool = False, seed: int = 0) -> None:
+    def __init__(self, policy: NumpyPolicy | None = None, sensing_range: float = 8.0, temperature: float = TEMPERATURE,
+                 seed: int = 0) -> None:
         self.policy = policy or load_policy()
         self.sensing_range = sensing_range
-        self.greedy = greedy
+        self.temperature = temperature
         self.rng = np.random.default_rng(seed)
         self._held: Command | None = None
         self._since = math.inf
@@ -84,10 +91,10 @@ class DrlPolicy:
         host, others = build(observation.position, observation.heading, target, observation.max_speed,
                              observation.radius, others_p, others_v, others_r, self.sensing_range)
         logits = self.policy.logits(host, others)
-        if self.greedy:
+        if self.temperature <= 0:
             choice = int(np.argmax(logits))
         else:
-            cumulative = np.cumsum(np.exp(logits - logits.max()))
+            cumulative = np.cumsum(np.exp((logits - logits.max()) / self.temperature))
             choice = min(int(np.searchsorted(cumulative, self.rng.random() * cumulative[-1], side="right")), len(logits) - 1)
         fraction, turn = ACTIONS[choice]
         speed = min(fraction * observation.max_speed, distance / observation.dt)

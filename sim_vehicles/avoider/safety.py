@@ -5,9 +5,9 @@ velocity (no farther than the final waypoint, where it stops), would it come wit
 moving at their tracked velocities), or within its own radius of a static obstacle or
 strong-wind boundary (the zero-velocity objects of paper III.C; rectangles are checked
 exactly, other shapes by their closest points)? If not, the command stands. Otherwise the filter picks,
-among speed fractions x heading changes, the safe command closest to the inner one (heading
-first, then speed; stopping only when no moving command is safe); if none is safe for the
-whole horizon, the one that stays safe longest.
+among speed fractions x heading changes, the command closest to the inner one (heading first,
+then speed; stopping only when no moving command is safe) that is safe for twice the horizon,
+else for the horizon; if none is, the one that stays safe longest.
 How often it overrides is counted, so its influence can be reported.
 """
 
@@ -20,6 +20,13 @@ import numpy as np
 
 from sim_vehicles.avoider.base import Avoider, Command, Observation
 
+# How far ahead and how wide: 0.5 s and 0.1 m, chosen on cases of env.sample_case (10 agents: at
+# 1 s and 0.2 m the filter overrode the policy in 6% of decisions, extra time to goal p50/p75
+# 0.08/1.47 s; at 0.5 s and 0.1 m in 1%, 0.01/0.88 s; no collision either way). Vehicles change
+# velocity at once (eq. 2), so a short look suffices.
+HORIZON = 0.5
+MARGIN = 0.1
+ESCAPE = 2.0  # a replacement command is checked for ESCAPE x HORIZON
 STOPPED_SPEED = 0.05  # m/s: slower than this, a vehicle counts as stopped
 SPEEDS = np.array([1.0, 0.75, 0.5, 0.25])
 TURNS = np.radians([0, 15, -15, 30, -30, 45, -45, 60, -60, 90, -90, 120, -120, 150, -150, 180])
@@ -86,7 +93,7 @@ class _Neighbours:
 
 
 class SafetyFilter:
-    def __init__(self, inner: Avoider, horizon: float = 1.0, margin: float = 0.2, name: str | None = None) -> None:
+    def __init__(self, inner: Avoider, horizon: float = HORIZON, margin: float = MARGIN, name: str | None = None) -> None:
         self.inner, self.horizon, self.margin = inner, horizon, margin
         self.name = name or f"safe-{inner.name}"
         self.decisions = 0
@@ -127,12 +134,17 @@ class SafetyFilter:
         velocities = np.column_stack([speeds * np.cos(headings), speeds * np.sin(headings)])
         conflict = self._first_conflict(observation, neighbours, velocities)
         self.overrides += 1
-        safe = np.flatnonzero(conflict > horizon)
+        # a replacement must stay clear for twice the horizon where one can: one clear for just the
+        # horizon may only postpone the conflict (slowing down before a head-on mover)
+        safe = np.flatnonzero(conflict > self._horizon(observation, wanted, ESCAPE * self.horizon))
+        if not len(safe):
+            safe = np.flatnonzero(conflict > horizon)
         best = int(safe[0]) if len(safe) else int(np.argmax(conflict))  # candidates are ordered by preference
         return Command(float(speeds[best]), float(headings[best]))
 
-    def _horizon(self, obs: Observation, wanted: Command) -> float:
-        """How far ahead to look: the vehicle stops at its final waypoint, so no farther than that."""
+    def _horizon(self, obs: Observation, wanted: Command, horizon: float | None = None) -> float:
+        """How far ahead to look (default ``self.horizon``): the vehicle stops at its final waypoint, so no farther than that."""
+        horizon = self.horizon if horizon is None else horizon
         if not obs.final_waypoint or wanted.speed <= 0:
-            return self.horizon
-        return min(self.horizon, float(np.hypot(*(obs.waypoint - obs.position))) / wanted.speed)
+            return horizon
+        return min(horizon, float(np.hypot(*(obs.waypoint - obs.position))) / wanted.speed)
