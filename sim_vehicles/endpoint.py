@@ -45,6 +45,9 @@ SENSORS = (
     | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
     | mavlink.MAV_SYS_STATUS_AHRS
 )
+# no fence is present, and none is breached: ground stations (MAVProxy) read a clear geofence
+# health bit as a breach even when the fence is absent
+HEALTHY = SENSORS | mavlink.MAV_SYS_STATUS_GEOFENCE
 CAPABILITIES = (
     mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
     | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
@@ -212,9 +215,23 @@ class Endpoint:
             link.send(msg)
 
     def tick(self, wall: float) -> None:
-        """Send what is due: mission re-requests, heartbeat, streams, and the vehicle's events."""
+        """Send what is due: mission re-requests, the vehicle's events, heartbeat and streams.
+
+        Events go first: a streamed MISSION_CURRENT that already shows the mission complete must
+        not overtake the MISSION_ITEM_REACHED of its last item (MAVSDK then reports the mission
+        finished before it counts the item reached).
+        """
         for peer, msg in self.missions.poll(wall):
             peer.send(msg)
+        events = self.vehicle.events.take()
+        for seq in events.reached:
+            self.broadcast(self.mav.mission_item_reached_encode(seq))
+            self.broadcast(self._mission_current())
+        for severity, text in events.messages:
+            self.broadcast(self.mav.statustext_encode(severity, text.encode()[:50]))
+        if self.mission_changed:
+            self.mission_changed = False
+            self.broadcast(self._mission_current())
         if wall >= self.next_heartbeat:
             self.broadcast(self._heartbeat())
             self.next_heartbeat = wall + 1.0
@@ -225,15 +242,6 @@ class Endpoint:
             msg = self._message(msg_id)
             if msg is not None:
                 self.broadcast(msg)
-        events = self.vehicle.events.take()
-        for seq in events.reached:
-            self.broadcast(self.mav.mission_item_reached_encode(seq))
-            self.broadcast(self._mission_current())
-        for severity, text in events.messages:
-            self.broadcast(self.mav.statustext_encode(severity, text.encode()[:50]))
-        if self.mission_changed:
-            self.mission_changed = False
-            self.broadcast(self._mission_current())
 
     def _heartbeat(self) -> Any:
         v = self.vehicle
@@ -281,7 +289,7 @@ class Endpoint:
         if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             return self._heartbeat()
         if msg_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
-            health = SENSORS if b.status != Status.CRASHED else 0
+            health = HEALTHY if b.status != Status.CRASHED else 0
             return self.mav.sys_status_encode(SENSORS, SENSORS, health, 250, 16000, -1, 95, 0, 0, 0, 0, 0, 0)
         if msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             hdg = int((math.degrees(math.pi / 2 - b.heading) % 360) * 100)

@@ -45,6 +45,11 @@ async def fly(port: int, items: list[MissionItem]) -> dict:
             if p.total and p.current == p.total:
                 break
         finished = await mission.is_mission_finished()
+        for _ in range(50):  # the progress stream and this query travel separately: give it the next message
+            if finished:
+                break
+            await asyncio.sleep(0.1)
+            finished = await mission.is_mission_finished()
         async for position in telemetry.subscribe_position():
             last = (position.latitude_deg, position.longitude_deg)
             break
@@ -59,7 +64,7 @@ def test_mavsdk_uploads_reads_back_arms_starts_and_sees_the_mission_finish(sitl)
     items = mission_items(frame, points)
     result = asyncio.run(asyncio.wait_for(fly(fleet.api_port(0), items), timeout=90))
     assert [(i.x, i.y, i.command) for i in result["downloaded"]] == [(i.x, i.y, i.command) for i in items]
-    assert result["finished"] is True
+    assert result["finished"] is True, result["progress"]
     assert result["progress"][-1] == (3, 3)
     x, y, _ = frame.to_local(*result["position"])
     assert math.dist((x, y), points[-1]) < 0.5
