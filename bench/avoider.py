@@ -23,14 +23,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import machine  # noqa: E402
 
 from sim_vehicles.avoider.base import Neighbour, Observation  # noqa: E402
-from sim_vehicles.avoider.drl import WEIGHTS, DrlPolicy, load_policy  # noqa: E402
-from sim_vehicles.avoider.safety import SafetyFilter  # noqa: E402
+from sim_vehicles.avoider.drl import WEIGHTS, load_policy, make_drl  # noqa: E402
 from sim_vehicles.avoider.network import PolicyNetwork  # noqa: E402
 
 
 def onboard_decision(policy, others: np.ndarray, calls: int) -> float:
     """Seconds per decision of the filtered avoider, the neighbours heading at the host."""
-    avoider = SafetyFilter(DrlPolicy(policy, seed=0), name="drl")
+    avoider = make_drl(seed=0, policy=policy)
     neighbours = tuple(Neighbour(row[:2], -0.5 * row[:2], float(row[4])) for row in others)
     obs = Observation(np.zeros(2), np.zeros(2), 0.5, 1.0, 0.0, np.array([5.0, 0.0]), True, 0.1, neighbours)
     began = time.perf_counter()

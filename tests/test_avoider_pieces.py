@@ -164,3 +164,22 @@ def test_a_far_waypoint_is_shown_ahead_on_the_planned_leg():
     np.testing.assert_allclose(pursuit_target(np.array([30.0, 6.0]), start, waypoint, 10.0), [40.0, 0.0])
     np.testing.assert_allclose(pursuit_target(np.array([95.0, 1.0]), start, waypoint, 10.0), waypoint)  # near the end
     np.testing.assert_allclose(pursuit_target(np.array([0.0, 0.0]), None, np.array([0.0, 50.0]), 10.0), [0.0, 10.0])  # no leg
+
+
+def test_a_stalled_vehicle_is_shown_its_goal_turned_left_for_a_while():
+    from sim_vehicles.avoider.drl import Detour
+
+    detour = Detour(patience=0.85, length=0.5)
+    here, waypoint = np.zeros(2), np.array([5.0, 0.0])
+    shown = [detour.target(here, waypoint, waypoint, 0.1) for _ in range(10)]  # 1 s without progress
+    np.testing.assert_allclose(shown[-2], waypoint)  # still patient
+    turned = shown[-1]
+    assert math.atan2(turned[1], turned[0]) == pytest.approx(math.radians(75)) and np.hypot(*turned) == pytest.approx(5.0)
+    later = [detour.target(here, waypoint, waypoint, 0.1) for _ in range(6)]
+    np.testing.assert_allclose(later[-1], waypoint)  # the detour lasts `length`, then the goal is shown again
+    progressed = detour.target(np.array([1.0, 0.0]), waypoint, waypoint, 0.1)
+    np.testing.assert_allclose(progressed, waypoint)
+    assert detour.stalled == 0.0  # getting closer restarts the patience
+    detour.stalled = 0.95
+    detour.target(here, np.array([0.0, 9.0]), np.array([0.0, 9.0]), 0.1)
+    assert detour.stalled == 0.0  # and so does a new waypoint

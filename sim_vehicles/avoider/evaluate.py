@@ -51,12 +51,12 @@ def _avoiders(name: str, n: int) -> list:
 
     if name == "safe":
         return [SafetyFilter(StraightAvoider(), name="safe") for _ in range(n)]
-    from sim_vehicles.avoider.drl import DrlPolicy, load_policy
+    from sim_vehicles.avoider.drl import DrlPolicy, load_policy, make_drl
 
     policy = load_policy()
     if name == "drl-raw":
         return [DrlPolicy(policy, seed=i) for i in range(n)]
-    return [SafetyFilter(DrlPolicy(policy, seed=i), name="drl") for i in range(n)]
+    return [make_drl(seed=i, policy=policy) for i in range(n)]
 
 
 def run_case(rows: np.ndarray, policy: str, dt: float) -> dict:
