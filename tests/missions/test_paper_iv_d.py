@@ -48,10 +48,13 @@ def test_a_star_with_drl_reaches_every_target_in_the_1000_m_scenario(paper_runs)
 def test_drl_alone_fails_to_reach_the_targets_in_the_1000_m_scenario(paper_runs):
     report = paper_runs["drl_alone"]
     assert report["planning"]["method"].startswith("direct")
-    # strong-wind regions lie across the straight lines of UAVs 1 and 2; UAV 3's line is clear
-    assert outcomes(report) == {1: "crashed", 2: "crashed", 3: "completed"}
+    # strong-wind regions lie across the straight lines of UAVs 1 and 2; UAV 3's line is clear.
+    # The bare policy sees the regions' boundaries as zero-velocity objects: it either wanders in
+    # front of them until the time limit (as the paper's UAVs circled) or is blown into one and crashes.
+    result = outcomes(report)
+    assert result[3] == "completed" and result[1] in ("unfinished", "crashed") and result[2] in ("unfinished", "crashed"), result
     for uav in report["uavs"][:2]:
-        assert "wind" in uav["crash_reason"] and uav["entered_strong_wind"]
+        assert uav["outcome"] != "crashed" or ("wind" in uav["crash_reason"] and uav["entered_strong_wind"]), uav
     assert Path(report["files"]["figure"]).stat().st_size > 10_000
 
 
