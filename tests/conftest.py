@@ -83,6 +83,19 @@ def free_base_port(count: int = 3) -> int:
     return free_layout(count)
 
 
+def stop_process(process, timeout: float = 10.0) -> None:
+    """SIGTERM a process a test started, SIGKILL it if it has not exited within `timeout` s."""
+    import subprocess
+
+    if process.poll() is None:
+        process.terminate()
+        try:
+            process.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+
+
 class Sitl:
     """A `sim-vehicles` process on free ports; `gcs_port` and `api_port(i)` are where it sends."""
 
@@ -101,14 +114,7 @@ class Sitl:
         return self.base + instance
 
     def stop(self) -> tuple[str, str]:
-        import subprocess
-
-        if self.process.poll() is None:
-            self.process.terminate()
-            try:
-                self.process.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
+        stop_process(self.process)
         out, err = self.process.communicate()
         return out, err
 

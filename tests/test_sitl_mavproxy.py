@@ -21,7 +21,7 @@ import pytest
 
 from planner.geodesy import LocalFrame
 from planner.scenario import load_scenario
-from tests.conftest import SCENARIOS
+from tests.conftest import SCENARIOS, stop_process
 
 SMALL = SCENARIOS / "small.toml"
 POINTS = [(0.5, 0.5), (3.0, 1.0), (5.0, 0.0)]
@@ -69,13 +69,7 @@ class MavproxyPrompt:
         raise AssertionError(f"MAVProxy never printed /{pattern}/; its output:\n" + "\n".join(self.seen[-40:]))
 
     def close(self) -> None:
-        if self.process.poll() is None:
-            self.process.terminate()
-            try:
-                self.process.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait()
+        stop_process(self.process)
 
 
 def last_position(prompt: MavproxyPrompt, frame: LocalFrame, alt: float, until_near, seconds: float = 10.0) -> tuple[float, float]:
