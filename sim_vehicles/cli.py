@@ -125,6 +125,17 @@ def _agent_range(text: str) -> tuple[int, int]:
     return low, high
 
 
+EVAL_POLICIES = ("drl", "drl-raw", "orca", "straight", "safe")
+
+
+def _policy_list(text: str) -> tuple[str, ...]:
+    names = tuple(x.strip() for x in text.split(",") if x.strip())
+    unknown = [x for x in names if x not in EVAL_POLICIES]
+    if unknown:
+        raise argparse.ArgumentTypeError(f"unknown policy {', '.join(unknown)} (choose from {', '.join(EVAL_POLICIES)})")
+    return names
+
+
 def run_avoider(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="sim-vehicles avoider", description="Train and evaluate the onboard DRL avoider.")
     sub = p.add_subparsers(dest="action", required=True)
@@ -143,10 +154,13 @@ def run_avoider(argv: list[str]) -> int:
     train_p.add_argument("--quiet", action="store_true")
     eval_p = sub.add_parser("eval", help="evaluate a policy on a case file")
     eval_p.add_argument("--cases", required=True, help="JSON {\"cases\": [[[sx, sy, gx, gy, pref_speed, radius], ...], ...]}")
-    eval_p.add_argument("--policy", default="drl", choices=["drl", "drl-raw", "orca", "straight", "safe"],
-                        help="drl: the learned policy with the safety filter (default); drl-raw: without it")
+    eval_p.add_argument("--policy", default="drl", choices=EVAL_POLICIES,
+                        help="drl: the learned policy behind conflict detection, with its detour and the safety filter (default); "
+                             "drl-raw: the policy alone")
     eval_p.add_argument("--dt", type=float, default=0.05, help="simulation step (default 0.05 s, the 20 Hz control rate)")
     eval_p.add_argument("--limit", type=int, default=None, help="evaluate only the first N cases")
+    eval_p.add_argument("--baselines", type=_policy_list, default=("orca", "straight"), metavar="A,B",
+                        help="policies to run on the same cases for comparison (default orca,straight)")
     eval_p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     if args.action == "train":
@@ -169,7 +183,7 @@ def run_avoider(argv: list[str]) -> int:
     from sim_vehicles.avoider.evaluate import evaluate_file, format_metrics
 
     try:
-        metrics = evaluate_file(args.cases, args.policy, args.dt, args.limit)
+        metrics = evaluate_file(args.cases, args.policy, args.dt, args.limit, args.baselines)
     except (OSError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -8,6 +8,7 @@ Vehicles call it once per control step; it must not block.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Protocol
 
 import numpy as np
@@ -38,6 +39,23 @@ class Observation:
     # for exact checks; the policy sees their closest points among the neighbours
     blocked_rects: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
     leg_start: np.ndarray | None = None  # where the leg to `waypoint` begins (the previous waypoint), when known
+
+    @cached_property
+    def arrays(self) -> "NeighbourArrays":
+        """The neighbours as arrays, built once per observation for whoever needs them."""
+        n = self.neighbours
+        return NeighbourArrays(np.array([x.position for x in n], dtype=float).reshape(-1, 2),
+                               np.array([x.velocity for x in n], dtype=float).reshape(-1, 2),
+                               np.array([x.radius for x in n], dtype=float),
+                               np.array([x.kind == "static" for x in n], dtype=bool))
+
+
+@dataclass(frozen=True)
+class NeighbourArrays:
+    position: np.ndarray  # (M, 2), absolute
+    velocity: np.ndarray  # (M, 2)
+    radius: np.ndarray  # (M,)
+    static: np.ndarray  # (M,) bool
 
 
 @dataclass(frozen=True)

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from sim_vehicles.avoider.base import Command, Observation
+from sim_vehicles.avoider.course import ClearCourse
 from sim_vehicles.avoider.network import ACTIONS, NumpyPolicy
 from sim_vehicles.avoider.observation import build
 from sim_vehicles.avoider.safety import SafetyFilter
@@ -106,7 +107,7 @@ class DrlPolicy:
     name = "drl-raw"
 
     def __init__(self, policy: NumpyPolicy | None = None, sensing_range: float = 8.0, temperature: float = TEMPERATURE,
-                 seed: int = 0, detour: bool = False) -> None:
+                 seed: int = 0, detour: bool = False, course: ClearCourse | None = None) -> None:
         self.policy = policy or load_policy()
         self.sensing_range = sensing_range
         self.temperature = temperature
@@ -114,8 +115,10 @@ class DrlPolicy:
         self._held: Command | None = None
         self._since = math.inf
         self.detour = Detour() if detour else None
+        self.course = course
         self.decision_seconds = 0.0
         self.decisions = 0
+        self.drawn = 0  # decisions the policy made (the others were clear courses)
 
     def decide(self, observation: Observation) -> Command:
         self._since += observation.dt
@@ -124,18 +127,26 @@ class DrlPolicy:
         import time
 
         began = time.perf_counter()
-        n = observation.neighbours
-        others_p = np.array([x.position for x in n]).reshape(-1, 2)
-        others_v = np.array([x.velocity for x in n]).reshape(-1, 2)
-        others_r = np.array([x.radius for x in n])
         target = observation.waypoint
         distance = float(np.hypot(*(target - observation.position)))
         if distance > LOOKAHEAD:
             target = pursuit_target(observation.position, observation.leg_start, target)
         if self.detour is not None:
             target = self.detour.target(observation.position, observation.waypoint, target, min(self._since, DECISION_PERIOD))
+        command = None if self.course is None else self.course.command(observation, target)
+        if command is None:
+            command = self._draw(observation, target, distance)
+        self._held, self._since = command, 0.0
+        self.decision_seconds += time.perf_counter() - began
+        self.decisions += 1
+        return command
+
+    def _draw(self, observation: Observation, target: np.ndarray, distance: float) -> Command:
+        """The policy's command: one action drawn from its softmax at the temperature."""
+        self.drawn += 1
+        n = observation.arrays
         host, others = build(observation.position, observation.heading, target, observation.max_speed,
-                             observation.radius, others_p, others_v, others_r, self.sensing_range)
+                             observation.radius, n.position, n.velocity, n.radius, self.sensing_range)
         logits = self.policy.logits(host, others)
         if self.temperature <= 0:
             choice = int(np.argmax(logits))
@@ -144,13 +155,9 @@ class DrlPolicy:
             choice = min(int(np.searchsorted(cumulative, self.rng.random() * cumulative[-1], side="right")), len(logits) - 1)
         fraction, turn = ACTIONS[choice]
         speed = min(fraction * observation.max_speed, distance / observation.dt)
-        self._held = Command(speed, observation.heading + turn)
-        self._since = 0.0
-        self.decision_seconds += time.perf_counter() - began
-        self.decisions += 1
-        return self._held
+        return Command(speed, observation.heading + turn)
 
 
 def make_drl(seed: int = 0, policy: NumpyPolicy | None = None) -> SafetyFilter:
-    """The ``drl`` avoider: the learned policy with its detour, inside the safety filter."""
-    return SafetyFilter(DrlPolicy(policy, seed=seed, detour=True), name="drl")
+    """The ``drl`` avoider: the learned policy behind conflict detection, with its detour, inside the safety filter."""
+    return SafetyFilter(DrlPolicy(policy, seed=seed, detour=True, course=ClearCourse()), name="drl")

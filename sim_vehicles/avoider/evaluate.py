@@ -5,7 +5,8 @@ one row per agent. Every agent of a case runs the same policy at the control ste
 agent that reaches its goal (within 0.2 m) stops there. A case succeeds when every agent
 arrives without any collision before 8x the longest straight-line time; it is a collision if
 two agents come closer than the sum of their radii, and stuck otherwise. Policies: ``drl`` (the
-trained policy with the safety filter), ``drl-raw`` (without it), ``safe`` (straight with the
+trained policy behind conflict detection, with its detour and the safety filter), ``drl-raw`` (the
+policy alone; "policy decides %" says how often `drl` left the decision to it), ``safe`` (straight with the
 filter), ``straight`` and ``orca`` (ORCA through pyrvo, all agents stepped jointly).
 """
 
@@ -105,10 +106,10 @@ def run_case(rows: np.ndarray, policy: str, dt: float) -> dict:
         if not np.isnan(arrived).any():
             outcome = "success"
             break
-    overrides = sum(f.overrides for f in filters)
-    checked = sum(f.decisions for f in filters)
+    learned = [p for p in (getattr(a, "inner", a) for a in avoiders or []) if hasattr(p, "drawn")]
     return {"outcome": outcome, "extra": (arrived - straight).tolist(), "decision_s": decision, "decisions": decisions,
-            "filter_overrides": overrides, "filter_decisions": checked}
+            "filter_overrides": sum(f.overrides for f in filters), "filter_decisions": sum(f.decisions for f in filters),
+            "policy_drawn": sum(p.drawn for p in learned), "policy_decisions": sum(p.decisions for p in learned)}
 
 
 def _orca_sim(rows: np.ndarray, dt: float):
@@ -149,6 +150,8 @@ def evaluate(cases: list[np.ndarray], policy: str, dt: float) -> dict:
         "decision_ms": 1e3 * sum(r["decision_s"] for r in results) / max(decisions, 1),
         "filter_override_pct": (100.0 * sum(r["filter_overrides"] for r in results) / checked
                                 if (checked := sum(r["filter_decisions"] for r in results)) else None),
+        "policy_pct": (100.0 * sum(r["policy_drawn"] for r in results) / asked
+                       if (asked := sum(r["policy_decisions"] for r in results)) else None),
         "results": results,
     }
 
@@ -186,11 +189,12 @@ def evaluate_file(path: str | Path, policy: str, dt: float, limit: int | None = 
 def format_metrics(metrics: dict) -> str:
     lines = [f"{metrics['file']} (dt = {metrics['dt']:g} s)",
              f"{'policy':>9} {'cases':>6} {'success %':>10} {'collision %':>12} {'stuck %':>8} {'extra p50/p75/p90 s':>22} "
-             f"{'decision ms':>12} {'filter overrides %':>19}"]
+             f"{'decision ms':>12} {'policy decides %':>17} {'filter overrides %':>19}"]
     for p in metrics["policies"]:
         e = p["extra_time_s"]
         extra = "/".join("-" if e[k] is None else f"{e[k]:.2f}" for k in ("p50", "p75", "p90"))
         override = "-" if p["filter_override_pct"] is None else f"{p['filter_override_pct']:.1f}"
+        drawn = "-" if p["policy_pct"] is None else f"{p['policy_pct']:.1f}"
         lines.append(f"{p['policy']:>9} {p['cases']:>6} {p['success_pct']:>10.1f} {p['collision_pct']:>12.1f} {p['stuck_pct']:>8.1f} "
-                     f"{extra:>22} {p['decision_ms']:>12.3f} {override:>19}")
+                     f"{extra:>22} {p['decision_ms']:>12.3f} {drawn:>17} {override:>19}")
     return "\n".join(lines)

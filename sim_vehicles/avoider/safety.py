@@ -39,18 +39,34 @@ CANDIDATE_SPEEDS = np.append(np.tile(SPEEDS, len(TURNS)), 0.0)
 def time_to_conflict(rel_position: np.ndarray, rel_velocity: np.ndarray, distance: np.ndarray | float) -> np.ndarray:
     """Earliest t >= 0 at which |p + v t| < distance, over the leading axes of p, v (..., 2) and
     distance (inf when never; 0 when already)."""
-    p, v = np.atleast_2d(rel_position), np.atleast_2d(rel_velocity)
-    a = np.einsum("...i,...i->...", v, v)
-    b = 2.0 * np.einsum("...i,...i->...", p, v)
-    c = np.einsum("...i,...i->...", p, p) - np.square(distance)
+    p, v = np.asarray(rel_position, dtype=float), np.asarray(rel_velocity, dtype=float)
+    if p.ndim == 1 and v.ndim == 1:
+        p, v = p[None], v[None]
+    px, py, vx, vy = p[..., 0], p[..., 1], v[..., 0], v[..., 1]
+    a = vx * vx + vy * vy
+    b = 2.0 * (px * vx + py * vy)
+    c = px * px + py * py - np.square(distance)
     disc = b * b - 4 * a * c
     t = (-b - np.sqrt(np.maximum(disc, 0.0))) / (2 * np.maximum(a, 1e-12))
     hit = (a > 1e-12) & (disc >= 0) & (t >= 0)
     return np.where(c < 0, 0.0, np.where(hit, t, np.inf))
 
 
+def first_rect_entry(position: np.ndarray, radius: float, rects: np.ndarray, velocities: np.ndarray, horizon: float) -> np.ndarray:
+    """For each velocity (K, 2) flown straight from `position`, when it first comes within `radius`
+    of a rectangle [x0, y0, x1, y1] (sampled every 0.05 s up to `horizon`; inf when never)."""
+    if len(rects) == 0:
+        return np.full(len(velocities), np.inf)
+    times = np.linspace(0.0, horizon, max(int(horizon / 0.05), 1) + 1)[1:]
+    points = position + velocities[:, None, :] * times[None, :, None]  # (K, S, 2)
+    dx = np.maximum(np.maximum(rects[:, 0] - points[..., 0, None], 0.0), points[..., 0, None] - rects[:, 2])
+    dy = np.maximum(np.maximum(rects[:, 1] - points[..., 1, None], 0.0), points[..., 1, None] - rects[:, 3])
+    inside = (np.hypot(dx, dy) < radius * 0.999).any(axis=-1)  # (K, S)
+    return np.where(inside.any(axis=1), times[np.argmax(inside, axis=1)], np.inf)
+
+
 @dataclass(frozen=True)
-class _Neighbours:
+class ConflictGeometry:
     """The neighbours of one decision as arrays: relative positions, velocities, conflict distances.
 
     Planned paths keep exactly the radius from static things (no margin); a mover gets
@@ -65,23 +81,26 @@ class _Neighbours:
     hard: np.ndarray  # (M,) both radii
     reach: np.ndarray  # (M,) the conflict distance
     inside: np.ndarray  # (M,) bool
+    moving: np.ndarray  # (M,) bool: a vehicle faster than STOPPED_SPEED
 
     @classmethod
-    def of(cls, obs: Observation, margin: float) -> "_Neighbours":
-        n = obs.neighbours
-        position = np.array([x.position for x in n], dtype=float).reshape(-1, 2) - obs.position
-        velocity = np.array([x.velocity for x in n], dtype=float).reshape(-1, 2)
-        hard = np.array([x.radius for x in n], dtype=float) + obs.radius
-        static = np.array([x.kind == "static" for x in n], dtype=bool)
-        moving = np.hypot(velocity[:, 0], velocity[:, 1]) > STOPPED_SPEED
+    def of(cls, obs: Observation, margin: float) -> "ConflictGeometry":
+        arrays = obs.arrays
+        position, velocity, static = arrays.position - obs.position, arrays.velocity, arrays.static
+        hard = arrays.radius + obs.radius
+        moving = ~static & (np.hypot(velocity[:, 0], velocity[:, 1]) > STOPPED_SPEED)
         reach = np.where(static, hard * 0.999, hard + np.where(moving, margin, 0.1 * margin))
         inside = ~static & (np.hypot(position[:, 0], position[:, 1]) < reach)
-        return cls(position, velocity, hard, reach, inside)
+        return cls(position, velocity, hard, reach, inside, moving)
 
     def first_conflict(self, velocities: np.ndarray) -> np.ndarray:
         """For each candidate velocity (K, 2), the earliest conflict time over all neighbours."""
         if len(self.hard) == 0:
             return np.full(len(velocities), np.inf)
+        return self.conflict_times(velocities).min(axis=1)
+
+    def conflict_times(self, velocities: np.ndarray) -> np.ndarray:
+        """(K, M): when each candidate velocity (K, 2) first conflicts with each neighbour."""
         rel_v = self.velocity[None] - velocities[:, None]  # (K, M, 2): each neighbour as seen from us
         rel_p = self.position[None]  # broadcast against rel_v
         t = time_to_conflict(rel_p, rel_v, self.reach[None])
@@ -89,7 +108,7 @@ class _Neighbours:
             closing = np.einsum("...i,...i->...", rel_p, rel_v) < 0
             escape = np.where(closing, 0.0, time_to_conflict(rel_p, rel_v, self.hard[None]))
             t = np.where(self.inside[None], escape, t)
-        return t.min(axis=1)
+        return t
 
 
 class SafetyFilter:
@@ -103,21 +122,10 @@ class SafetyFilter:
     def override_rate(self) -> float:
         return self.overrides / self.decisions if self.decisions else 0.0
 
-    def _first_conflict(self, obs: Observation, neighbours: _Neighbours, velocities: np.ndarray) -> np.ndarray:
+    def _first_conflict(self, obs: Observation, neighbours: ConflictGeometry, velocities: np.ndarray) -> np.ndarray:
         """For each candidate velocity (K, 2), the earliest conflict time over all neighbours and rectangles."""
-        return np.minimum(self._first_entry(obs, velocities), neighbours.first_conflict(velocities))
-
-    def _first_entry(self, obs: Observation, velocities: np.ndarray) -> np.ndarray:
-        """For each candidate velocity, when its straight flight first comes within the radius of a blocked rectangle."""
-        rects = obs.blocked_rects
-        if len(rects) == 0:
-            return np.full(len(velocities), np.inf)
-        times = np.linspace(0.0, self.horizon, int(self.horizon / 0.05) + 1)[1:]
-        points = obs.position + velocities[:, None, :] * times[None, :, None]  # (K, S, 2)
-        dx = np.maximum(np.maximum(rects[:, 0] - points[..., 0, None], 0.0), points[..., 0, None] - rects[:, 2])
-        dy = np.maximum(np.maximum(rects[:, 1] - points[..., 1, None], 0.0), points[..., 1, None] - rects[:, 3])
-        inside = (np.hypot(dx, dy) < obs.radius * 0.999).any(axis=-1)  # (K, S)
-        return np.where(inside.any(axis=1), times[np.argmax(inside, axis=1)], np.inf)
+        entry = first_rect_entry(obs.position, obs.radius, obs.blocked_rects, velocities, self.horizon)
+        return np.minimum(entry, neighbours.first_conflict(velocities))
 
     def decide(self, observation: Observation) -> Command:
         self.decisions += 1
@@ -125,7 +133,7 @@ class SafetyFilter:
         if not observation.neighbours and len(observation.blocked_rects) == 0:
             return wanted
         horizon = self._horizon(observation, wanted)
-        neighbours = _Neighbours.of(observation, self.margin)
+        neighbours = ConflictGeometry.of(observation, self.margin)
         nominal = np.array([[wanted.speed * math.cos(wanted.heading), wanted.speed * math.sin(wanted.heading)]])
         if self._first_conflict(observation, neighbours, nominal)[0] > horizon:
             return wanted

@@ -1,0 +1,65 @@
+"""Conflict detection in front of the learned policy (`sim_vehicles.avoider.course`)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sim_vehicles.avoider import Neighbour, Observation
+from sim_vehicles.avoider.course import ClearCourse
+from sim_vehicles.avoider.drl import DrlPolicy, load_policy
+from sim_vehicles.avoider.safety import time_to_conflict
+
+RADIUS, SPEED = 0.5, 1.0
+
+
+def observation(neighbours=(), waypoint=(10.0, 0.0), rects=np.zeros((0, 4)), final=True) -> Observation:
+    return Observation(np.zeros(2), np.zeros(2), RADIUS, SPEED, 0.0, np.array(waypoint, dtype=float), final, 0.05,
+                       tuple(neighbours), rects)
+
+
+def test_a_clear_course_is_flown_straight_at_the_preferred_speed():
+    course = ClearCourse()
+    aside = Neighbour(np.array([4.0, 5.0]), np.zeros(2), 0.5, "vehicle")
+    command = course.command(observation([aside]), np.array([10.0, 0.0]))
+    assert (command.speed, command.heading) == (SPEED, 0.0)
+    slow_near_goal = course.command(observation(waypoint=(0.02, 0.0)), np.array([0.02, 0.0]))
+    assert slow_near_goal.speed == pytest.approx(0.02 / 0.05)  # no overshoot in the last step
+
+
+def test_a_parked_vehicle_in_the_way_is_passed_by_the_smallest_left_turn_that_clears_it():
+    course = ClearCourse()
+    parked = Neighbour(np.array([1.5, 0.0]), np.zeros(2), 0.5, "vehicle")
+    command = course.command(observation([parked]), np.array([10.0, 0.0]))
+    assert command.heading > 0  # left first
+    velocity = SPEED * np.array([math.cos(command.heading), math.sin(command.heading)])
+    reach = RADIUS + 0.5 + 0.1 * course.margin
+    assert math.isinf(time_to_conflict(parked.position[None], -velocity[None], reach)[0])  # it clears the parked one
+    smaller = command.heading - math.radians(15)
+    v_smaller = SPEED * np.array([math.cos(smaller), math.sin(smaller)])
+    assert time_to_conflict(parked.position[None], -v_smaller[None], reach)[0] <= course.horizon  # and no smaller turn does
+
+
+def test_a_mover_on_a_collision_course_is_left_to_the_policy():
+    head_on = Neighbour(np.array([3.0, 0.0]), np.array([-1.0, 0.0]), 0.5, "vehicle")
+    assert ClearCourse().command(observation([head_on]), np.array([10.0, 0.0])) is None
+    policy = DrlPolicy(load_policy(), course=ClearCourse())
+    policy.decide(observation([head_on]))
+    assert (policy.drawn, policy.decisions) == (1, 1)  # the policy drew the action
+    policy.decide(observation(waypoint=(10.0, 3.0)))
+    assert (policy.drawn, policy.decisions) == (1, 1)  # held for the decision period
+    policy._since = math.inf
+    policy.decide(observation(waypoint=(10.0, 3.0)))
+    assert (policy.drawn, policy.decisions) == (1, 2)  # nothing in the way: the course decided
+
+
+def test_a_wall_ahead_turns_it_and_a_goal_reached_first_does_not():
+    course = ClearCourse()
+    wall = np.array([[1.0, -5.0, 2.0, 0.2]])  # its top edge 0.2 m left of the line: flying straight enters it
+    turned = course.command(observation(rects=wall), np.array([10.0, 0.0]))
+    assert turned.heading > math.radians(30)
+    # a parked vehicle beyond the final waypoint does not count: the vehicle stops first
+    beyond = Neighbour(np.array([2.5, 0.0]), np.zeros(2), 0.5, "vehicle")
+    assert course.command(observation([beyond], waypoint=(1.0, 0.0)), np.array([1.0, 0.0])).heading == 0.0
