@@ -3,8 +3,9 @@
 The shipped policy network (LSTM over the neighbours, two FC layers) decides for one vehicle
 with 0, 3 and 10 neighbours in view, one call per decision as on board; the same weights run
 through torch (the peer a user would reach for) in the same run. Both must pick the same action.
-The last column is the whole onboard decision of the `drl` avoider (observation, numpy policy
-and the safety filter, which here has to search for a safe command: the neighbours close in).
+The last column is the whole onboard decision of the `drl` avoider (conflict detection, which
+here finds movers in conflict and hands over; observation, numpy policy, and the safety filter,
+which here has to search for a safe command: the neighbours close in).
 
 Run: python bench/avoider.py [--calls N]
 """
