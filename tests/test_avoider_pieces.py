@@ -137,6 +137,14 @@ def test_eval_cli_refuses_a_bad_case_file(tmp_path):
     result = subprocess.run([sys.executable, "-m", "sim_vehicles", "avoider", "eval", "--cases", str(bad), "--policy", "straight"],
                             capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert result.returncode == 2 and "case 0 must be rows" in result.stderr
+    good = tmp_path / "good.json"
+    good.write_text(json.dumps({"cases": [[[0, 0, 1, 0, 1.0, 0.5]]]}))
+    result = subprocess.run([sys.executable, "-m", "sim_vehicles", "avoider", "eval", "--cases", str(good), "--baselines", "orca,ocra"],
+                            capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert result.returncode == 2 and "unknown policy ocra" in result.stderr and "Traceback" not in result.stderr
+    result = subprocess.run([sys.executable, "-m", "sim_vehicles", "avoider", "eval", "--cases", str(good), "--policy", "straight",
+                             "--baselines", "safe", "--json"], capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert result.returncode == 0 and [p["policy"] for p in json.loads(result.stdout)["policies"]] == ["straight", "safe"]
     with pytest.raises(ValueError, match="no such case file"):
         load_cases(tmp_path / "none.json")
 
