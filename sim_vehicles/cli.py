@@ -34,7 +34,7 @@ def fleet_parser() -> argparse.ArgumentParser:
     p.add_argument("--base-port", type=int, default=None,
                    help="UDP layout base: API clients on P + i, ground stations on P + 10 (default PX4's 14540 / 14550)")
     p.add_argument("--avoider", default="drl", choices=sorted(AVOIDERS),
-                   help="onboard avoider: drl (the learned policy with the safety filter; the default), drl-raw (the policy alone), "
+                   help="onboard avoider: drl (the learned policy behind conflict detection, inside the safety filter; the default), drl-raw (the policy alone), "
                         "safe (straight with the safety filter) or straight")
     p.add_argument("--zenoh-listen", action="append", default=None, metavar="ENDPOINT",
                    help="zenoh endpoint to listen on (default tcp/127.0.0.1:7447; repeatable)")

@@ -9,7 +9,7 @@ from sim_vehicles.avoider.straight import StraightAvoider
 AVOIDERS = {
     "straight": StraightAvoider,
     "safe": lambda: SafetyFilter(StraightAvoider(), name="safe"),  # straight, with the safety filter
-    "drl": lambda: __import__("sim_vehicles.avoider.drl", fromlist=["make_drl"]).make_drl(),  # learned policy + filter
+    "drl": lambda: __import__("sim_vehicles.avoider.drl", fromlist=["make_drl"]).make_drl(),  # learned policy + course + detour + filter
     "drl-raw": lambda: __import__("sim_vehicles.avoider.drl", fromlist=["DrlPolicy"]).DrlPolicy(),  # the learned policy alone
 }
 

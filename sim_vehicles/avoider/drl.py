@@ -1,4 +1,6 @@
-"""The onboard DRL avoider: the trained GA3C-CADRL-style policy, with the safety filter around it.
+"""The onboard DRL avoider: the trained GA3C-CADRL-style policy, behind conflict detection
+(``course.ClearCourse``: a clear course is flown straight, things standing still are turned
+round, encounters with movers go to the policy), with a ``Detour`` and the safety filter around it.
 
 Every ``DECISION_PERIOD`` (0.1 s, the period it was trained at) the policy draws one of its 11
 actions from its softmax at ``TEMPERATURE`` (the stochastic policy pi of paper III.C, sharpened;
@@ -102,7 +104,7 @@ def load_policy(path: Path = WEIGHTS) -> NumpyPolicy:
 
 
 class DrlPolicy:
-    """The learned policy; bare (no filter, no detour) it is the paper's DRL, ``drl-raw``."""
+    """The learned policy; bare (no course, no detour, no filter) it is the paper's DRL, ``drl-raw``."""
 
     name = "drl-raw"
 
