@@ -15,8 +15,8 @@ from sim_vehicles.avoider.safety import time_to_conflict
 RADIUS, SPEED = 0.5, 1.0
 
 
-def observation(neighbours=(), waypoint=(10.0, 0.0), rects=np.zeros((0, 4)), final=True) -> Observation:
-    return Observation(np.zeros(2), np.zeros(2), RADIUS, SPEED, 0.0, np.array(waypoint, dtype=float), final, 0.05,
+def observation(neighbours=(), waypoint=(10.0, 0.0), rects=np.zeros((0, 4)), final=True, dt=0.05) -> Observation:
+    return Observation(np.zeros(2), np.zeros(2), RADIUS, SPEED, 0.0, np.array(waypoint, dtype=float), final, dt,
                        tuple(neighbours), rects)
 
 
@@ -49,10 +49,10 @@ def test_a_mover_on_a_collision_course_is_left_to_the_policy():
     policy.decide(observation([head_on]))
     assert (policy.drawn, policy.decisions) == (1, 1)  # the policy drew the action
     policy.decide(observation(waypoint=(10.0, 3.0)))
-    assert (policy.drawn, policy.decisions) == (1, 1)  # held for the decision period
-    policy._since = math.inf
-    policy.decide(observation(waypoint=(10.0, 3.0)))
+    assert (policy.drawn, policy.decisions) == (1, 1)  # held for the decision period (0.1 s, two 0.05 s steps)
+    command = policy.decide(observation(waypoint=(10.0, 3.0)))
     assert (policy.drawn, policy.decisions) == (1, 2)  # nothing in the way: the course decided
+    assert (command.speed, command.heading) == (SPEED, pytest.approx(math.atan2(3.0, 10.0)))
 
 
 def test_a_wall_ahead_turns_it_and_a_goal_reached_first_does_not():

@@ -33,5 +33,7 @@ def test_the_filtered_policy_solves_most_two_agent_cases():
     drl = evaluate(cases, "drl", 0.05)
     assert drl["success_pct"] >= 95.0 and drl["collision_pct"] == 0.0  # shipped weights: 100 / 0
     assert 0.0 < drl["filter_override_pct"] < 100.0  # the filter steps in, but it is not doing all the flying
+    assert 1.0 < drl["policy_pct"] < 90.0  # clear courses are flown straight, encounters go to the policy (10% here)
     raw = evaluate(cases, "drl-raw", 0.05)
+    assert raw["policy_pct"] == 100.0
     assert raw["success_pct"] >= 80.0  # the bare policy: 95; an untrained network: 0 (with or without the filter)
