@@ -210,20 +210,22 @@ class GroundStation:
         seconds have passed (or, should the vehicles' clock stall, that long in wall time plus 20 s)."""
         with self._lock:
             self.monitor = Monitor(self.scenario, paths, self.client, wind, self.options.lost_after)
-            pending, self._pending = [], []  # states from before the flight are not part of it
-        for s in pending:
-            self.monitor.on_state(s)
+            self._pending = []  # states from before the flight are not part of it
         self.start()
-        began = self.monitor.sim_time
+        # the limit counts from the vehicles' time at the start, not from their clocks' zero: set-up
+        # (planning, uploads) already took simulated time, and no state may have come in yet
+        began: float | None = None
         deadline = time.time() + time_limit / self.options.speedup + 20.0
         next_line = 0.0
         while time.time() < deadline:
+            if began is None and self.monitor.sim_time > 0:
+                began = self.monitor.sim_time
             self.monitor.check_links()
             if on_tick is not None:
                 on_tick(self.monitor)
             if self.monitor.finished():
                 break
-            if self.monitor.sim_time - began >= time_limit:
+            if began is not None and self.monitor.sim_time - began >= time_limit:
                 self.say(f"time limit: {time_limit:.0f} s of flight, unfinished UAVs stay so")
                 break
             if self.options.live and time.time() >= next_line:

@@ -114,3 +114,32 @@ def test_paper_iv_c_three_uavs_and_the_head_on_obstacle(tmp_path):
         assert uav["min_separation_to_uavs_m"] > 0
         assert uav["min_separation_to_obstacles_m"] is None or uav["min_separation_to_obstacles_m"] > 0
     assert report["uavs"][0]["min_separation_to_obstacles_m"] is not None  # UAV 1 met the obstacle head-on
+
+
+def test_the_time_limit_counts_from_the_vehicles_time_at_the_start_not_from_their_clocks_zero(tmp_path):
+    """Set-up takes simulated time (the vehicles' clocks run from their start) and start() may
+    return before any state has come in: the flight must still get its whole time limit."""
+    import time
+    import types
+
+    import numpy as np
+
+    from gcs.station import GroundStation, StationOptions, direct_paths
+    from planner.scenario import load_scenario
+    from sim_vehicles.tracks import Sighting
+
+    scenario = load_scenario(SMALL)
+    station = GroundStation(scenario, StationOptions(out=tmp_path, live=False, speedup=100.0), say=lambda _: None)
+    station.client = types.SimpleNamespace(vehicles={})  # no MAVLink: nothing is ever lost
+    station.start = lambda: None  # returns before any state is heard
+    clock = {"t": 40.0}  # the vehicles' clocks already read 40 s when the flight starts
+
+    def tick(monitor):
+        clock["t"] += 0.5
+        for uav in scenario.uavs:
+            monitor.on_state(Sighting("vehicle", uav.id, clock["t"], np.array(uav.start, float), np.zeros(2), uav.radius, "flying"))
+
+    began = time.time()
+    monitor = station.fly(direct_paths(scenario), scenario.current_wind(), time_limit=10.0, on_tick=tick)
+    assert time.time() - began < 15.0  # ended by the limit, not by the wall-time deadline
+    assert monitor.sim_time == 40.5 + 10.0  # the whole 10 s after the first state heard (at 40.5 s)
