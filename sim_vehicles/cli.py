@@ -14,6 +14,7 @@ import sys
 import time
 
 from planner.scenario import ScenarioError, load_scenario
+from sim_vehicles.avoider.evaluate import POLICIES
 
 EXIT_BAD_INPUT = 2
 
@@ -125,14 +126,11 @@ def _agent_range(text: str) -> tuple[int, int]:
     return low, high
 
 
-EVAL_POLICIES = ("drl", "drl-raw", "orca", "straight", "safe")
-
-
 def _policy_list(text: str) -> tuple[str, ...]:
     names = tuple(x.strip() for x in text.split(",") if x.strip())
-    unknown = [x for x in names if x not in EVAL_POLICIES]
+    unknown = [x for x in names if x not in POLICIES]
     if unknown:
-        raise argparse.ArgumentTypeError(f"unknown policy {', '.join(unknown)} (choose from {', '.join(EVAL_POLICIES)})")
+        raise argparse.ArgumentTypeError(f"unknown policy {', '.join(unknown)} (choose from {', '.join(POLICIES)})")
     return names
 
 
@@ -154,7 +152,7 @@ def run_avoider(argv: list[str]) -> int:
     train_p.add_argument("--quiet", action="store_true")
     eval_p = sub.add_parser("eval", help="evaluate a policy on a case file")
     eval_p.add_argument("--cases", required=True, help="JSON {\"cases\": [[[sx, sy, gx, gy, pref_speed, radius], ...], ...]}")
-    eval_p.add_argument("--policy", default="drl", choices=EVAL_POLICIES,
+    eval_p.add_argument("--policy", default="drl", choices=POLICIES,
                         help="drl: the learned policy behind conflict detection, with its detour and the safety filter (default); "
                              "drl-raw: the policy alone")
     eval_p.add_argument("--dt", type=float, default=0.05, help="simulation step (default 0.05 s, the 20 Hz control rate)")

@@ -24,6 +24,7 @@ from sim_vehicles.avoider.straight import StraightAvoider
 
 GOAL_TOLERANCE = 0.2
 SENSING_RANGE = 8.0
+POLICIES = ("drl", "drl-raw", "orca", "straight", "safe")  # what `run_case` can run
 
 
 def load_cases(path: str | Path) -> list[np.ndarray]:
