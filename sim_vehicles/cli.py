@@ -148,6 +148,8 @@ def run_avoider(argv: list[str]) -> int:
                          help="start from these weights (e.g. the shipped ones) and fine-tune gently; ignored when resuming")
     train_p.add_argument("--agents", type=_agent_range, default=None, metavar="LO-HI",
                          help="agents per case drawn uniformly from LO-HI (2 <= LO <= HI <= 10) instead of the 2-4 then 2-10 curriculum")
+    train_p.add_argument("--course", action="store_true",
+                         help="train behind the conflict detection the drl avoider flies with: the policy learns the encounters with movers")
     train_p.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
     train_p.add_argument("--quiet", action="store_true")
     eval_p = sub.add_parser("eval", help="evaluate a policy on a case file")
@@ -159,6 +161,9 @@ def run_avoider(argv: list[str]) -> int:
     eval_p.add_argument("--limit", type=int, default=None, help="evaluate only the first N cases")
     eval_p.add_argument("--baselines", type=_policy_list, default=("orca", "straight"), metavar="A,B",
                         help="policies to run on the same cases for comparison (default orca,straight)")
+    eval_p.add_argument("--weights", default=None, metavar="FILE",
+                        help="the learned policy's weights for drl and drl-raw: a weights file or a training checkpoint.pt "
+                             "(default: the shipped ones)")
     eval_p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     if args.action == "train":
@@ -170,7 +175,7 @@ def run_avoider(argv: list[str]) -> int:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip() or "unknown"
         provenance = {"command": "sim-vehicles avoider " + " ".join(argv), "commit": commit}
         cfg = TrainConfig(iterations=args.iterations, seed=args.seed, warm_start=args.warm_start, threads=args.threads,
-                          agents=args.agents)
+                          agents=args.agents, course=args.course)
         if args.init and not Path(args.init).is_file():
             print(f"error: --init {args.init}: no such weights file", file=sys.stderr)
             return EXIT_BAD_INPUT
@@ -181,7 +186,7 @@ def run_avoider(argv: list[str]) -> int:
     from sim_vehicles.avoider.evaluate import evaluate_file, format_metrics
 
     try:
-        metrics = evaluate_file(args.cases, args.policy, args.dt, args.limit, args.baselines)
+        metrics = evaluate_file(args.cases, args.policy, args.dt, args.limit, args.baselines, weights=args.weights)
     except (OSError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -97,6 +97,38 @@ def test_environment_rewards_arrival_and_punishes_collision():
     assert done.all() and (reward < -0.2).all()
 
 
+def test_behind_the_course_the_policy_decides_only_encounters_with_movers():
+    from sim_vehicles.avoider.course import ClearCourse
+
+    env = MultiAgentEnv(2, 2, np.random.default_rng(0), course=ClearCourse())
+    env.kind[:] = LEARNER
+    env.active[:] = True
+    env.speed[:] = 1.0
+    env.radius[:] = 0.3
+    env.heading[:] = [0.0, math.pi]
+    env.position[0], env.goal[0] = [[0.0, 0.0], [2.5, 0.0]], [[5.0, 0.0], [-5.0, 0.0]]  # head on, 1.9 m apart
+    env.position[1], env.goal[1] = [[0.0, 0.0], [0.0, 6.0]], [[5.0, 0.0], [5.0, 6.0]]  # side by side, clear
+    env.velocity[:] = np.stack([np.cos(env.heading), np.sin(env.heading)], axis=-1)
+    steered, speed, heading = env.course_commands()
+    assert steered.tolist() == [[False, False], [True, True]]
+    np.testing.assert_allclose(speed[1], 1.0)
+    np.testing.assert_allclose(heading[1], 0.0, atol=1e-12)
+    turn = ACTIONS.index((1.0, math.pi / 6))
+    env.heading[1] = 2.0  # the course's heading replaces the action's turn
+    env.step(np.full((2, 2), turn), (steered, speed, heading))
+    assert env.heading[0, 0] == pytest.approx(math.pi / 6) and env.heading[1].tolist() == [0.0, 0.0]
+
+
+def test_training_behind_the_course_trains_on_the_policys_own_steps(tmp_path):
+    cfg = TrainConfig(iterations=1, envs=4, steps=20, minibatch=64, checkpoint_every=1, threads=1, course=True, agents=(2, 2))
+    train(tmp_path, cfg, progress=False)
+    row = torch.load(tmp_path / "checkpoint.pt", weights_only=False)["history"][-1]
+    assert 0.0 < row["policy_share"] < 1.0  # some steps flown by the course, some decided by the policy
+    plain = TrainConfig(**{**cfg.__dict__, "course": False})
+    train(tmp_path / "plain", plain, progress=False)
+    assert torch.load(tmp_path / "plain" / "checkpoint.pt", weights_only=False)["history"][-1]["policy_share"] == 1.0
+
+
 def test_gae_stops_at_an_agents_done():
     batch = {"rewards": np.array([[[0.0]], [[1.0]], [[0.0]]]), "values": np.zeros((3, 1, 1)),
              "dones": np.array([[[False]], [[True]], [[False]]]), "masks": np.ones((3, 1, 1), bool), "last_value": np.full((1, 1), 100.0)}
@@ -147,6 +179,22 @@ def test_eval_cli_refuses_a_bad_case_file(tmp_path):
     assert result.returncode == 0 and [p["policy"] for p in json.loads(result.stdout)["policies"]] == ["straight", "safe"]
     with pytest.raises(ValueError, match="no such case file"):
         load_cases(tmp_path / "none.json")
+    result = subprocess.run([sys.executable, "-m", "sim_vehicles", "avoider", "eval", "--cases", str(good), "--weights", str(good)],
+                            capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert result.returncode == 2 and "not a weights file" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_eval_takes_the_weights_of_a_training_checkpoint(tmp_path):
+    from sim_vehicles.avoider.drl import WEIGHTS
+
+    torch.manual_seed(0)
+    torch.save({"net": PolicyNetwork().state_dict(), "iteration": 0}, tmp_path / "checkpoint.pt")  # an untrained network
+    case = tmp_path / "cases.json"
+    case.write_text(json.dumps({"cases": [[[0.0, 0.0, 4.0, 0.0, 1.0, 0.3], [4.0, 0.3, 0.0, 0.3, 1.0, 0.3]]]}))
+    untrained = evaluate_file(case, "drl-raw", 0.05, baselines=(), weights=tmp_path / "checkpoint.pt")
+    shipped = evaluate_file(case, "drl-raw", 0.05, baselines=(), weights=WEIGHTS)
+    assert shipped["policies"][0]["success_pct"] == 100.0 and untrained["policies"][0]["success_pct"] == 0.0
+    assert untrained["weights"] == str(tmp_path / "checkpoint.pt")
 
 
 def test_extra_time_is_taken_over_the_cases_the_policy_and_orca_both_solved():

@@ -99,8 +99,15 @@ def load_policy(path: Path = WEIGHTS) -> NumpyPolicy:
 
     if not path.exists():
         raise FileNotFoundError(f"no trained weights at {path}: run `sim-vehicles avoider train --weights {path}`")
-    state = torch.load(path, map_location="cpu", weights_only=True)
-    return NumpyPolicy({k: v.numpy() for k, v in state.items()})
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many kinds for a file that is not its own
+        raise ValueError(f"{path}: not a weights file ({exc.__class__.__name__})") from None
+    state = state.get("net", state) if isinstance(state, dict) else state  # a training checkpoint holds them under "net"
+    try:
+        return NumpyPolicy({k: v.numpy() for k, v in state.items()})
+    except (AttributeError, KeyError) as exc:
+        raise ValueError(f"{path}: not the avoider network's weights (missing {exc})") from None
 
 
 class DrlPolicy:

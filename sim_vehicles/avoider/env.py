@@ -11,6 +11,11 @@ Reward (after GA3C-CADRL): +1 on reaching the goal (within 0.2 m), -0.25 on a co
 (0.05 per metre towards the goal) to speed up learning on this CPU-only budget. An agent that
 arrives or collides stops where it is and stays visible as a static object; an agent past 8x
 its straight-line time is stuck. An environment starts a new case when its learners are done.
+
+With a ``course`` (``course.ClearCourse``, as the ``drl`` avoider flies) the learners are
+trained as they are deployed: where the course is clear, or only things standing still are in
+the way, the course steers them (``course_commands``) and the policy decides only the rest,
+the encounters with movers.
 """
 
 from __future__ import annotations
@@ -19,6 +24,8 @@ import math
 
 import numpy as np
 
+from sim_vehicles.avoider.base import Neighbour, Observation
+from sim_vehicles.avoider.course import ClearCourse
 from sim_vehicles.avoider.network import ACTIONS
 from sim_vehicles.avoider.observation import build_batch
 
@@ -66,8 +73,10 @@ def sample_case(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarra
 
 
 class MultiAgentEnv:
-    def __init__(self, envs: int, agents: int, rng: np.random.Generator, dt: float = 0.1, sensing_range: float = 8.0) -> None:
+    def __init__(self, envs: int, agents: int, rng: np.random.Generator, dt: float = 0.1, sensing_range: float = 8.0,
+                 course: ClearCourse | None = None) -> None:
         self.E, self.N, self.rng, self.dt, self.sensing_range = envs, agents, rng, dt, sensing_range
+        self.course = course
         shape = (envs, agents)
         self.position = np.zeros(shape + (2,))
         self.goal = np.zeros(shape + (2,))
@@ -99,13 +108,38 @@ class MultiAgentEnv:
         return build_batch(self.position, self.heading, self.goal, np.where(self.active, self.speed, 0.0), self.radius,
                            self.velocity, visible, self.sensing_range)
 
-    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Apply (E, N) action indices for the learners. Returns (reward, done, learner mask before the step)."""
+    def course_commands(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(steered, speed, heading), each (E, N): the learners the course steers and its commands."""
+        steered = np.zeros((self.E, self.N), dtype=bool)
+        speed, heading = np.zeros((self.E, self.N)), np.zeros((self.E, self.N))
+        if self.course is None:
+            return steered, speed, heading
+        for e, i in zip(*np.nonzero(self.active & (self.kind == LEARNER))):
+            command = self.course.command(self._observation(e, i), self.goal[e, i])
+            if command is not None:
+                steered[e, i], speed[e, i], heading[e, i] = True, command.speed, command.heading
+        return steered, speed, heading
+
+    def _observation(self, e: int, i: int) -> Observation:
+        """Agent i of environment e as a vehicle sees itself and the others within sensing range."""
+        gap = np.hypot(*(self.position[e] - self.position[e, i]).T) - self.radius[e]
+        others = tuple(Neighbour(self.position[e, j], self.velocity[e, j], float(self.radius[e, j]))
+                       for j in np.flatnonzero(gap <= self.sensing_range) if j != i)
+        return Observation(self.position[e, i], self.velocity[e, i], float(self.radius[e, i]), float(self.speed[e, i]),
+                           float(self.heading[e, i]), self.goal[e, i], True, self.dt, others)
+
+    def step(self, actions: np.ndarray, steered: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Apply (E, N) action indices for the learners, except those `steered` (``course_commands``).
+        Returns (reward, done, learner mask before the step)."""
         learner = self.active & (self.kind == LEARNER)
         to_goal = self.goal - self.position
         dist_before = np.hypot(to_goal[..., 0], to_goal[..., 1])
         heading = np.where(learner, self.heading + TURN[actions], np.arctan2(to_goal[..., 1], to_goal[..., 0]))
         speed = np.where(learner, SPEED_FRACTION[actions] * self.speed, np.minimum(self.speed, dist_before / self.dt))
+        if steered is not None:
+            mask, course_speed, course_heading = steered
+            heading, speed = np.where(mask, course_heading, heading), np.where(mask, course_speed, speed)
         speed = np.where(self.active, speed, 0.0)
         self.heading = np.where(self.active, heading, self.heading)
         self.velocity = np.stack([speed * np.cos(self.heading), speed * np.sin(self.heading)], axis=-1)

@@ -16,11 +16,15 @@ import json
 import math
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from sim_vehicles.avoider.base import Neighbour, Observation
 from sim_vehicles.avoider.straight import StraightAvoider
+
+if TYPE_CHECKING:
+    from sim_vehicles.avoider.network import NumpyPolicy
 
 GOAL_TOLERANCE = 0.2
 SENSING_RANGE = 8.0
@@ -46,7 +50,7 @@ def load_cases(path: str | Path) -> list[np.ndarray]:
     return out
 
 
-def _avoiders(name: str, n: int) -> list:
+def _avoiders(name: str, n: int, network: "NumpyPolicy | None" = None) -> list:
     if name == "straight":
         return [StraightAvoider() for _ in range(n)]
     from sim_vehicles.avoider.safety import SafetyFilter
@@ -55,14 +59,15 @@ def _avoiders(name: str, n: int) -> list:
         return [SafetyFilter(StraightAvoider(), name="safe") for _ in range(n)]
     from sim_vehicles.avoider.drl import DrlPolicy, load_policy, make_drl
 
-    policy = load_policy()
+    policy = network or load_policy()
     if name == "drl-raw":
         return [DrlPolicy(policy, seed=i) for i in range(n)]
     return [make_drl(seed=i, policy=policy) for i in range(n)]
 
 
-def run_case(rows: np.ndarray, policy: str, dt: float) -> dict:
-    """Simulate one case; returns its outcome, each agent's arrival time and the decision time."""
+def run_case(rows: np.ndarray, policy: str, dt: float, network: "NumpyPolicy | None" = None) -> dict:
+    """Simulate one case; returns its outcome, each agent's arrival time and the decision time.
+    `network` is the learned policy's network for drl and drl-raw (default: the shipped weights)."""
     n = len(rows)
     position, goal = rows[:, 0:2].copy(), rows[:, 2:4].copy()
     speed, radius = rows[:, 4], rows[:, 5]
@@ -73,7 +78,7 @@ def run_case(rows: np.ndarray, policy: str, dt: float) -> dict:
     arrived = np.full(n, np.nan)
     decision, decisions = 0.0, 0
     orca = _orca_sim(rows, dt) if policy == "orca" else None
-    avoiders = None if orca is not None else _avoiders(policy, n)
+    avoiders = None if orca is not None else _avoiders(policy, n, network)
     t = 0.0
     outcome = "stuck"
     filters = [a for a in (avoiders or []) if hasattr(a, "override_rate")]
@@ -140,8 +145,8 @@ def _orca_step(sim, position: np.ndarray, goal: np.ndarray, speed: np.ndarray, d
     return out
 
 
-def evaluate(cases: list[np.ndarray], policy: str, dt: float) -> dict:
-    results = [run_case(rows, policy, dt) for rows in cases]
+def evaluate(cases: list[np.ndarray], policy: str, dt: float, network: "NumpyPolicy | None" = None) -> dict:
+    results = [run_case(rows, policy, dt, network) for rows in cases]
     count = len(results)
     share = lambda k: 100.0 * sum(r["outcome"] == k for r in results) / count  # noqa: E731
     decisions = sum(r["decisions"] for r in results)
@@ -171,11 +176,17 @@ def extra_time_percentiles(runs: list[dict]) -> dict[str, dict[str, float | None
 
 
 def evaluate_file(path: str | Path, policy: str, dt: float, limit: int | None = None, baselines: tuple[str, ...] = ("orca", "straight"),
-                  per_case: bool = False) -> dict:
-    """Evaluate `policy` and the baselines on a case file; `per_case` keeps every case's outcome and extra times."""
+                  per_case: bool = False, weights: str | Path | None = None) -> dict:
+    """Evaluate `policy` and the baselines on a case file; `per_case` keeps every case's outcome and
+    extra times; `weights` are the learned policy's (default: the shipped ones)."""
     cases = load_cases(path)[:limit]
     names = [policy] + [b for b in baselines if b != policy]
-    runs = [evaluate(cases, name, dt) for name in names]
+    network = None
+    if any(name.startswith("drl") for name in names):
+        from sim_vehicles.avoider.drl import WEIGHTS, load_policy
+
+        network = load_policy(Path(weights) if weights else WEIGHTS)
+    runs = [evaluate(cases, name, dt, network) for name in names]
     extra = extra_time_percentiles(runs)
     summary = []
     for r in runs:
@@ -184,7 +195,7 @@ def evaluate_file(path: str | Path, policy: str, dt: float, limit: int | None = 
             keep["cases_detail"] = [{"outcome": c["outcome"], "extra_s": [round(e, 3) if math.isfinite(e) else None for e in c["extra"]]}
                                     for c in r["results"]]
         summary.append(keep)
-    return {"file": str(path), "dt": dt, "policies": summary}
+    return {"file": str(path), "dt": dt, "weights": str(weights) if weights else None, "policies": summary}
 
 
 def format_metrics(metrics: dict) -> str:

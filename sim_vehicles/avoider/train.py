@@ -5,6 +5,10 @@ estimation, clipped policy updates with an entropy bonus. A curriculum grows the
 agents per case from 2-4 to up to 10. Seeded; a checkpoint (network, optimiser, iteration,
 random state, history) is written every ``checkpoint_every`` iterations and training resumes
 from it; a CSV log and a training-curve PNG are written beside it.
+
+With ``course`` the learners fly as the ``drl`` avoider does (``env.MultiAgentEnv``'s course):
+the steps the course steers are part of each agent's trajectory (their rewards and values
+enter the advantages), but only the steps the policy decided are trained on.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from sim_vehicles.avoider.course import ClearCourse
 from sim_vehicles.avoider.env import MultiAgentEnv
 from sim_vehicles.avoider.network import PolicyNetwork
 
@@ -40,6 +45,7 @@ class TrainConfig:
     threads: int = 2
     warm_start: int = 0  # decisions of ORCA demonstrations per agent count for a supervised start (0: none)
     agents: tuple[int, int] | None = None  # a fixed range of agents per case instead of the curriculum (fine-tuning)
+    course: bool = False  # train behind the conflict detection the drl avoider flies with
 
 
 def agents_for(iteration: int, total: int, rng: np.random.Generator, fixed: tuple[int, int] | None = None) -> int:
@@ -52,8 +58,9 @@ def agents_for(iteration: int, total: int, rng: np.random.Generator, fixed: tupl
 
 
 def rollout(env: MultiAgentEnv, net: PolicyNetwork, steps: int) -> dict[str, np.ndarray]:
-    hosts, others, counts, actions, logps, values, rewards, dones, masks = [], [], [], [], [], [], [], [], []
+    hosts, others, counts, actions, logps, values, rewards, dones, masks, decided = [], [], [], [], [], [], [], [], [], []
     for _ in range(steps):
+        steered = env.course_commands()
         host, other, count = env.observe()
         with torch.no_grad():
             logits, value = net(torch.as_tensor(host.reshape(-1, 4), dtype=torch.float32),
@@ -61,7 +68,7 @@ def rollout(env: MultiAgentEnv, net: PolicyNetwork, steps: int) -> dict[str, np.
                                 torch.as_tensor(count.reshape(-1)))
             dist = torch.distributions.Categorical(logits=logits)
             action = dist.sample()
-        reward, done, learner = env.step(action.numpy().reshape(env.E, env.N))
+        reward, done, learner = env.step(action.numpy().reshape(env.E, env.N), steered)
         hosts.append(host)
         others.append(other)
         counts.append(count)
@@ -71,6 +78,7 @@ def rollout(env: MultiAgentEnv, net: PolicyNetwork, steps: int) -> dict[str, np.
         rewards.append(reward)
         dones.append(done)
         masks.append(learner)
+        decided.append(learner & ~steered[0])
     host, other, count = env.observe()
     with torch.no_grad():
         _, last = net(torch.as_tensor(host.reshape(-1, 4), dtype=torch.float32),
@@ -78,7 +86,7 @@ def rollout(env: MultiAgentEnv, net: PolicyNetwork, steps: int) -> dict[str, np.
     return {
         "host": np.array(hosts), "others": np.array(others), "counts": np.array(counts), "actions": np.array(actions),
         "logp": np.array(logps), "values": np.array(values), "rewards": np.array(rewards), "dones": np.array(dones),
-        "masks": np.array(masks), "last_value": last.numpy().reshape(env.E, env.N),
+        "masks": np.array(masks), "decided": np.array(decided), "last_value": last.numpy().reshape(env.E, env.N),
     }
 
 
@@ -106,8 +114,12 @@ def update(net: PolicyNetwork, optim: torch.optim.Optimizer, batch: dict, adv: n
     counts = torch.as_tensor(batch["counts"].reshape(-1)[m])
     actions = torch.as_tensor(batch["actions"].reshape(-1)[m])
     old_logp = torch.as_tensor(batch["logp"].reshape(-1)[m], dtype=torch.float32)
+    decided = batch["decided"].reshape(-1)[m]
+    if not decided.any():
+        decided = np.ones_like(decided)
     a = adv.reshape(-1)[m]
-    a = torch.as_tensor((a - a.mean()) / (a.std() + 1e-8), dtype=torch.float32)
+    a = torch.as_tensor((a - a[decided].mean()) / (a[decided].std() + 1e-8), dtype=torch.float32)
+    trained = torch.as_tensor(decided, dtype=torch.float32)  # the policy's own steps; the course's only teach the value
     r = torch.as_tensor(ret.reshape(-1)[m], dtype=torch.float32)
     n = len(actions)
     stats = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0}
@@ -120,9 +132,10 @@ def update(net: PolicyNetwork, optim: torch.optim.Optimizer, batch: dict, adv: n
             dist = torch.distributions.Categorical(logits=logits)
             ratio = torch.exp(dist.log_prob(actions[idx]) - old_logp[idx])
             surrogate = torch.min(ratio * a[idx], ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * a[idx])
-            policy_loss = -surrogate.mean()
+            weight = trained[idx] / trained[idx].sum().clamp(min=1.0)
+            policy_loss = -(surrogate * weight).sum()
             value_loss = 0.5 * (value - r[idx]).pow(2).mean()
-            entropy = dist.entropy().mean()
+            entropy = (dist.entropy() * weight).sum()
             loss = policy_loss + value_loss - cfg.entropy * entropy
             optim.zero_grad()
             loss.backward()
@@ -186,7 +199,8 @@ def train(out: Path, cfg: TrainConfig, progress: bool = True, weights: Path | No
     for iteration in bar:
         began = time.time()
         if env is None or iteration % 5 == 0:  # a new number of agents every 5 iterations; episodes run on across rollouts
-            env = MultiAgentEnv(cfg.envs, agents_for(iteration, cfg.iterations, rng, cfg.agents), rng)
+            env = MultiAgentEnv(cfg.envs, agents_for(iteration, cfg.iterations, rng, cfg.agents), rng,
+                                course=ClearCourse() if cfg.course else None)
         env.outcomes = {"goal": 0, "collision": 0, "stuck": 0}
         batch = rollout(env, net, cfg.steps)
         adv, ret = advantages(batch, cfg.gamma, cfg.lam)
@@ -194,7 +208,8 @@ def train(out: Path, cfg: TrainConfig, progress: bool = True, weights: Path | No
         ended = sum(env.outcomes.values())
         row = {"iteration": iteration + 1, "agents": env.N, "seconds": round(time.time() - began, 2),
                "mean_reward": float(batch["rewards"][batch["masks"]].mean()),
-               **{k: (env.outcomes[k] / ended if ended else 0.0) for k in ("goal", "collision", "stuck")}, **stats}
+               **{k: (env.outcomes[k] / ended if ended else 0.0) for k in ("goal", "collision", "stuck")}, **stats,
+               "policy_share": float(batch["decided"][batch["masks"]].mean()) if batch["masks"].any() else 0.0}
         history.append(row)
         bar.set_postfix(goal=f"{row['goal']:.2f}", collision=f"{row['collision']:.2f}", agents=env.N)
         if (iteration + 1) % cfg.checkpoint_every == 0 or iteration + 1 == cfg.iterations:
