@@ -4,7 +4,9 @@ Rollouts of ``steps`` decisions from the vectorised environment, generalised adv
 estimation, clipped policy updates with an entropy bonus. A curriculum grows the number of
 agents per case from 2-4 to up to 10. Seeded; a checkpoint (network, optimiser, iteration,
 random state, history) is written every ``checkpoint_every`` iterations and training resumes
-from it; a CSV log and a training-curve PNG are written beside it.
+from it, with the network's weights of that iteration in ``snapshots/`` (PPO's progress is
+noisy: ``select`` picks the best of them on validation cases); a CSV log and a training-curve
+PNG are written beside it.
 
 With ``course`` the learners fly as the ``drl`` avoider does (``env.MultiAgentEnv``'s course):
 the steps the course steers are part of each agent's trajectory (their rewards and values
@@ -215,6 +217,8 @@ def train(out: Path, cfg: TrainConfig, progress: bool = True, weights: Path | No
         if (iteration + 1) % cfg.checkpoint_every == 0 or iteration + 1 == cfg.iterations:
             torch.save({"net": net.state_dict(), "optim": optim.state_dict(), "iteration": iteration + 1, "history": history,
                         "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(), "config": asdict(cfg)}, checkpoint)
+            (out / "snapshots").mkdir(exist_ok=True)
+            torch.save(net.state_dict(), out / "snapshots" / f"iteration-{iteration + 1:05d}.pt")
             write_log(out, history)
     if weights is not None:
         save_weights(net, weights, {**(provenance or {}), "config": asdict(cfg), "iterations": cfg.iterations,
