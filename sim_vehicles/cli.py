@@ -134,11 +134,11 @@ def _policy_list(text: str) -> tuple[str, ...]:
     return names
 
 
-def run_avoider(argv: list[str]) -> int:
+def avoider_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="sim-vehicles avoider", description="Train and evaluate the onboard DRL avoider.")
     sub = p.add_subparsers(dest="action", required=True)
     train_p = sub.add_parser("train", help="train the policy with PPO (resumes from DIR/checkpoint.pt)")
-    train_p.add_argument("--out", default="avoider-training", help="directory for the checkpoint, log.csv and curve.png")
+    train_p.add_argument("--out", default="avoider-training", help="directory for the checkpoint, snapshots/, log.csv and curve.png")
     train_p.add_argument("--iterations", type=int, default=400)
     train_p.add_argument("--seed", type=int, default=0)
     train_p.add_argument("--weights", default=None, help="also write the final weights here (and their provenance beside them)")
@@ -165,32 +165,93 @@ def run_avoider(argv: list[str]) -> int:
                         help="the learned policy's weights for drl and drl-raw: a weights file or a training checkpoint.pt "
                              "(default: the shipped ones)")
     eval_p.add_argument("--json", action="store_true")
-    args = p.parse_args(argv)
-    if args.action == "train":
-        import subprocess
-        from pathlib import Path
+    cases_p = sub.add_parser("cases", help="write encounter cases of our own generator (validation cases) in the eval format")
+    cases_p.add_argument("--agents", type=int, required=True, help="agents per case (2-10)")
+    cases_p.add_argument("--count", type=int, default=300)
+    cases_p.add_argument("--seed", type=int, default=0)
+    cases_p.add_argument("--out", required=True, help="the JSON file to write")
+    select_p = sub.add_parser("select", help="fly training snapshots as the drl avoider on validation cases and keep the best")
+    select_p.add_argument("snapshots", nargs="+", help="weights files, e.g. DIR/snapshots/iteration-*.pt")
+    select_p.add_argument("--cases", action="append", required=True, help="a case file to score on (repeatable)")
+    select_p.add_argument("--weights", default=None, help="copy the best snapshot here, with the scores beside it")
+    select_p.add_argument("--json", action="store_true")
+    return p
 
-        from sim_vehicles.avoider.train import TrainConfig, train
 
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip() or "unknown"
-        provenance = {"command": "sim-vehicles avoider " + " ".join(argv), "commit": commit}
-        cfg = TrainConfig(iterations=args.iterations, seed=args.seed, warm_start=args.warm_start, threads=args.threads,
-                          agents=args.agents, course=args.course)
-        if args.init and not Path(args.init).is_file():
-            print(f"error: --init {args.init}: no such weights file", file=sys.stderr)
-            return EXIT_BAD_INPUT
-        checkpoint = train(Path(args.out), cfg, not args.quiet, Path(args.weights) if args.weights else None, provenance,
-                           Path(args.init) if args.init else None)
-        print(f"checkpoint {checkpoint}; log {Path(args.out) / 'log.csv'}; curve {Path(args.out) / 'curve.png'}")
-        return 0
-    from sim_vehicles.avoider.evaluate import evaluate_file, format_metrics
-
+def run_avoider(argv: list[str]) -> int:
+    args = avoider_parser().parse_args(argv)
+    handler = {"train": _train, "eval": _evaluate, "cases": _write_cases, "select": _select}[args.action]
     try:
-        metrics = evaluate_file(args.cases, args.policy, args.dt, args.limit, args.baselines, weights=args.weights)
+        return handler(args, argv)
     except (OSError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+
+
+def _provenance(argv: list[str]) -> dict:
+    import subprocess
+
+    commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip() or "unknown"
+    return {"command": "sim-vehicles avoider " + " ".join(argv), "commit": commit}
+
+
+def _train(args: argparse.Namespace, argv: list[str]) -> int:
+    from pathlib import Path
+
+    from sim_vehicles.avoider.train import TrainConfig, train
+
+    cfg = TrainConfig(iterations=args.iterations, seed=args.seed, warm_start=args.warm_start, threads=args.threads,
+                      agents=args.agents, course=args.course)
+    if args.init and not Path(args.init).is_file():
+        raise ValueError(f"--init {args.init}: no such weights file")
+    checkpoint = train(Path(args.out), cfg, not args.quiet, Path(args.weights) if args.weights else None, _provenance(argv),
+                       Path(args.init) if args.init else None)
+    print(f"checkpoint {checkpoint}; log {Path(args.out) / 'log.csv'}; curve {Path(args.out) / 'curve.png'}")
+    return 0
+
+
+def _evaluate(args: argparse.Namespace, argv: list[str]) -> int:
+    from sim_vehicles.avoider.evaluate import evaluate_file, format_metrics
+
+    metrics = evaluate_file(args.cases, args.policy, args.dt, args.limit, args.baselines, weights=args.weights)
     print(__import__("json").dumps(metrics) if args.json else format_metrics(metrics))
+    return 0
+
+
+def _write_cases(args: argparse.Namespace, argv: list[str]) -> int:
+    import json
+    from pathlib import Path
+
+    from sim_vehicles.avoider.selection import encounter_cases
+
+    if not 2 <= args.agents <= 10 or args.count < 1:
+        raise ValueError(f"needs 2 <= --agents <= 10 and --count >= 1 (got {args.agents} and {args.count})")
+    cases = encounter_cases(args.agents, args.count, args.seed)
+    Path(args.out).write_text(json.dumps({"generator": _provenance(argv), "cases": [c.tolist() for c in cases]}))
+    print(f"{len(cases)} cases of {args.agents} agents -> {args.out}")
+    return 0
+
+
+def _select(args: argparse.Namespace, argv: list[str]) -> int:
+    import json
+    import shutil
+    from pathlib import Path
+
+    from sim_vehicles.avoider.evaluate import load_cases
+    from sim_vehicles.avoider.selection import select
+
+    case_sets = [load_cases(path) for path in args.cases]
+    snapshots = [Path(s) for s in args.snapshots]
+    missing = [str(s) for s in snapshots if not s.is_file()]
+    if missing:
+        raise ValueError(f"no such snapshot: {', '.join(missing)}")
+    show = None if args.json else (lambda s: print(f"{s.snapshot}: failed {s.failed}, extra {s.extra:.3f} s {list(s.detail)}", flush=True))
+    scores = select(snapshots, case_sets, progress=show)
+    table = [{"snapshot": str(s.snapshot), "failed": s.failed, "extra_s": round(s.extra, 3), "per_file": list(s.detail)} for s in scores]
+    if args.weights:
+        shutil.copyfile(scores[0].snapshot, args.weights)
+        Path(args.weights).with_suffix(".json").write_text(json.dumps({**_provenance(argv), "cases": args.cases, "scores": table}, indent=2))
+    print(json.dumps(table) if args.json else f"best: {scores[0].snapshot}" + (f" -> {args.weights}" if args.weights else ""))
     return 0
 
 

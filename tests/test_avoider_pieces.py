@@ -239,3 +239,38 @@ def test_a_stalled_vehicle_is_shown_its_goal_turned_left_for_a_while():
     detour.stalled = 0.95
     detour.target(here, np.array([0.0, 9.0]), np.array([0.0, 9.0]), 0.1)
     assert detour.stalled == 0.0  # and so does a new waypoint
+
+
+def test_encounter_cases_collide_when_flown_straight_and_repeat_by_seed():
+    from sim_vehicles.avoider.selection import encounter_cases
+
+    cases = encounter_cases(3, 4, seed=5)
+    assert len(cases) == 4 and all(c.shape == (3, 6) for c in cases)
+    assert all(run_case(c, "straight", 0.05)["outcome"] == "collision" for c in cases)
+    assert all(np.array_equal(a, b) for a, b in zip(cases, encounter_cases(3, 4, seed=5)))
+    assert not np.array_equal(cases[0], encounter_cases(3, 1, seed=6)[0])
+
+
+def test_select_keeps_the_snapshot_that_flies_best(tmp_path):
+    from sim_vehicles.avoider.drl import WEIGHTS
+
+    torch.manual_seed(0)
+    untrained = tmp_path / "iteration-00001.pt"
+    torch.save(PolicyNetwork().state_dict(), untrained)
+    cases = tmp_path / "validation.json"
+    run = [sys.executable, "-m", "sim_vehicles", "avoider"]
+    made = subprocess.run(run + ["cases", "--agents", "2", "--count", "3", "--seed", "1", "--out", str(cases)],
+                          capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert made.returncode == 0 and len(load_cases(cases)) == 3
+    best = tmp_path / "best.pt"
+    result = subprocess.run(run + ["select", str(untrained), str(WEIGHTS), "--cases", str(cases), "--weights", str(best), "--json"],
+                            capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert result.returncode == 0, result.stderr
+    table = json.loads(result.stdout)
+    assert [row["snapshot"] for row in table] == [str(WEIGHTS), str(untrained)]
+    assert table[0]["failed"] <= table[1]["failed"] and table[0]["extra_s"] < table[1]["extra_s"]
+    assert best.read_bytes() == WEIGHTS.read_bytes()
+    assert json.loads(best.with_suffix(".json").read_text())["scores"] == table
+    missing = subprocess.run(run + ["select", str(tmp_path / "none.pt"), "--cases", str(cases)], capture_output=True, text=True,
+                             cwd=ROOT, timeout=60)
+    assert missing.returncode == 2 and "no such snapshot" in missing.stderr and "Traceback" not in missing.stderr
