@@ -185,14 +185,14 @@ def test_eval_cli_refuses_a_bad_case_file(tmp_path):
 
 
 def test_eval_takes_the_weights_of_a_training_checkpoint(tmp_path):
-    from sim_vehicles.avoider.drl import WEIGHTS
+    from sim_vehicles.avoider.drl import ALONE_WEIGHTS
 
     torch.manual_seed(0)
     torch.save({"net": PolicyNetwork().state_dict(), "iteration": 0}, tmp_path / "checkpoint.pt")  # an untrained network
     case = tmp_path / "cases.json"
     case.write_text(json.dumps({"cases": [[[0.0, 0.0, 4.0, 0.0, 1.0, 0.3], [4.0, 0.3, 0.0, 0.3, 1.0, 0.3]]]}))
     untrained = evaluate_file(case, "drl-raw", 0.05, baselines=(), weights=tmp_path / "checkpoint.pt")
-    shipped = evaluate_file(case, "drl-raw", 0.05, baselines=(), weights=WEIGHTS)
+    shipped = evaluate_file(case, "drl-raw", 0.05, baselines=(), weights=ALONE_WEIGHTS)
     assert shipped["policies"][0]["success_pct"] == 100.0 and untrained["policies"][0]["success_pct"] == 0.0
     assert untrained["weights"] == str(tmp_path / "checkpoint.pt")
 

@@ -14,8 +14,11 @@ with nothing near weaves 15 degrees either side of its line (it keeps straight i
 9 m from its goal), which costs time. At 0.25 it keeps straight in about three draws of four;
 at 0 (the most probable action) symmetric encounters deadlock more often. Chosen on cases of
 our own generator (``env.sample_case``), not the shared test cases.
-The weights ship in this package (``weights/policy.pt``, with the command and commit that made
-them in ``weights/policy.json``).
+Two sets of weights ship in this package, each with the commands and commits that made it in
+the ``.json`` beside it: ``weights/policy.pt`` for ``drl``, fine-tuned behind the course (the
+encounters it is left), and ``weights/policy-alone.pt`` for ``drl-raw``, the stage before that
+fine-tuning, trained to fly every decision itself (with the fine-tuned weights the bare policy
+collides in 23% of the 4-agent shared cases instead of 7%).
 """
 
 from __future__ import annotations
@@ -32,7 +35,8 @@ from sim_vehicles.avoider.network import ACTIONS, NumpyPolicy
 from sim_vehicles.avoider.observation import build
 from sim_vehicles.avoider.safety import SafetyFilter
 
-WEIGHTS = Path(__file__).resolve().parent / "weights" / "policy.pt"
+WEIGHTS = Path(__file__).resolve().parent / "weights" / "policy.pt"  # drl: trained behind the course
+ALONE_WEIGHTS = WEIGHTS.with_name("policy-alone.pt")  # drl-raw: trained to fly alone
 DECISION_PERIOD = 0.1
 TEMPERATURE = 0.25  # the softmax is drawn at logits / TEMPERATURE; 0 takes the most probable action
 LOOKAHEAD = 10.0  # the policy was trained on goals up to ~20 m away: a farther waypoint is seen 10 m ahead on its leg
@@ -94,6 +98,11 @@ class Detour:
         return position + np.array([c * gap[0] - s * gap[1], s * gap[0] + c * gap[1]])
 
 
+def weights_for(course: bool) -> Path:
+    """The shipped weights for the policy behind the course (``drl``) or alone (``drl-raw``)."""
+    return WEIGHTS if course else ALONE_WEIGHTS
+
+
 def load_policy(path: Path = WEIGHTS) -> NumpyPolicy:
     import torch
 
@@ -117,7 +126,7 @@ class DrlPolicy:
 
     def __init__(self, policy: NumpyPolicy | None = None, sensing_range: float = 8.0, temperature: float = TEMPERATURE,
                  seed: int = 0, detour: bool = False, course: ClearCourse | None = None) -> None:
-        self.policy = policy or load_policy()
+        self.policy = policy or load_policy(weights_for(course is not None))
         self.sensing_range = sensing_range
         self.temperature = temperature
         self.rng = np.random.default_rng(seed)

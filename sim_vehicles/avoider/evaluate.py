@@ -57,9 +57,9 @@ def _avoiders(name: str, n: int, network: "NumpyPolicy | None" = None) -> list:
 
     if name == "safe":
         return [SafetyFilter(StraightAvoider(), name="safe") for _ in range(n)]
-    from sim_vehicles.avoider.drl import DrlPolicy, load_policy, make_drl
+    from sim_vehicles.avoider.drl import DrlPolicy, load_policy, make_drl, weights_for
 
-    policy = network or load_policy()
+    policy = network or load_policy(weights_for(course=name == "drl"))
     if name == "drl-raw":
         return [DrlPolicy(policy, seed=i) for i in range(n)]
     return [make_drl(seed=i, policy=policy) for i in range(n)]
@@ -67,7 +67,7 @@ def _avoiders(name: str, n: int, network: "NumpyPolicy | None" = None) -> list:
 
 def run_case(rows: np.ndarray, policy: str, dt: float, network: "NumpyPolicy | None" = None) -> dict:
     """Simulate one case; returns its outcome, each agent's arrival time and the decision time.
-    `network` is the learned policy's network for drl and drl-raw (default: the shipped weights)."""
+    `network` is the learned policy's network for drl and drl-raw (default: their shipped weights)."""
     n = len(rows)
     position, goal = rows[:, 0:2].copy(), rows[:, 2:4].copy()
     speed, radius = rows[:, 4], rows[:, 5]
@@ -178,15 +178,15 @@ def extra_time_percentiles(runs: list[dict]) -> dict[str, dict[str, float | None
 def evaluate_file(path: str | Path, policy: str, dt: float, limit: int | None = None, baselines: tuple[str, ...] = ("orca", "straight"),
                   per_case: bool = False, weights: str | Path | None = None) -> dict:
     """Evaluate `policy` and the baselines on a case file; `per_case` keeps every case's outcome and
-    extra times; `weights` are the learned policy's (default: the shipped ones)."""
+    extra times; `weights` are the learned policy's for drl and drl-raw (default: the shipped ones of each)."""
     cases = load_cases(path)[:limit]
     names = [policy] + [b for b in baselines if b != policy]
-    network = None
-    if any(name.startswith("drl") for name in names):
-        from sim_vehicles.avoider.drl import WEIGHTS, load_policy
+    networks = {}
+    for name in (n for n in names if n in ("drl", "drl-raw")):
+        from sim_vehicles.avoider.drl import load_policy, weights_for
 
-        network = load_policy(Path(weights) if weights else WEIGHTS)
-    runs = [evaluate(cases, name, dt, network) for name in names]
+        networks[name] = load_policy(Path(weights) if weights else weights_for(course=name == "drl"))
+    runs = [evaluate(cases, name, dt, networks.get(name)) for name in names]
     extra = extra_time_percentiles(runs)
     summary = []
     for r in runs:
