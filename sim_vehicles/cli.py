@@ -9,14 +9,18 @@ Exit status: 0 done (or Ctrl-C), 2 bad input, 1 other errors.
 from __future__ import annotations
 
 import argparse
+import faulthandler
+import os
 import signal
 import sys
+import threading
 import time
 
 from planner.scenario import ScenarioError, load_scenario
 from sim_vehicles.avoider.evaluate import POLICIES
 
 EXIT_BAD_INPUT = 2
+CLOSE_TIMEOUT = 5.0  # s for the fleet's links to close at the end
 
 
 def _positive_float(text: str) -> float:
@@ -75,7 +79,12 @@ def run_fleet(argv: list[str]) -> int:
     except OSError as exc:
         print(f"error: cannot open the vehicles' ports: {exc}", file=sys.stderr)
         return 1
-    signal.signal(signal.SIGTERM, lambda *_: fleet.stop_event.set())
+    # Ctrl-C and SIGTERM end the loop between steps rather than raise wherever the main thread is
+    # (inside a zenoh call, say); SIGUSR1 prints every thread's stack, for a fleet that will not stop
+    for stop_signal in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(stop_signal, lambda *_: fleet.stop_event.set())
+    if hasattr(signal, "SIGUSR1"):
+        faulthandler.register(signal.SIGUSR1, all_threads=True)
     out = sys.stdout
     print(f"{scenario.name}: {len(fleet.vehicles)} vehicles, {len(fleet.movers)} dynamic obstacles, speed-up {args.speedup:g}x; "
           f"MAVLink: " + ", ".join(f"UAV {e.vehicle.id} sysid {e.system_id} -> udp {e.links[0].remote[1]} / {e.links[1].remote[1]}"
@@ -87,11 +96,22 @@ def run_fleet(argv: list[str]) -> int:
     except KeyboardInterrupt:
         stats = fleet.stats
     finally:
-        fleet.close()
+        closed = _close_within(fleet, CLOSE_TIMEOUT)
     print(status_line(fleet))
     print(f"stopped after {stats.sim_time:.1f} simulated s in {stats.wall_time:.1f} wall s "
-          f"(real-time factor {stats.real_time_factor:.1f}, {stats.late_steps} late steps)")
+          f"(real-time factor {stats.real_time_factor:.1f}, {stats.late_steps} late steps)", flush=True)
+    if not closed:
+        print(f"warning: the vehicles' links did not close within {CLOSE_TIMEOUT:g} s; exiting anyway", file=sys.stderr, flush=True)
+        os._exit(0)  # a native thread stuck in the zenoh session would hold the interpreter's exit too
     return 0
+
+
+def _close_within(fleet, seconds: float) -> bool:
+    """Close the fleet's sockets and zenoh session; False when that did not finish in `seconds`."""
+    closer = threading.Thread(target=fleet.close, name="fleet-close", daemon=True)
+    closer.start()
+    closer.join(seconds)
+    return not closer.is_alive()
 
 
 def run_router(argv: list[str]) -> int:

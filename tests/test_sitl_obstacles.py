@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import signal
+import subprocess
+import time
 
+import pytest
 import zenoh
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -55,7 +58,14 @@ def test_ctrl_c_stops_the_fleet_cleanly(sitl):
     with MavlinkClient(fleet.gcs_port) as client:
         client.wait_heartbeats([1, 2, 3], timeout=20)
     fleet.process.send_signal(signal.SIGINT)
-    out, err = fleet.process.communicate(timeout=20)
+    try:
+        out, err = fleet.process.communicate(timeout=20)
+    except subprocess.TimeoutExpired:
+        fleet.process.send_signal(signal.SIGUSR1)  # every thread's stack to stderr
+        time.sleep(1.0)
+        fleet.process.kill()
+        _, err = fleet.process.communicate(timeout=10)
+        pytest.fail(f"the fleet did not stop within 20 s of SIGINT; its threads:\n{err}")
     assert fleet.process.returncode == 0, err
     assert "stopped after" in out and "Traceback" not in err
 
