@@ -38,6 +38,9 @@ def write_waypoints(path: Path, frame: LocalFrame, points, alt: float = 5.0) -> 
     return path
 
 
+PROMPT = re.compile(r"^(?:[A-Z_]+> )+")
+
+
 class MavproxyPrompt:
     """A MAVProxy process whose prompt we type at and whose output we wait on."""
 
@@ -64,7 +67,8 @@ class MavproxyPrompt:
             except queue.Empty:
                 continue
             self.seen.append(line)
-            if match := re.search(pattern, line):
+            # the prompt ("MAV> ", "LOITER> ", ...) is printed without a newline, so it can lead a line of output
+            if match := re.search(pattern, PROMPT.sub("", line)):
                 return match
         raise AssertionError(f"MAVProxy never printed /{pattern}/; its output:\n" + "\n".join(self.seen[-40:]))
 
