@@ -50,6 +50,13 @@ def load_cases(path: str | Path) -> list[np.ndarray]:
     return out
 
 
+def load_network(name: str, weights: str | Path | None = None) -> "NumpyPolicy":
+    """The learned network for ``drl`` or ``drl-raw``: from `weights`, else that policy's shipped weights."""
+    from sim_vehicles.avoider.drl import load_policy, weights_for
+
+    return load_policy(Path(weights) if weights else weights_for(course=name == "drl"))
+
+
 def _avoiders(name: str, n: int, network: "NumpyPolicy | None" = None) -> list:
     if name == "straight":
         return [StraightAvoider() for _ in range(n)]
@@ -57,9 +64,9 @@ def _avoiders(name: str, n: int, network: "NumpyPolicy | None" = None) -> list:
 
     if name == "safe":
         return [SafetyFilter(StraightAvoider(), name="safe") for _ in range(n)]
-    from sim_vehicles.avoider.drl import DrlPolicy, load_policy, make_drl, weights_for
+    from sim_vehicles.avoider.drl import DrlPolicy, make_drl
 
-    policy = network or load_policy(weights_for(course=name == "drl"))
+    policy = network or load_network(name)
     if name == "drl-raw":
         return [DrlPolicy(policy, seed=i) for i in range(n)]
     return [make_drl(seed=i, policy=policy) for i in range(n)]
@@ -181,11 +188,7 @@ def evaluate_file(path: str | Path, policy: str, dt: float, limit: int | None = 
     extra times; `weights` are the learned policy's for drl and drl-raw (default: the shipped ones of each)."""
     cases = load_cases(path)[:limit]
     names = [policy] + [b for b in baselines if b != policy]
-    networks = {}
-    for name in (n for n in names if n in ("drl", "drl-raw")):
-        from sim_vehicles.avoider.drl import load_policy, weights_for
-
-        networks[name] = load_policy(Path(weights) if weights else weights_for(course=name == "drl"))
+    networks = {name: load_network(name, weights) for name in names if name in ("drl", "drl-raw")}
     runs = [evaluate(cases, name, dt, networks.get(name)) for name in names]
     extra = extra_time_percentiles(runs)
     summary = []
