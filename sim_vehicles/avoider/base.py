@@ -44,10 +44,12 @@ class Observation:
     def arrays(self) -> "NeighbourArrays":
         """The neighbours as arrays, built once per observation for whoever needs them."""
         n = self.neighbours
-        return NeighbourArrays(np.array([x.position for x in n], dtype=float).reshape(-1, 2),
-                               np.array([x.velocity for x in n], dtype=float).reshape(-1, 2),
-                               np.array([x.radius for x in n], dtype=float),
-                               np.array([x.kind == "static" for x in n], dtype=bool))
+        position = np.array([x.position for x in n], dtype=float).reshape(-1, 2)
+        velocity = np.array([x.velocity for x in n], dtype=float).reshape(-1, 2)
+        offset = position - self.position
+        return NeighbourArrays(position, velocity, np.array([x.radius for x in n], dtype=float),
+                               np.array([x.kind == "static" for x in n], dtype=bool),
+                               offset, (offset * offset).sum(axis=1), (velocity * velocity).sum(axis=1), (offset * velocity).sum(axis=1))
 
 
 @dataclass(frozen=True)
@@ -56,6 +58,11 @@ class NeighbourArrays:
     velocity: np.ndarray  # (M, 2)
     radius: np.ndarray  # (M,)
     static: np.ndarray  # (M,) bool
+    # relative to the host, for the policy's observation and the conflict checks alike
+    offset: np.ndarray  # (M, 2) position minus the host's
+    distance_sq: np.ndarray  # (M,) |offset|^2
+    speed_sq: np.ndarray  # (M,) |velocity|^2
+    closing: np.ndarray  # (M,) offset . velocity (negative while the neighbour comes nearer a host at rest)
 
 
 @dataclass(frozen=True)

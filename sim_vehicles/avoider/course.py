@@ -36,6 +36,7 @@ from sim_vehicles.avoider.base import Command, Observation
 from sim_vehicles.avoider.safety import ConflictGeometry, first_rect_entry
 
 TURNS = np.radians([0, 15, -15, 30, -30, 45, -45, 60, -60, 75, -75, 90, -90])  # the straight course first, then smallest turns, left first
+UNITS = np.column_stack([np.cos(TURNS), np.sin(TURNS)])  # each turn as a unit vector, rotated to the course per decision
 
 
 @dataclass(frozen=True)
@@ -46,24 +47,20 @@ class ClearCourse:
     def command(self, obs: Observation, target: np.ndarray) -> Command | None:
         """Fly straight to `target`, or round what stands in the way; None hands over to the policy."""
         gap = target - obs.position
-        to_waypoint = float(np.hypot(*(obs.waypoint - obs.position)))
-        if float(np.hypot(*gap)) < 1e-9:
+        if math.hypot(gap[0], gap[1]) < 1e-9:
             return None
+        to_waypoint = math.hypot(*(obs.waypoint - obs.position))
         speed = min(obs.max_speed, to_waypoint / obs.dt)
-        headings = math.atan2(gap[1], gap[0]) + TURNS
+        course = math.atan2(gap[1], gap[0])
         look = min(self.horizon, to_waypoint / max(speed, 1e-9)) if obs.final_waypoint else self.horizon
+        c, s = math.cos(course), math.sin(course)
+        velocities = (UNITS @ np.array([[c, s], [-s, c]])) * speed  # the straight course, then each turn from it
         neighbours = ConflictGeometry.of(obs, self.margin)
-
-        def blocked(velocities: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            """(K,) walled in by a rectangle, (K, M) in conflict with each neighbour, within `look`."""
-            walled = first_rect_entry(obs.position, obs.radius, obs.blocked_rects, velocities, look) <= look
-            return walled, neighbours.conflict_times(velocities) <= look
-
-        walled, conflicts = blocked(speed * np.array([[math.cos(headings[0]), math.sin(headings[0])]]))
+        conflicts = neighbours.conflict_times(velocities) <= look  # (K, M)
+        walled = first_rect_entry(obs.position, obs.radius, obs.blocked_rects, velocities, look) <= look
         if not walled[0] and not conflicts[0].any():
-            return Command(speed, float(headings[0]))
+            return Command(speed, course)
         if neighbours.moving[conflicts[0]].any():
             return None
-        walled, conflicts = blocked(speed * np.column_stack([np.cos(headings), np.sin(headings)]))
         clear = np.flatnonzero(~walled & ~conflicts.any(axis=1))
-        return Command(speed, float(headings[clear[0]])) if len(clear) else None
+        return Command(speed, course + float(TURNS[clear[0]])) if len(clear) else None

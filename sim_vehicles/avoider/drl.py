@@ -24,6 +24,7 @@ collides in 23% of the 4-agent shared cases instead of 7%).
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -142,11 +143,9 @@ class DrlPolicy:
         self._since += observation.dt
         if self._held is not None and self._since < DECISION_PERIOD - 1e-9:
             return self._held
-        import time
-
         began = time.perf_counter()
         target = observation.waypoint
-        distance = float(np.hypot(*(target - observation.position)))
+        distance = math.hypot(*(target - observation.position))
         if distance > LOOKAHEAD:
             target = pursuit_target(observation.position, observation.leg_start, target)
         if self.detour is not None:

@@ -67,9 +67,12 @@ class NumpyPolicy:
     def logits(self, host: np.ndarray, others: np.ndarray) -> np.ndarray:
         H = HIDDEN
         h = np.zeros(H, dtype=np.float32)
-        c = np.zeros(H, dtype=np.float32)
         inputs = (others.astype(np.float32) / OTHER_SCALE) @ self.w_ih.T + self.b  # every step's input term at once
-        for x in inputs:
+        if len(inputs):  # the first step starts from h = c = 0: no recurrent term, no forget gate
+            sig = expit(inputs[0, :3 * H])
+            c = sig[:H] * np.tanh(inputs[0, 3 * H:])
+            h = sig[2 * H:] * np.tanh(c)
+        for x in inputs[1:]:
             gates = x + self.w_hh @ h
             sig = expit(gates[:3 * H])
             c = sig[H:2 * H] * c + sig[:H] * np.tanh(gates[3 * H:])

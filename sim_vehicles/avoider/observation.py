@@ -31,19 +31,20 @@ def build(
     to_goal = goal - position
     angle = math.atan2(to_goal[1], to_goal[0])
     c, s = math.cos(angle), math.sin(angle)
-    host = np.array([math.hypot(*to_goal), float(wrap(heading - angle)), pref_speed, radius])
+    host = np.array([math.hypot(to_goal[0], to_goal[1]), (heading - angle + math.pi) % (2 * math.pi) - math.pi, pref_speed, radius])
     if len(others_p) == 0:
         return host, np.zeros((0, OTHER_SIZE))
     rel = others_p - position
     dist = np.hypot(rel[:, 0], rel[:, 1])
-    keep = np.flatnonzero(dist - others_r <= sensing_range)
-    keep = keep[np.argsort(-dist[keep], kind="stable")][-MAX_OTHERS:]  # farthest first, closest last
-    rot = np.array([[c, s], [-s, c]])
-    p = rel[keep] @ rot.T
-    v = others_v[keep] @ rot.T
-    r = others_r[keep]
-    combined = r + radius
-    rows = np.column_stack([p, v, r, combined, dist[keep] - combined])
+    order = np.argsort(-dist, kind="stable")  # farthest first
+    order = order[dist[order] - others_r[order] <= sensing_range][-MAX_OTHERS:]  # in range, the closest MAX_OTHERS
+    to_goal_frame = np.array([[c, -s], [s, c]])
+    rows = np.empty((len(order), OTHER_SIZE))
+    np.matmul(rel[order], to_goal_frame, out=rows[:, 0:2])
+    np.matmul(others_v[order], to_goal_frame, out=rows[:, 2:4])
+    rows[:, 4] = others_r[order]
+    np.add(rows[:, 4], radius, out=rows[:, 5])  # combined radius
+    np.subtract(dist[order], rows[:, 5], out=rows[:, 6])  # gap
     return host, rows
 
 

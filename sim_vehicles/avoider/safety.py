@@ -34,6 +34,10 @@ TURNS = np.radians([0, 15, -15, 30, -30, 45, -45, 60, -60, 90, -90, 120, -120, 1
 # stopping comes last (were it preferred, a vehicle facing a stopped one would wait forever)
 CANDIDATE_TURNS = np.append(np.repeat(TURNS, len(SPEEDS)), 0.0)
 CANDIDATE_SPEEDS = np.append(np.tile(SPEEDS, len(TURNS)), 0.0)
+# what one decision checks: the wanted command (turn 0, its own speed, set per decision), then the candidates
+CHECKED_TURNS = np.append(0.0, CANDIDATE_TURNS)
+CHECKED_SPEEDS = np.append(1.0, CANDIDATE_SPEEDS)
+CHECKED_UNITS = np.column_stack([np.cos(CHECKED_TURNS), np.sin(CHECKED_TURNS)])
 
 
 def time_to_conflict(rel_position: np.ndarray, rel_velocity: np.ndarray, distance: np.ndarray | float) -> np.ndarray:
@@ -42,14 +46,16 @@ def time_to_conflict(rel_position: np.ndarray, rel_velocity: np.ndarray, distanc
     p, v = np.asarray(rel_position, dtype=float), np.asarray(rel_velocity, dtype=float)
     if p.ndim == 1 and v.ndim == 1:
         p, v = p[None], v[None]
-    px, py, vx, vy = p[..., 0], p[..., 1], v[..., 0], v[..., 1]
-    a = vx * vx + vy * vy
-    b = 2.0 * (px * vx + py * vy)
-    c = px * px + py * py - np.square(distance)
-    disc = b * b - 4 * a * c
-    t = (-b - np.sqrt(np.maximum(disc, 0.0))) / (2 * np.maximum(a, 1e-12))
-    hit = (a > 1e-12) & (disc >= 0) & (t >= 0)
-    return np.where(c < 0, 0.0, np.where(hit, t, np.inf))
+    return _earliest_root((v * v).sum(axis=-1), -(p * v).sum(axis=-1), (p * p).sum(axis=-1) - np.square(distance))
+
+
+def _earliest_root(a: np.ndarray, opening: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Earliest t >= 0 at which a t^2 - 2 opening t + c < 0, i.e. |p + v t|^2 < d^2 with a = |v|^2,
+    opening = -p.v (positive while closing in) and c = |p|^2 - d^2: 0 when c < 0 already, inf
+    when never (moving apart, or passing wide)."""
+    disc = opening * opening - a * c
+    t = (opening - np.sqrt(np.maximum(disc, 0.0))) / np.maximum(a, 1e-12)
+    return np.where(c < 0, 0.0, np.where((disc >= 0) & (opening > 0), t, np.inf))
 
 
 def first_rect_entry(position: np.ndarray, radius: float, rects: np.ndarray, velocities: np.ndarray, horizon: float) -> np.ndarray:
@@ -74,6 +80,12 @@ class ConflictGeometry:
     close to ours). A neighbour already inside its conflict distance is ``inside``: for it a
     candidate that opens the distance is safe and one that closes it conflicts now, so the
     filter steers out instead of freezing.
+
+    For candidate velocities w against neighbours at p moving at u, the relative velocity is
+    u - w, so the quadratic of ``time_to_conflict`` expands into terms of one neighbour
+    (|u|^2, p.u, |p|^2, kept here as columns) and the products w.u, w.p that one matrix product
+    gives for every pair: a decision costs a handful of array operations on (M, K) arrays,
+    whatever the number of candidates K.
     """
 
     position: np.ndarray  # (M, 2), relative to the host
@@ -82,16 +94,18 @@ class ConflictGeometry:
     reach: np.ndarray  # (M,) the conflict distance
     inside: np.ndarray  # (M,) bool
     moving: np.ndarray  # (M,) bool: a vehicle faster than STOPPED_SPEED
+    basis: np.ndarray  # (2M, 2): the rows u, then the rows p, for w.u and w.p in one product
+    terms: np.ndarray  # (5, M, 1): |u|^2, p.u, |p|^2 - reach^2, |p|^2 - hard^2, inside (as 0/1)
 
     @classmethod
     def of(cls, obs: Observation, margin: float) -> "ConflictGeometry":
-        arrays = obs.arrays
-        position, velocity, static = arrays.position - obs.position, arrays.velocity, arrays.static
-        hard = arrays.radius + obs.radius
-        moving = ~static & (np.hypot(velocity[:, 0], velocity[:, 1]) > STOPPED_SPEED)
-        reach = np.where(static, hard * 0.999, hard + np.where(moving, margin, 0.1 * margin))
-        inside = ~static & (np.hypot(position[:, 0], position[:, 1]) < reach)
-        return cls(position, velocity, hard, reach, inside, moving)
+        n = obs.arrays
+        hard = n.radius + obs.radius
+        moving = ~n.static & (n.speed_sq > STOPPED_SPEED**2)
+        reach = np.where(n.static, hard * 0.999, hard + np.where(moving, margin, 0.1 * margin))
+        inside = ~n.static & (n.distance_sq < reach * reach)
+        terms = np.stack([n.speed_sq, n.closing, n.distance_sq - reach * reach, n.distance_sq - hard * hard, inside])
+        return cls(n.offset, n.velocity, hard, reach, inside, moving, np.concatenate([n.velocity, n.offset]), terms[..., None])
 
     def first_conflict(self, velocities: np.ndarray) -> np.ndarray:
         """For each candidate velocity (K, 2), the earliest conflict time over all neighbours."""
@@ -101,14 +115,16 @@ class ConflictGeometry:
 
     def conflict_times(self, velocities: np.ndarray) -> np.ndarray:
         """(K, M): when each candidate velocity (K, 2) first conflicts with each neighbour."""
-        rel_v = self.velocity[None] - velocities[:, None]  # (K, M, 2): each neighbour as seen from us
-        rel_p = self.position[None]  # broadcast against rel_v
-        t = time_to_conflict(rel_p, rel_v, self.reach[None])
+        m = len(self.hard)
+        speed_sq, closing, c_reach, c_hard, inside = self.terms
+        products = self.basis @ velocities.T  # (2M, K): w.u, then w.p
+        rel_speed_sq = (speed_sq + (velocities * velocities).sum(axis=1)) - 2.0 * products[:m]  # |u - w|^2
+        opening = products[m:] - closing  # -p.(u - w): positive while closing in
+        t = _earliest_root(rel_speed_sq, opening, c_reach)
         if self.inside.any():
-            closing = np.einsum("...i,...i->...", rel_p, rel_v) < 0
-            escape = np.where(closing, 0.0, time_to_conflict(rel_p, rel_v, self.hard[None]))
-            t = np.where(self.inside[None], escape, t)
-        return t
+            # inside already: a candidate that closes the distance conflicts now, one that opens it never
+            t = np.where(inside > 0, np.where((opening > 0) | (c_hard < 0), 0.0, np.inf), t)
+        return t.T
 
 
 class SafetyFilter:
@@ -124,35 +140,39 @@ class SafetyFilter:
 
     def _first_conflict(self, obs: Observation, neighbours: ConflictGeometry, velocities: np.ndarray) -> np.ndarray:
         """For each candidate velocity (K, 2), the earliest conflict time over all neighbours and rectangles."""
-        entry = first_rect_entry(obs.position, obs.radius, obs.blocked_rects, velocities, self.horizon)
-        return np.minimum(entry, neighbours.first_conflict(velocities))
+        conflict = neighbours.first_conflict(velocities)
+        if len(obs.blocked_rects):
+            conflict = np.minimum(conflict, first_rect_entry(obs.position, obs.radius, obs.blocked_rects, velocities, self.horizon))
+        return conflict
 
     def decide(self, observation: Observation) -> Command:
         self.decisions += 1
         wanted = self.inner.decide(observation)
         if not observation.neighbours and len(observation.blocked_rects) == 0:
             return wanted
-        horizon = self._horizon(observation, wanted)
-        neighbours = ConflictGeometry.of(observation, self.margin)
-        nominal = np.array([[wanted.speed * math.cos(wanted.heading), wanted.speed * math.sin(wanted.heading)]])
-        if self._first_conflict(observation, neighbours, nominal)[0] > horizon:
+        arrival = self._arrival(observation, wanted)
+        horizon = min(self.horizon, arrival)
+        # the wanted command first, then the candidates: one evaluation serves both the check and the search
+        speeds = CHECKED_SPEEDS * max(wanted.speed, 0.25 * observation.max_speed)
+        speeds[0] = wanted.speed
+        c, s = math.cos(wanted.heading), math.sin(wanted.heading)
+        velocities = (CHECKED_UNITS @ np.array([[c, s], [-s, c]])) * speeds[:, None]  # each turn's unit vector rotated to the heading
+        conflict = self._first_conflict(observation, ConflictGeometry.of(observation, self.margin), velocities)
+        if conflict[0] > horizon:
             return wanted
-        speeds = CANDIDATE_SPEEDS * max(wanted.speed, 0.25 * observation.max_speed)
-        headings = wanted.heading + CANDIDATE_TURNS
-        velocities = np.column_stack([speeds * np.cos(headings), speeds * np.sin(headings)])
-        conflict = self._first_conflict(observation, neighbours, velocities)
         self.overrides += 1
         # a replacement must stay clear for twice the horizon where one can: one clear for just the
         # horizon may only postpone the conflict (slowing down before a head-on mover)
-        safe = np.flatnonzero(conflict > self._horizon(observation, wanted, ESCAPE * self.horizon))
+        safe = np.flatnonzero(conflict[1:] > min(ESCAPE * self.horizon, arrival))
         if not len(safe):
-            safe = np.flatnonzero(conflict > horizon)
-        best = int(safe[0]) if len(safe) else int(np.argmax(conflict))  # candidates are ordered by preference
-        return Command(float(speeds[best]), float(headings[best]))
+            safe = np.flatnonzero(conflict[1:] > horizon)
+        best = 1 + (int(safe[0]) if len(safe) else int(np.argmax(conflict[1:])))  # candidates are ordered by preference
+        return Command(float(speeds[best]), wanted.heading + float(CHECKED_TURNS[best]))
 
-    def _horizon(self, obs: Observation, wanted: Command, horizon: float | None = None) -> float:
-        """How far ahead to look (default ``self.horizon``): the vehicle stops at its final waypoint, so no farther than that."""
-        horizon = self.horizon if horizon is None else horizon
+    @staticmethod
+    def _arrival(obs: Observation, wanted: Command) -> float:
+        """When the wanted command reaches the final waypoint, where the vehicle stops (inf when it is not the final one):
+        the filter looks no farther ahead than that."""
         if not obs.final_waypoint or wanted.speed <= 0:
-            return horizon
-        return min(horizon, float(np.hypot(*(obs.waypoint - obs.position))) / wanted.speed)
+            return math.inf
+        return math.hypot(*(obs.waypoint - obs.position)) / wanted.speed
