@@ -21,27 +21,34 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import machine  # noqa: E402
+from common import machine, median_seconds  # noqa: E402
 
 from sim_vehicles.avoider.base import Neighbour, Observation  # noqa: E402
 from sim_vehicles.avoider.drl import WEIGHTS, load_policy, make_drl  # noqa: E402
 from sim_vehicles.avoider.network import PolicyNetwork  # noqa: E402
 
 
-def onboard_decision(policy, others: np.ndarray, calls: int) -> float:
-    """Seconds per decision of the filtered avoider, the neighbours heading at the host."""
+def onboard_decision(policy, others: np.ndarray, calls: int, rounds: int) -> tuple[float, float]:
+    """Seconds per decision of the filtered avoider (the median of `rounds` rounds), the neighbours
+    heading at the host, and the share of decisions its filter overrode.
+
+    Each call gets a fresh observation, as on board, so its neighbour arrays are built inside the decision."""
     avoider = make_drl(seed=0, policy=policy)
     neighbours = tuple(Neighbour(row[:2], -0.5 * row[:2], float(row[4])) for row in others)
-    obs = Observation(np.zeros(2), np.zeros(2), 0.5, 1.0, 0.0, np.array([5.0, 0.0]), True, 0.1, neighbours)
-    began = time.perf_counter()
-    for _ in range(calls):
-        avoider.decide(obs)  # dt = the decision period: every call decides
-    return (time.perf_counter() - began) / calls
+    host = (np.zeros(2), np.zeros(2), 0.5, 1.0, 0.0, np.array([5.0, 0.0]), True, 0.1)  # dt = the decision period: every call decides
+
+    def one_round() -> None:
+        for _ in range(calls):
+            avoider.decide(Observation(*host, neighbours))
+
+    seconds, _ = median_seconds(one_round, rounds)
+    return seconds / calls, avoider.override_rate
 
 
 def main() -> None:
     parser = argparse.ArgumentParser()
-    parser.add_argument("--calls", type=int, default=2000)
+    parser.add_argument("--calls", type=int, default=1000, help="decisions per round")
+    parser.add_argument("--rounds", type=int, default=5, help="rounds per measurement; the median round is reported")
     args = parser.parse_args()
     torch.set_num_threads(1)
     ours = load_policy()
@@ -50,26 +57,29 @@ def main() -> None:
     net.eval()
     rng = np.random.default_rng(0)
     print(f"machine: {machine()}")
-    print(f"{'neighbours':>10} {'numpy us':>9} {'torch us':>9} {'torch / numpy':>14} {'drl avoider us':>15}")
+    print(f"{'neighbours':>10} {'numpy us':>9} {'torch us':>9} {'torch / numpy':>14} {'drl avoider us':>15} {'filter overrides':>17}")
     for k in (0, 3, 10):
         host = np.array([5.0, 0.3, 1.0, 0.5])
         others = np.column_stack([rng.uniform(-4, 4, (k, 2)), rng.uniform(-1, 1, (k, 2)), rng.uniform(0.2, 0.8, (k, 3))]) if k else np.zeros((0, 7))
-        began = time.perf_counter()
-        for _ in range(args.calls):
-            a = int(np.argmax(ours.logits(host, others)))
-        t_np = (time.perf_counter() - began) / args.calls
         h = torch.as_tensor(host[None], dtype=torch.float32)
         o = torch.as_tensor(others[None] if k else np.zeros((1, 1, 7)), dtype=torch.float32)
         c = torch.tensor([k])
-        with torch.no_grad():
-            began = time.perf_counter()
-            for _ in range(args.calls):
-                b = int(torch.argmax(net(h, o, c)[0]))
-            t_torch = (time.perf_counter() - began) / args.calls
+
+        def numpy_pass() -> int:
+            return int(np.argmax(ours.logits(host, others)))
+
+        def torch_pass() -> int:
+            with torch.no_grad():
+                return int(torch.argmax(net(h, o, c)[0]))
+
+        t_np, a = median_seconds(lambda: [numpy_pass() for _ in range(args.calls)][-1], args.rounds)
+        t_torch, b = median_seconds(lambda: [torch_pass() for _ in range(args.calls)][-1], args.rounds)
         if a != b:
             raise SystemExit(f"numpy and torch disagree with {k} neighbours: {a} vs {b}")
-        print(f"{k:>10} {t_np * 1e6:>9.1f} {t_torch * 1e6:>9.1f} {t_torch / t_np:>13.1f}x {onboard_decision(ours, others, args.calls) * 1e6:>15.1f}")
-    print("target: at most 0.3 ms per vehicle per decision")
+        t_drl, overrides = onboard_decision(ours, others, args.calls, args.rounds)
+        t_np, t_torch = t_np / args.calls, t_torch / args.calls
+        print(f"{k:>10} {t_np * 1e6:>9.1f} {t_torch * 1e6:>9.1f} {t_torch / t_np:>13.1f}x {t_drl * 1e6:>15.1f} {100 * overrides:>16.0f}%")
+    print("target: at most 0.3 ms per vehicle per decision (the drl avoider's whole decision)")
 
 
 if __name__ == "__main__":

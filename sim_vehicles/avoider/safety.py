@@ -53,9 +53,14 @@ def _earliest_root(a: np.ndarray, opening: np.ndarray, c: np.ndarray) -> np.ndar
     """Earliest t >= 0 at which a t^2 - 2 opening t + c < 0, i.e. |p + v t|^2 < d^2 with a = |v|^2,
     opening = -p.v (positive while closing in) and c = |p|^2 - d^2: 0 when c < 0 already, inf
     when never (moving apart, or passing wide)."""
+    return np.where(c < 0, 0.0, _entry_from_outside(a, opening, c))
+
+
+def _entry_from_outside(a: np.ndarray, opening: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """``_earliest_root`` where c >= 0 (outside the distance at t = 0)."""
     disc = opening * opening - a * c
     t = (opening - np.sqrt(np.maximum(disc, 0.0))) / np.maximum(a, 1e-12)
-    return np.where(c < 0, 0.0, np.where((disc >= 0) & (opening > 0), t, np.inf))
+    return np.where((disc >= 0) & (opening > 0), t, np.inf)
 
 
 def first_rect_entry(position: np.ndarray, radius: float, rects: np.ndarray, velocities: np.ndarray, horizon: float) -> np.ndarray:
@@ -83,9 +88,9 @@ class ConflictGeometry:
 
     For candidate velocities w against neighbours at p moving at u, the relative velocity is
     u - w, so the quadratic of ``time_to_conflict`` expands into terms of one neighbour
-    (|u|^2, p.u, |p|^2, kept here as columns) and the products w.u, w.p that one matrix product
-    gives for every pair: a decision costs a handful of array operations on (M, K) arrays,
-    whatever the number of candidates K.
+    (|u|^2, p.u, |p|^2 - d^2, kept here as (M, 1) columns) and the products w.u, w.p that one
+    matrix product gives for every pair: a decision costs a handful of array operations on
+    (M, K) arrays, whatever the number of candidates K.
     """
 
     position: np.ndarray  # (M, 2), relative to the host
@@ -94,8 +99,12 @@ class ConflictGeometry:
     reach: np.ndarray  # (M,) the conflict distance
     inside: np.ndarray  # (M,) bool
     moving: np.ndarray  # (M,) bool: a vehicle faster than STOPPED_SPEED
-    basis: np.ndarray  # (2M, 2): the rows u, then the rows p, for w.u and w.p in one product
-    terms: np.ndarray  # (5, M, 1): |u|^2, p.u, |p|^2 - reach^2, |p|^2 - hard^2, inside (as 0/1)
+    touching: np.ndarray  # (M,) bool: within reach now (inside, or overlapping a static point)
+    basis: np.ndarray  # (2M, 2): the rows -2u, then the rows p, for -2 w.u and w.p in one product
+    speed_sq: np.ndarray  # (M, 1) |u|^2
+    closing: np.ndarray  # (M, 1) p.u
+    c_reach: np.ndarray  # (M, 1) |p|^2 - reach^2
+    c_hard: np.ndarray  # (M, 1) |p|^2 - hard^2
 
     @classmethod
     def of(cls, obs: Observation, margin: float) -> "ConflictGeometry":
@@ -103,9 +112,10 @@ class ConflictGeometry:
         hard = n.radius + obs.radius
         moving = ~n.static & (n.speed_sq > STOPPED_SPEED**2)
         reach = np.where(n.static, hard * 0.999, hard + np.where(moving, margin, 0.1 * margin))
-        inside = ~n.static & (n.distance_sq < reach * reach)
-        terms = np.stack([n.speed_sq, n.closing, n.distance_sq - reach * reach, n.distance_sq - hard * hard, inside])
-        return cls(n.offset, n.velocity, hard, reach, inside, moving, np.concatenate([n.velocity, n.offset]), terms[..., None])
+        c_reach = n.distance_sq - reach * reach
+        touching = c_reach < 0
+        return cls(n.offset, n.velocity, hard, reach, touching & ~n.static, moving, touching, np.concatenate([-2.0 * n.velocity, n.offset]),
+                   n.speed_sq[:, None], n.closing[:, None], c_reach[:, None], (n.distance_sq - hard * hard)[:, None])
 
     def first_conflict(self, velocities: np.ndarray) -> np.ndarray:
         """For each candidate velocity (K, 2), the earliest conflict time over all neighbours."""
@@ -116,14 +126,15 @@ class ConflictGeometry:
     def conflict_times(self, velocities: np.ndarray) -> np.ndarray:
         """(K, M): when each candidate velocity (K, 2) first conflicts with each neighbour."""
         m = len(self.hard)
-        speed_sq, closing, c_reach, c_hard, inside = self.terms
-        products = self.basis @ velocities.T  # (2M, K): w.u, then w.p
-        rel_speed_sq = (speed_sq + (velocities * velocities).sum(axis=1)) - 2.0 * products[:m]  # |u - w|^2
-        opening = products[m:] - closing  # -p.(u - w): positive while closing in
-        t = _earliest_root(rel_speed_sq, opening, c_reach)
-        if self.inside.any():
+        products = self.basis @ velocities.T  # (2M, K): -2 w.u, then w.p
+        rel_speed_sq = (self.speed_sq + (velocities * velocities).sum(axis=1)) + products[:m]  # |u - w|^2
+        opening = products[m:] - self.closing  # -p.(u - w): positive while closing in
+        t = _entry_from_outside(rel_speed_sq, opening, self.c_reach)
+        if self.touching.any():
             # inside already: a candidate that closes the distance conflicts now, one that opens it never
-            t = np.where(inside > 0, np.where((opening > 0) | (c_hard < 0), 0.0, np.inf), t)
+            # (unless already overlapping); overlapping a static point: now
+            escape = np.where(self.inside[:, None] & (opening <= 0) & (self.c_hard >= 0), np.inf, 0.0)
+            t = np.where(self.touching[:, None], escape, t)
         return t.T
 
 
