@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from sim_vehicles.avoider import Neighbour, Observation, SafetyFilter, StraightAvoider
-from sim_vehicles.avoider.safety import time_to_conflict
+from sim_vehicles.avoider.safety import ConflictGeometry, time_to_conflict
 
 
 def test_time_to_conflict_solves_the_closing_quadratic():
@@ -57,3 +57,26 @@ def test_a_goal_beside_a_stopped_vehicle_stays_reachable():
     f = SafetyFilter(StraightAvoider())
     command = f.decide(observation([stopped], heading_to=(3.0, 0.1), final=True))
     assert f.overrides == 0 and command.speed > 0
+
+
+def test_conflict_times_for_many_candidates_match_the_plain_quadratic():
+    # the geometry expands |p + (u - w) t| into per-neighbour terms and one matrix product; every
+    # pair must still give what time_to_conflict gives for it alone, inside neighbours included
+    rng = np.random.default_rng(7)
+    kinds = ["vehicle", "vehicle", "static", "vehicle", "obstacle", "static"]
+    neighbours = [Neighbour(rng.uniform(-2, 2, 2), np.zeros(2) if k == "static" or i == 3 else rng.uniform(-1, 1, 2),
+                            0.0 if k == "static" else 0.4, k) for i, k in enumerate(kinds)]
+    neighbours.append(Neighbour(np.array([0.9, 0.0]), np.array([-0.3, 0.0]), 0.4))  # inside the margin, closing
+    obs = observation(neighbours)
+    geometry = ConflictGeometry.of(obs, 0.1)
+    velocities = rng.uniform(-1.5, 1.5, (40, 2))
+    times = geometry.conflict_times(velocities)
+    assert times.shape == (40, len(neighbours)) and geometry.inside.any()
+    for j, n in enumerate(neighbours):
+        rel_v = n.velocity - velocities
+        if geometry.inside[j]:
+            closing = (n.position * rel_v).sum(axis=1) < 0
+            expected = np.where(closing, 0.0, time_to_conflict(np.broadcast_to(n.position, rel_v.shape), rel_v, geometry.hard[j]))
+        else:
+            expected = time_to_conflict(np.broadcast_to(n.position, rel_v.shape), rel_v, geometry.reach[j])
+        np.testing.assert_allclose(times[:, j], expected, rtol=1e-9, atol=1e-12)

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim_vehicles.avoider.base import Command, Observation
-from sim_vehicles.avoider.safety import ConflictGeometry, first_rect_entry
+from sim_vehicles.avoider.safety import ConflictGeometry, first_rect_entry, turned
 
 TURNS = np.radians([0, 15, -15, 30, -30, 45, -45, 60, -60, 75, -75, 90, -90])  # the straight course first, then smallest turns, left first
 UNITS = np.column_stack([np.cos(TURNS), np.sin(TURNS)])  # each turn as a unit vector, rotated to the course per decision
@@ -53,8 +53,7 @@ class ClearCourse:
         speed = min(obs.max_speed, to_waypoint / obs.dt)
         course = math.atan2(gap[1], gap[0])
         look = min(self.horizon, to_waypoint / max(speed, 1e-9)) if obs.final_waypoint else self.horizon
-        c, s = math.cos(course), math.sin(course)
-        velocities = (UNITS @ np.array([[c, s], [-s, c]])) * speed  # the straight course, then each turn from it
+        velocities = turned(UNITS, course) * speed  # the straight course, then each turn from it
         neighbours = ConflictGeometry.of(obs, self.margin)
         conflicts = neighbours.conflict_times(velocities) <= look  # (K, M)
         walled = first_rect_entry(obs.position, obs.radius, obs.blocked_rects, velocities, look) <= look

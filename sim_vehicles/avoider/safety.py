@@ -40,6 +40,12 @@ CHECKED_SPEEDS = np.append(1.0, CANDIDATE_SPEEDS)
 CHECKED_UNITS = np.column_stack([np.cos(CHECKED_TURNS), np.sin(CHECKED_TURNS)])
 
 
+def turned(units: np.ndarray, heading: float) -> np.ndarray:
+    """Unit vectors (K, 2) of turns from heading 0, rotated to `heading`: the directions of the candidates."""
+    c, s = math.cos(heading), math.sin(heading)
+    return units @ np.array([[c, s], [-s, c]])
+
+
 def time_to_conflict(rel_position: np.ndarray, rel_velocity: np.ndarray, distance: np.ndarray | float) -> np.ndarray:
     """Earliest t >= 0 at which |p + v t| < distance, over the leading axes of p, v (..., 2) and
     distance (inf when never; 0 when already)."""
@@ -166,8 +172,7 @@ class SafetyFilter:
         # the wanted command first, then the candidates: one evaluation serves both the check and the search
         speeds = CHECKED_SPEEDS * max(wanted.speed, 0.25 * observation.max_speed)
         speeds[0] = wanted.speed
-        c, s = math.cos(wanted.heading), math.sin(wanted.heading)
-        velocities = (CHECKED_UNITS @ np.array([[c, s], [-s, c]])) * speeds[:, None]  # each turn's unit vector rotated to the heading
+        velocities = turned(CHECKED_UNITS, wanted.heading) * speeds[:, None]
         conflict = self._first_conflict(observation, ConflictGeometry.of(observation, self.margin), velocities)
         if conflict[0] > horizon:
             return wanted
