@@ -53,6 +53,8 @@ class ClearCourse:
         speed = min(obs.max_speed, to_waypoint / obs.dt)
         course = math.atan2(gap[1], gap[0])
         look = min(self.horizon, to_waypoint / max(speed, 1e-9)) if obs.final_waypoint else self.horizon
+        if not obs.neighbours and not len(obs.blocked_rects):
+            return Command(speed, course)
         velocities = turned(UNITS, course) * speed  # the straight course, then each turn from it
         neighbours = ConflictGeometry.of(obs, self.margin)
         conflicts = neighbours.conflict_times(velocities) <= look  # (K, M)
