@@ -3,11 +3,14 @@
 The shipped policy network (LSTM over the neighbours, two FC layers) decides for one vehicle
 with 0, 3 and 10 neighbours in view, one call per decision as on board; the same weights run
 through torch (the peer a user would reach for) in the same run. Both must pick the same action.
-The last column is the whole onboard decision of the `drl` avoider (conflict detection, which
-here finds movers in conflict and hands over; observation, numpy policy, and the safety filter,
-which here has to search for a safe command: the neighbours close in).
+The last columns are the whole onboard decision of the `drl` avoider on a fresh observation
+each call, and how often its safety filter replaced the policy's command. With nothing in view
+the conflict detection finds the course clear and the policy is not asked; with 3 and 10
+neighbours heading at the host it finds movers in conflict and hands over to the policy
+(observation, numpy forward pass, a draw), whose command the filter then checks and, at 10,
+mostly replaces after searching its candidates. Each figure is the median of `--rounds` rounds.
 
-Run: python bench/avoider.py [--calls N]
+Run: python bench/avoider.py [--calls N] [--rounds R]
 """
 
 from __future__ import annotations
