@@ -20,7 +20,8 @@ MAX_OTHERS = 10
 
 
 def wrap(angle: np.ndarray | float) -> np.ndarray | float:
-    return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
+    """An angle (or an array of them) in [-pi, pi)."""
+    return (angle + math.pi) % (2 * math.pi) - math.pi
 
 
 def build(
@@ -31,7 +32,7 @@ def build(
     to_goal = goal - position
     angle = math.atan2(to_goal[1], to_goal[0])
     c, s = math.cos(angle), math.sin(angle)
-    host = np.array([math.hypot(to_goal[0], to_goal[1]), (heading - angle + math.pi) % (2 * math.pi) - math.pi, pref_speed, radius])
+    host = np.array([math.hypot(to_goal[0], to_goal[1]), wrap(heading - angle), pref_speed, radius])
     if len(others_p) == 0:
         return host, np.zeros((0, OTHER_SIZE))
     rel = others_p - position
