@@ -48,7 +48,8 @@ def turned(units: np.ndarray, heading: float) -> np.ndarray:
 
 def time_to_conflict(rel_position: np.ndarray, rel_velocity: np.ndarray, distance: np.ndarray | float) -> np.ndarray:
     """Earliest t >= 0 at which |p + v t| < distance, over the leading axes of p, v (..., 2) and
-    distance (inf when never; 0 when already)."""
+    distance (inf when never; 0 when already). The plain form for given pairs; the filter and the
+    course use ``ConflictGeometry``, which expands it over all candidates at once."""
     p, v = np.asarray(rel_position, dtype=float), np.asarray(rel_velocity, dtype=float)
     if p.ndim == 1 and v.ndim == 1:
         p, v = p[None], v[None]
@@ -99,8 +100,6 @@ class ConflictGeometry:
     (M, K) arrays, whatever the number of candidates K.
     """
 
-    position: np.ndarray  # (M, 2), relative to the host
-    velocity: np.ndarray  # (M, 2)
     hard: np.ndarray  # (M,) both radii
     reach: np.ndarray  # (M,) the conflict distance
     inside: np.ndarray  # (M,) bool
@@ -120,7 +119,7 @@ class ConflictGeometry:
         reach = np.where(n.static, hard * 0.999, hard + np.where(moving, margin, 0.1 * margin))
         c_reach = n.distance_sq - reach * reach
         touching = c_reach < 0
-        return cls(n.offset, n.velocity, hard, reach, touching & ~n.static, moving, touching, np.concatenate([-2.0 * n.velocity, n.offset]),
+        return cls(hard, reach, touching & ~n.static, moving, touching, np.concatenate([-2.0 * n.velocity, n.offset]),
                    n.speed_sq[:, None], n.closing[:, None], c_reach[:, None], (n.distance_sq - hard * hard)[:, None])
 
     def first_conflict(self, velocities: np.ndarray) -> np.ndarray:
