@@ -28,9 +28,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import machine  # noqa: E402
 
 from planner.scenario import parse_scenario  # noqa: E402
-from sim_vehicles.bus import decode_state, make_config  # noqa: E402
+from utm_protocol.bus import make_config  # noqa: E402
+from utm_protocol.messages import decode_state  # noqa: E402
 from sim_vehicles.fleet import Fleet, FleetOptions  # noqa: E402
-from sim_vehicles.link import Ports  # noqa: E402
+from utm_protocol.ports import Ports  # noqa: E402
 from sim_vehicles.mission import MissionItem  # noqa: E402
 
 

@@ -18,7 +18,7 @@ from planner.astar import NoPathError
 from planner.database import StoreError, open_store
 from planner.scenario import Scenario, ScenarioError, load_scenario
 from planner.service import PlanningService, mission_key
-from sim_vehicles.avoider import AVOIDERS
+from utm_protocol.avoiders import AVOIDER_NAMES, DEFAULT_AVOIDER
 
 PAPER = Path(__file__).resolve().parent.parent / "scenarios" / "paper.toml"
 
@@ -116,7 +116,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--speedup", type=_positive_float, default=speedup, help=f"simulated seconds per wall second (default {speedup:g})")
         p.add_argument("--out", default="gcs-output", help="directory for the report, picture, logs and plans (default gcs-output)")
         p.add_argument("--quiet", action="store_true", help="no live view")
-        p.add_argument("--avoider", default="drl", choices=sorted(AVOIDERS),
+        p.add_argument("--avoider", default=DEFAULT_AVOIDER, choices=AVOIDER_NAMES,
                        help="the spawned vehicles' avoider: drl (default), safe, drl-raw or straight")
         p.add_argument("--connect-timeout", type=_positive_float, default=20.0, help="seconds to wait for the vehicles (default 20)")
         p.add_argument("--time-limit", type=_positive_float, default=None, metavar="S",

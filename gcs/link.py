@@ -24,7 +24,8 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-PX4_AUTO, PX4_AUTO_MISSION, PX4_AUTO_LOITER = 4, 4, 3
+from utm_protocol import modes  # noqa: E402
+
 TIMEOUT = 1.0  # seconds per try (mavlink.io suggests 1.5 s for missions; loopback links are faster)
 RETRIES = 6
 
@@ -55,7 +56,7 @@ class VehicleState:
 
     @property
     def in_mission_mode(self) -> bool:
-        return self.custom_mode == (PX4_AUTO << 16 | PX4_AUTO_MISSION << 24)
+        return self.custom_mode == modes.MISSION
 
 
 class _Waiter:
@@ -209,7 +210,7 @@ class MavlinkClient:
             raise LinkError(f"vehicle {system_id}: arming refused (MAV_RESULT {result})")
 
     def set_mission_mode(self, system_id: int) -> None:
-        result = self.command(system_id, mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_AUTO, PX4_AUTO_MISSION)
+        result = self.command(system_id, mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, modes.MAIN_AUTO, modes.AUTO_MISSION)
         if result != mavlink.MAV_RESULT_ACCEPTED:
             raise LinkError(f"vehicle {system_id}: mission mode refused (MAV_RESULT {result})")
 

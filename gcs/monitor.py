@@ -9,7 +9,6 @@ reports and liveness come over MAVLink. A vehicle whose heartbeat has been silen
 from __future__ import annotations
 
 import math
-import re
 import threading
 import time
 from dataclasses import dataclass, field
@@ -18,11 +17,10 @@ import numpy as np
 
 from gcs.link import MavlinkClient
 from planner.scenario import Scenario
-from sim_vehicles.tracks import Sighting
-
+from utm_protocol import statustext
+from utm_protocol.messages import State
 
 BUS_CRASH = "crashed (reported on the bus)"  # until the vehicle's own STATUSTEXT says why
-FILTER_REPORT = re.compile(r"safety filter: ([0-9.]+)% of \d+ overridden")  # sim_vehicles.vehicle.filter_report
 
 
 def cross_track(point: np.ndarray, polyline: np.ndarray) -> float:
@@ -83,12 +81,12 @@ class Monitor:
         self.scenario, self.client, self.wind, self.lost_after = scenario, client, wind, lost_after
         self.uavs = {u.id: UavRecord(u.id, u.radius, np.asarray(plans[u.id])) for u in scenario.uavs if u.id in plans}
         self.obstacles: dict[int, list[tuple[float, float, float]]] = {}
-        self._latest: dict[tuple[str, int], Sighting] = {}
+        self._latest: dict[tuple[str, int], State] = {}
         self._lock = threading.Lock()
         self.events: list[str] = []
         self.sim_time = 0.0  # the latest simulated time heard
 
-    def on_state(self, s: Sighting) -> None:
+    def on_state(self, s: State) -> None:
         """Called for every state heard on the bus (from zenoh's thread)."""
         with self._lock:
             key = (s.kind, s.id)
@@ -124,7 +122,7 @@ class Monitor:
             record.status = s.status
             self._separations(s)
 
-    def _separations(self, s: Sighting) -> None:
+    def _separations(self, s: State) -> None:
         for key, other in self._latest.items():
             if key == (s.kind, s.id) or abs(other.t - s.t) > 1e-6 or (s.kind == "obstacle" and key[0] == "obstacle"):
                 continue
@@ -149,10 +147,11 @@ class Monitor:
                 if state is None:
                     continue
                 for _, text in state.texts:
-                    if (match := FILTER_REPORT.search(text)) is not None:
-                        record.filter_override_pct = float(match.group(1))
-                    if "crashed" in text and record.crash_reason in ("", BUS_CRASH):
-                        record.crash_reason = text.split("crashed:", 1)[-1].strip() or text
+                    if (report := statustext.parse_filter_report(text)) is not None and report[0] == uav_id:
+                        record.filter_override_pct = report[1]
+                    crash = statustext.parse_crash(text)
+                    if crash is not None and crash[0] == uav_id and record.crash_reason in ("", BUS_CRASH):
+                        record.crash_reason = crash[1]
                         self.events.append(text)
                 if not record.lost and record.finished is None and now - state.last_heartbeat > self.lost_after:
                     record.lost = True

@@ -10,6 +10,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from utm_protocol.ports import Ports
+
 
 def _udp_free(port: int) -> bool:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
@@ -27,13 +29,11 @@ def free_tcp_port() -> int:
 
 
 def free_layout(count: int) -> int:
-    """A base port whose whole vehicle layout (sim_vehicles.link.Ports.from_base) is free."""
-    span = max(10, count)
+    """A base port whose whole vehicle layout (``Ports.from_base``) is free."""
     rng = random.Random()
     for _ in range(500):
         base = rng.randrange(20000, 45000, 10)
-        ports = [base + i for i in range(span + 1)] + [base + 4030 + i for i in range(count)] + [base + 2 * span + i for i in range(count)]
-        if all(_udp_free(p) for p in ports):
+        if all(_udp_free(p) for p in Ports.from_base(base, count).all_ports(count)):
             return base
     raise RuntimeError("no free range of UDP ports on 127.0.0.1")
 
@@ -65,8 +65,12 @@ class SpawnedFleet:
     zenoh: str = ""
 
     @property
+    def ports(self) -> Ports:
+        return Ports.from_base(self.base, self.count)
+
+    @property
     def gcs_port(self) -> int:
-        return self.base + max(10, self.count)
+        return self.ports.gcs_remote
 
     def _spawn(self, *args: str, listen: str) -> subprocess.Popen:
         command = [sys.executable, "-m", "sim_vehicles", str(self.scenario), "--speedup", str(self.speedup),

@@ -29,8 +29,8 @@ from gcs.report import report, trajectory_figure, write_report
 from planner.database import open_store
 from planner.scenario import Scenario
 from planner.service import PlanningService, PlanResult
-from sim_vehicles.bus import DEFAULT_ENDPOINT, Bus, make_config
-from sim_vehicles.tracks import Sighting
+from utm_protocol.bus import DEFAULT_ENDPOINT, Bus, make_config
+from utm_protocol.messages import Forecast, State
 
 
 @dataclass
@@ -48,6 +48,18 @@ class StationOptions:
 
 class StationError(Exception):
     """The flight cannot go on; the message says why."""
+
+
+def scenario_mismatch(scenario: Scenario, forecast: Forecast) -> list[str]:
+    """How the world the vehicles fly (their wind forecast) differs from the station's scenario."""
+    differences = []
+    if forecast.scenario != scenario.name:
+        differences.append(f"scenario {forecast.scenario!r}, not {scenario.name!r}")
+    if not np.allclose(forecast.bounds, scenario.bounds):
+        differences.append(f"bounds {list(forecast.bounds)}, not {list(scenario.bounds)}")
+    if (forecast.rows, forecast.cols) != (scenario.wind.rows, scenario.wind.cols):
+        differences.append(f"a {forecast.rows} x {forecast.cols} wind grid, not {scenario.wind.rows} x {scenario.wind.cols}")
+    return differences
 
 
 def direct_paths(scenario: Scenario) -> dict[int, np.ndarray]:
@@ -102,7 +114,7 @@ class GroundStation:
         for f in self._tlogs.values():
             f.close()
 
-    def _on_state(self, s: Sighting) -> None:
+    def _on_state(self, s: State) -> None:
         """A state heard on the bus (zenoh's thread): held until the flight starts, then monitored."""
         with self._lock:
             if self.monitor is None:
@@ -125,12 +137,8 @@ class GroundStation:
         source = self.options.wind_source
         if source in ("auto", "forecast") and self.bus is not None:
             forecast = self.bus.get_wind_forecast(timeout=3.0)
-            try:
-                speeds = np.asarray(forecast["speeds"], dtype=float) if forecast else np.empty(0)
-            except (KeyError, TypeError, ValueError):
-                speeds = np.empty(0)
-            if speeds.size == self.scenario.wind.rows * self.scenario.wind.cols:
-                return speeds, "zenoh forecast (utm/wind/forecast)"
+            if forecast is not None and not scenario_mismatch(self.scenario, forecast):
+                return forecast.speeds, "zenoh forecast (utm/wind/forecast)"
             if source == "forecast":
                 raise StationError("no wind forecast answered on utm/wind/forecast")
         return self.scenario.current_wind(), f"scenario file (seed {self.scenario.wind.seed})"

@@ -117,9 +117,6 @@ class Grid:
         row = min(max(int((y - self.y_min) // self.beta), 0), self.ny - 1)
         return row, col
 
-    def centroid(self, row: int, col: int) -> tuple[float, float]:
-        return self.x_min + (col + 0.5) * self.beta, self.y_min + (row + 0.5) * self.beta
-
     def centroid_axes(self) -> tuple[np.ndarray, np.ndarray]:
         xs = self.x_min + (np.arange(self.nx) + 0.5) * self.beta
         ys = self.y_min + (np.arange(self.ny) + 0.5) * self.beta

@@ -51,13 +51,14 @@ def fleet_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
     p.add_argument("--until-done", action="store_true", help="stop once every vehicle has finished its mission or crashed")
     p.add_argument("--quiet", action="store_true", help="no live status line")
+    p.add_argument("--stats", action="store_true", help="print the fleet's counters at the end (MAVLink traffic, rejected bus messages, separation losses)")
     return p
 
 
 def run_fleet(argv: list[str]) -> int:
-    from sim_vehicles.bus import DEFAULT_ENDPOINT
-    from sim_vehicles.fleet import Fleet, FleetOptions, status_line
-    from sim_vehicles.link import Ports
+    from sim_vehicles.fleet import Fleet, FleetOptions, counters_line, status_line
+    from utm_protocol.bus import DEFAULT_ENDPOINT
+    from utm_protocol.ports import Ports
 
     args = fleet_parser().parse_args(argv)
     scenario = load_scenario(args.scenario)
@@ -100,6 +101,8 @@ def run_fleet(argv: list[str]) -> int:
     print(status_line(fleet))
     print(f"stopped after {stats.sim_time:.1f} simulated s in {stats.wall_time:.1f} wall s "
           f"(real-time factor {stats.real_time_factor:.1f}, {stats.late_steps} late steps)", flush=True)
+    if args.stats:
+        print(counters_line(fleet), flush=True)
     if not closed:
         print(f"warning: the vehicles' links did not close within {CLOSE_TIMEOUT:g} s; exiting anyway", file=sys.stderr, flush=True)
         os._exit(0)  # a native thread stuck in the zenoh session would hold the interpreter's exit too
@@ -115,7 +118,7 @@ def _close_within(fleet, seconds: float) -> bool:
 
 
 def run_router(argv: list[str]) -> int:
-    from sim_vehicles.bus import DEFAULT_ENDPOINT, make_config
+    from utm_protocol.bus import DEFAULT_ENDPOINT, make_config
 
     import zenoh
 

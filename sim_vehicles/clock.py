@@ -25,11 +25,6 @@ class SimClock:
     def wall_of(self, sim_time: float) -> float:
         return self.epoch + sim_time / self.speedup
 
-    def wait_until(self, sim_time: float) -> None:
-        delay = self.wall_of(sim_time) - time.time()
-        if delay > 0:
-            time.sleep(delay)
-
     def boot_ms(self) -> int:
         """time_boot_ms for MAVLink: simulated milliseconds since the epoch."""
         return int(max(self.now(), 0.0) * 1000) & 0xFFFFFFFF

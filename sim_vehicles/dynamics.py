@@ -10,17 +10,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from enum import Enum
 
 import numpy as np
 
-
-class Status(str, Enum):
-    IDLE = "idle"  # on the ground, disarmed
-    ARMED = "armed"  # armed, holding position
-    FLYING = "flying"  # following the mission
-    DONE = "done"  # mission complete, holding at its last waypoint
-    CRASHED = "crashed"
+from utm_protocol.messages import VehicleStatus as Status
 
 
 @dataclass

@@ -21,11 +21,13 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from sim_vehicles.clock import SimClock
 from sim_vehicles.dynamics import Status
-from sim_vehicles.link import Ports, UdpLink
+from sim_vehicles.link import UdpLink
 from sim_vehicles.mission import MissionServer
 from sim_vehicles.avoider import make_avoider
-from sim_vehicles.params import AVOIDER_CODES, ParamTable, vehicle_params
+from sim_vehicles.params import ParamTable, vehicle_params
 from sim_vehicles.vehicle import Vehicle
+from utm_protocol.avoiders import avoider_of_code
+from utm_protocol.ports import Ports
 
 DEFAULT_RATES_HZ = {
     mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
@@ -98,7 +100,7 @@ class Endpoint:
         elif name == "UTM_SENS_RANGE":
             self.vehicle.tracks.sensing_range = float(value)
         elif name == "UTM_AVOIDER":
-            chosen = {code: avoider for avoider, code in AVOIDER_CODES.items()}.get(int(value))
+            chosen = avoider_of_code(int(value))
             if chosen is not None:
                 self.vehicle.avoider = make_avoider(chosen)
 

@@ -19,14 +19,14 @@ import numpy as np
 
 from planner.scenario import Scenario
 from sim_vehicles.avoider import make_avoider
-from sim_vehicles.bus import DEFAULT_ENDPOINT, Bus, make_config
 from sim_vehicles.clock import SimClock
 from sim_vehicles.dynamics import Status
 from sim_vehicles.endpoint import Endpoint
-from sim_vehicles.link import Ports
 from sim_vehicles.obstacles import Mover
-from sim_vehicles.tracks import Sighting
 from sim_vehicles.vehicle import Vehicle
+from utm_protocol.bus import DEFAULT_ENDPOINT, Bus, make_config
+from utm_protocol.messages import Forecast, Mission, State
+from utm_protocol.ports import Ports
 
 
 @dataclass
@@ -67,10 +67,10 @@ class Fleet:
         self.vehicles = [Vehicle(scenario, uav, self.wind, make_avoider(options.avoider)) for _, uav in chosen]
         self.endpoints = [Endpoint(v, i, self.clock, options.ports) for (i, _), v in zip(chosen, self.vehicles)]
         self.movers = [Mover(spec, scenario) for spec in scenario.dynamic_obstacles] if options.obstacles else []
-        self._heard: collections.deque[Sighting] = collections.deque()
-        self._missions: collections.deque[tuple[int, np.ndarray]] = collections.deque()
+        self._heard: collections.deque[State] = collections.deque()
+        self._missions: collections.deque[Mission] = collections.deque()
         self.bus.on_states(self._heard.append)
-        self.bus.on_missions(lambda ident, points: self._missions.append((ident, points)))
+        self.bus.on_missions(self._missions.append)
         for v in self.vehicles:
             self.bus.declare_alive("vehicle", v.id)
         for m in self.movers:
@@ -83,9 +83,9 @@ class Fleet:
         self._published_mission: dict[int, int] = {}
         self._sockets = [link.sock for e in self.endpoints for link in e.links]
 
-    def forecast(self) -> dict:
+    def forecast(self) -> Forecast:
         w = self.scenario.wind
-        return {"rows": w.rows, "cols": w.cols, "zeta": w.zeta, "speeds": self.wind.tolist(), "scenario": self.scenario.name}
+        return Forecast(self.scenario.name, self.scenario.bounds, w.rows, w.cols, w.zeta, self.wind)
 
     def close(self) -> None:
         for e in self.endpoints:
@@ -115,9 +115,9 @@ class Fleet:
 
     def step(self, t: float) -> None:
         while self._missions:  # before the states: a mission is accepted before its vehicle flies it
-            ident, points = self._missions.popleft()
+            mission = self._missions.popleft()
             for m in self.movers:
-                m.hear_mission(ident, points)
+                m.hear_mission(mission.id, mission.waypoints)
         heard = []
         while self._heard:
             heard.append(self._heard.popleft())
@@ -130,19 +130,19 @@ class Fleet:
         for m in self.movers:
             m.step(t, self.dt)
         for v in self.vehicles:
-            self.bus.publish_state(v.sighting())
+            self.bus.publish_state(v.state())
         for m in self.movers:
-            self.bus.publish_state(m.sighting())
+            self.bus.publish_state(m.state())
         wall = time.time()
         periodic = wall >= self._next_mission_publish  # for late joiners
         for v in self.vehicles:
             if periodic or self._published_mission.get(v.id) != v.mission_version:
                 self._published_mission[v.id] = v.mission_version
-                self.bus.publish_mission(v.id, v.waypoints())
+                self.bus.publish_mission(Mission(v.id, v.waypoints()))
         if periodic:
             self._next_mission_publish = wall + 1.0
 
-    def _deliver(self, heard: list[Sighting]) -> None:
+    def _deliver(self, heard: list[State]) -> None:
         """Hand each vehicle the sightings it can sense or already tracks (the rest it would drop)."""
         if not heard or not self.vehicles:
             return
@@ -182,6 +182,16 @@ class Fleet:
                 break
         self.stats.wall_time = time.time() - began
         return self.stats
+
+
+def counters_line(fleet: Fleet) -> str:
+    """The fleet's counters at the end of a run (`sim-vehicles --stats`)."""
+    links = [link for e in fleet.endpoints for link in e.links]
+    reasons = fleet.bus.rejected.most_common(3)
+    rejected = f"rejected on the bus: {fleet.bus.rejected_total}" + (f" ({'; '.join(f'{n} x {r}' for r, n in reasons)})" if reasons else "")
+    return (f"stats: MAVLink {sum(e.handled for e in fleet.endpoints)} messages handled, {sum(link.sent for link in links)} sent, "
+            f"{sum(link.bad_packets for link in links)} bad datagrams skipped; zenoh {rejected}; "
+            f"separation lost {sum(v.separation_losses for v in fleet.vehicles)} times")
 
 
 def status_line(fleet: Fleet) -> str:

@@ -14,7 +14,7 @@ import math
 import numpy as np
 
 from planner.scenario import DynamicObstacle, Scenario
-from sim_vehicles.tracks import Sighting
+from utm_protocol.messages import State
 
 
 class Mover:
@@ -41,7 +41,7 @@ class Mover:
             self.route = np.asarray(waypoints, dtype=float)[::-1].copy()
             self.position = self.route[0].copy()
 
-    def hear_state(self, s: Sighting) -> None:
+    def hear_state(self, s: State) -> None:
         if s.kind == "vehicle" and s.id == self.follows and s.status == "flying":
             self.started = True
 
@@ -75,6 +75,6 @@ class Mover:
                 travel = 0.0
         self.velocity = moved / dt if dt > 0 else np.zeros(2)
 
-    def sighting(self) -> Sighting:
+    def state(self) -> State:
         status = "done" if self.finished else ("moving" if self.started else "waiting")
-        return Sighting("obstacle", self.id, self.t, self.position.copy(), self.velocity.copy(), self.radius, status)
+        return State("obstacle", self.id, self.t, self.position.copy(), self.velocity.copy(), self.radius, status)

@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from utm_protocol.avoiders import AVOIDER_CODES
+
 INT32 = mavlink.MAV_PARAM_TYPE_INT32
 REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
 
@@ -41,9 +43,6 @@ def unpack(kind: int, wire: float) -> float | int:
     return float(wire)
 
 
-AVOIDER_CODES = {"straight": 0, "drl": 1, "safe": 2, "drl-raw": 3}  # UTM_AVOIDER: setting it swaps the vehicle's avoider
-
-
 class ParamTable:
     """Ordered parameters; `on_change(name, value)` lets the vehicle apply a set value."""
 
@@ -57,9 +56,6 @@ class ParamTable:
 
     def __getitem__(self, name: str) -> float | int:
         return self._by_name[name].value
-
-    def index_of(self, name: str) -> int:
-        return self._params.index(self._by_name[name])
 
     def lookup(self, name: str, index: int) -> tuple[int, Param] | None:
         """By name, or by index when index >= 0 (PARAM_REQUEST_READ's rule)."""

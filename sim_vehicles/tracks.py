@@ -8,29 +8,14 @@ position over message latency and over lost messages; a track that hears nothing
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 from filterpy.kalman import KalmanFilter
 
 from sim_vehicles.avoider.base import Neighbour
+from utm_protocol.messages import State
 
 
-@dataclass(frozen=True)
-class Sighting:
-    """One published state: who, when (simulated s), where, how fast, how big."""
-
-    kind: str  # "vehicle" or "obstacle"
-    id: int
-    t: float
-    position: np.ndarray
-    velocity: np.ndarray
-    radius: float
-    status: str = ""
-    tracked: tuple[tuple[str, int], ...] = ()  # what this object itself tracks (vehicles only)
-
-
-def _filter(s: Sighting, position_sigma: float) -> KalmanFilter:
+def _filter(s: State, position_sigma: float) -> KalmanFilter:
     kf = KalmanFilter(dim_x=4, dim_z=2)  # state [x, vx, y, vy]
     kf.x = np.array([s.position[0], s.velocity[0], s.position[1], s.velocity[1]], dtype=float)
     kf.H = np.array([[1.0, 0, 0, 0], [0, 0, 1.0, 0]])
@@ -41,12 +26,11 @@ def _filter(s: Sighting, position_sigma: float) -> KalmanFilter:
 
 
 class Track:
-    def __init__(self, sighting: Sighting, position_sigma: float = 0.05, accel_sigma: float = 2.0) -> None:
-        self.kind, self.id, self.radius, self.status = sighting.kind, sighting.id, sighting.radius, sighting.status
+    def __init__(self, state: State, position_sigma: float = 0.05, accel_sigma: float = 2.0) -> None:
+        self.kind, self.id, self.radius, self.status = state.kind, state.id, state.radius, state.status
         self.accel_sigma = accel_sigma
-        self.kf = _filter(sighting, position_sigma)
-        self.t = sighting.t
-        self.updates = 1
+        self.kf = _filter(state, position_sigma)
+        self.t = state.t
 
     def _advance(self, dt: float) -> None:
         if dt <= 0:
@@ -58,13 +42,12 @@ class Track:
         self.kf.Q = np.block([[q1, np.zeros((2, 2))], [np.zeros((2, 2)), q1]])
         self.kf.predict()
 
-    def update(self, s: Sighting) -> None:
+    def update(self, s: State) -> None:
         if s.t <= self.t:
             return  # out of order or repeated: already past it
         self._advance(s.t - self.t)
         self.kf.update(np.asarray(s.position, dtype=float))
         self.t, self.radius, self.status = s.t, s.radius, s.status
-        self.updates += 1
 
     def predict(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Position and velocity extrapolated to simulated time t (the filter is not changed)."""
@@ -82,7 +65,7 @@ class TrackTable:
         self.max_age = max_age
         self.tracks: dict[tuple[str, int], Track] = {}
 
-    def ingest(self, s: Sighting, own_position: np.ndarray) -> None:
+    def ingest(self, s: State, own_position: np.ndarray) -> None:
         key = (s.kind, s.id)
         if key == self.own:
             return

@@ -25,7 +25,9 @@ from planner.world import Circle, Polygon, Rectangle
 from sim_vehicles.avoider import Avoider, Neighbour, Observation, SafetyFilter
 from sim_vehicles.dynamics import PointMass, Status, separation_lost, wind_crash_reason
 from sim_vehicles.mission import MissionItem
-from sim_vehicles.tracks import Sighting, TrackTable
+from sim_vehicles.tracks import TrackTable
+from utm_protocol import modes, statustext
+from utm_protocol.messages import State
 
 NAV_COMMANDS = {mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_CMD_NAV_LAND, mavlink.MAV_CMD_NAV_LOITER_UNLIM}
 DO_COMMANDS = {mavlink.MAV_CMD_DO_CHANGE_SPEED}
@@ -33,15 +35,6 @@ GLOBAL_FRAMES = {
     mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
     mavlink.MAV_FRAME_GLOBAL_INT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
 }
-
-# PX4 custom modes: main mode in bits 16-23, sub mode in bits 24-31 (px4_custom_mode.h)
-PX4_AUTO, PX4_POSCTL = 4, 3
-PX4_AUTO_LOITER, PX4_AUTO_MISSION = 3, 4
-
-
-def px4_custom_mode(main: int, sub: int = 0) -> int:
-    return (main << 16) | (sub << 24)
-
 
 @dataclass
 class Events:
@@ -52,11 +45,6 @@ class Events:
         out = Events(self.reached, self.messages)
         self.reached, self.messages = [], []
         return out
-
-
-def filter_report(uav_id: int, avoider: SafetyFilter) -> str:
-    """The safety filter's share of overridden commands, as a STATUSTEXT (at most 50 characters)."""
-    return f"UAV {uav_id} safety filter: {100.0 * avoider.override_rate:.1f}% of {avoider.decisions} overridden"
 
 
 class Vehicle:
@@ -71,7 +59,7 @@ class Vehicle:
         self.acceptance_radius = scenario.vehicles.acceptance_radius
         self.altitude = scenario.vehicles.altitude
         self.tracks = TrackTable("vehicle", uav.id, scenario.vehicles.sensing_range)
-        self.mode = px4_custom_mode(PX4_AUTO, PX4_AUTO_LOITER)
+        self.mode = modes.LOITER
         self.items: list[MissionItem] = []
         self.mission_version = 0  # bumped whenever a new mission is accepted
         self._targets: dict[tuple[int, int], np.ndarray] = {}
@@ -91,7 +79,7 @@ class Vehicle:
 
     @property
     def in_mission_mode(self) -> bool:
-        return self.mode == px4_custom_mode(PX4_AUTO, PX4_AUTO_MISSION)
+        return self.mode == modes.MISSION
 
     def mission_state(self) -> int:
         if not self.items:
@@ -102,9 +90,9 @@ class Vehicle:
             return mavlink.MISSION_STATE_ACTIVE
         return mavlink.MISSION_STATE_NOT_STARTED if self.current == 0 else mavlink.MISSION_STATE_PAUSED
 
-    def sighting(self) -> Sighting:
+    def state(self) -> State:
         b = self.body
-        return Sighting("vehicle", self.id, self.t, b.position, np.array([b.vx, b.vy]), b.radius, b.status.value,
+        return State("vehicle", self.id, self.t, b.position, np.array([b.vx, b.vy]), b.radius, b.status.value,
                         tuple(sorted(self.tracks.tracks)))
 
     def waypoints(self) -> np.ndarray:
@@ -178,8 +166,8 @@ class Vehicle:
             self.body.hold()
 
     def set_mode(self, main: int, sub: int) -> bool:
-        if main == PX4_AUTO and sub in (PX4_AUTO_MISSION, PX4_AUTO_LOITER) or main == PX4_POSCTL:
-            self.mode = px4_custom_mode(main, sub if main == PX4_AUTO else 0)
+        if main == modes.MAIN_AUTO and sub in (modes.AUTO_MISSION, modes.AUTO_LOITER) or main == modes.MAIN_POSCTL:
+            self.mode = modes.custom_mode(main, sub if main == modes.MAIN_AUTO else 0)
             if self.in_mission_mode:
                 self._maybe_start()
             elif self.body.status == Status.FLYING:
@@ -192,7 +180,7 @@ class Vehicle:
         if not self.items:
             return False
         self.current = first if 0 <= first < len(self.items) else 0
-        self.mode = px4_custom_mode(PX4_AUTO, PX4_AUTO_MISSION)
+        self.mode = modes.MISSION
         if self.body.status == Status.DONE:
             self.body.status = Status.ARMED
         self._maybe_start()
@@ -259,7 +247,7 @@ class Vehicle:
                 points.append(q)
         return [Neighbour(np.asarray(q, dtype=float), np.zeros(2), 0.0, "static") for q in points]
 
-    def observe(self, s: Sighting) -> None:
+    def observe(self, s: State) -> None:
         self.tracks.ingest(s, self.body.position)
 
     def _check_world(self) -> None:
@@ -273,7 +261,7 @@ class Vehicle:
             reason = "left the world"
         if reason:
             b.crash(reason)
-            self.events.messages.append((mavlink.MAV_SEVERITY_CRITICAL, f"UAV {self.id} crashed: {reason}"))
+            self.events.messages.append((mavlink.MAV_SEVERITY_CRITICAL, statustext.crash(self.id, reason)))
 
     def _check_separation(self, neighbours: list[tuple[tuple[str, int], Neighbour]]) -> None:
         now = set()
@@ -283,7 +271,7 @@ class Vehicle:
                 if key not in self._in_conflict:
                     self.separation_losses += 1
                     self.events.messages.append(
-                        (mavlink.MAV_SEVERITY_WARNING, f"UAV {self.id} lost separation with {key[0]} {key[1]}")
+                        (mavlink.MAV_SEVERITY_WARNING, statustext.separation_lost(self.id, *key))
                     )
         self._in_conflict = now
 
@@ -338,4 +326,4 @@ class Vehicle:
             self.body.hold()
             self.events.messages.append((mavlink.MAV_SEVERITY_INFO, f"UAV {self.id} mission complete"))
             if isinstance(self.avoider, SafetyFilter) and self.avoider.decisions:
-                self.events.messages.append((mavlink.MAV_SEVERITY_INFO, filter_report(self.id, self.avoider)))
+                self.events.messages.append((mavlink.MAV_SEVERITY_INFO, statustext.filter_report(self.id, self.avoider.override_rate, self.avoider.decisions)))

@@ -16,7 +16,7 @@ from sim_vehicles.avoider.evaluate import evaluate_file, load_cases, run_case
 from sim_vehicles.avoider.network import ACTIONS, NumpyPolicy, PolicyNetwork
 from sim_vehicles.avoider.observation import MAX_OTHERS, build, build_batch
 from sim_vehicles.avoider.train import TrainConfig, advantages, train
-from tests.conftest import ROOT
+from tests.helpers.paths import ROOT
 
 
 def test_observation_is_in_the_goal_frame_and_orders_the_farthest_first():

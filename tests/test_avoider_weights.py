@@ -11,7 +11,7 @@ import torch
 from sim_vehicles.avoider.drl import ALONE_WEIGHTS, WEIGHTS, load_policy
 from sim_vehicles.avoider.evaluate import evaluate, load_cases
 from sim_vehicles.avoider.network import PolicyNetwork
-from tests.conftest import ROOT
+from tests.helpers.paths import ROOT
 
 CASES = ROOT / "tests" / "data" / "two_agent_cases.json"  # 20 cases of our own generator (env.sample_case, seed 123)
 

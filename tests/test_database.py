@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from planner.database import PathRecord, StoreError, open_store
-from tests.conftest import ROOT, free_port
+from tests.helpers.paths import ROOT
+from tests.helpers.processes import free_port
 
 
 def writer(url: str, count: int, tag: str, paths: int = 3) -> subprocess.Popen:

@@ -8,7 +8,8 @@ import sys
 
 import numpy as np
 
-from tests.conftest import SCENARIOS, free_port
+from tests.helpers.paths import SCENARIOS
+from tests.helpers.processes import free_port
 
 PAPER = str(SCENARIOS / "paper.toml")
 

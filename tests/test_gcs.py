@@ -8,10 +8,12 @@ import subprocess
 import sys
 import threading
 
+import pytest
 from pymavlink import mavutil
 
 from planner.database import open_store
-from tests.conftest import MINIMAL, ROOT, SCENARIOS, free_port
+from tests.helpers.paths import MINIMAL, ROOT, SCENARIOS
+from tests.helpers.processes import free_port
 
 SMALL = SCENARIOS / "small.toml"
 
@@ -20,6 +22,7 @@ def gcs(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "gcs", *args], capture_output=True, text=True, timeout=timeout, cwd=ROOT)
 
 
+@pytest.mark.fleet
 def test_fly_with_spawned_sitl_writes_report_picture_logs_and_plans(tmp_path):
     out = tmp_path / "out"
     result = gcs("fly", str(SMALL), "--spawn-sitl", "--speedup", "20", "--db", str(tmp_path / "h.sqlite"), "--out", str(out), "--quiet")
@@ -40,6 +43,7 @@ def test_fly_with_spawned_sitl_writes_report_picture_logs_and_plans(tmp_path):
     assert "J = sum of flight times" in result.stdout
 
 
+@pytest.mark.fleet
 def test_mavsdk_attached_while_the_gcs_flies_sees_the_same_mission_and_progress(sitl_fleet):
     from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
     from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
@@ -100,6 +104,7 @@ def test_no_vehicles_is_a_clear_error(tmp_path):
     assert result.returncode == 1 and "no heartbeat from vehicle(s) [1, 2, 3]" in result.stderr
 
 
+@pytest.mark.fleet
 def test_paper_iv_c_three_uavs_and_the_head_on_obstacle(tmp_path):
     """Paper IV.C through `gcs fly --spawn-sitl`: all reach their targets, nothing collides or crashes."""
     out = tmp_path / "out"
@@ -116,6 +121,7 @@ def test_paper_iv_c_three_uavs_and_the_head_on_obstacle(tmp_path):
     assert report["uavs"][0]["min_separation_to_obstacles_m"] is not None  # UAV 1 met the obstacle head-on
 
 
+@pytest.mark.fleet
 def test_the_time_limit_counts_from_the_vehicles_time_at_the_start_not_from_their_clocks_zero(tmp_path):
     """Set-up takes simulated time (the vehicles' clocks run from their start) and start() may
     return before any state has come in: the flight must still get its whole time limit."""
@@ -126,7 +132,7 @@ def test_the_time_limit_counts_from_the_vehicles_time_at_the_start_not_from_thei
 
     from gcs.station import GroundStation, StationOptions, direct_paths
     from planner.scenario import load_scenario
-    from sim_vehicles.tracks import Sighting
+    from utm_protocol.messages import State
 
     scenario = load_scenario(SMALL)
     station = GroundStation(scenario, StationOptions(out=tmp_path, live=False, speedup=100.0), say=lambda _: None)
@@ -137,7 +143,7 @@ def test_the_time_limit_counts_from_the_vehicles_time_at_the_start_not_from_thei
     def tick(monitor):
         clock["t"] += 0.5
         for uav in scenario.uavs:
-            monitor.on_state(Sighting("vehicle", uav.id, clock["t"], np.array(uav.start, float), np.zeros(2), uav.radius, "flying"))
+            monitor.on_state(State("vehicle", uav.id, clock["t"], np.array(uav.start, float), np.zeros(2), uav.radius, "flying"))
 
     began = time.time()
     monitor = station.fly(direct_paths(scenario), scenario.current_wind(), time_limit=10.0, on_tick=tick)

@@ -9,7 +9,7 @@ import sys
 import numpy as np
 
 from planner.scenario import load_scenario
-from tests.conftest import MINIMAL, SCENARIOS
+from tests.helpers.paths import MINIMAL, SCENARIOS
 
 
 def run(*args: str) -> subprocess.CompletedProcess:

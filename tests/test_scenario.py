@@ -8,7 +8,7 @@ import sys
 import pytest
 
 from planner.scenario import ScenarioError, load_scenario
-from tests.conftest import MINIMAL, SCENARIOS
+from tests.helpers.paths import MINIMAL, SCENARIOS
 
 
 @pytest.mark.parametrize("name", ["paper.toml", "small.toml", "city.toml"])

@@ -14,7 +14,7 @@ from planner.service import PlanningService, mission_key
 from planner.tuning import tune_path
 from planner.wind import RegionGrid
 from planner.world import World
-from tests.conftest import SCENARIOS
+from tests.helpers.paths import SCENARIOS
 
 
 @pytest.fixture

@@ -10,19 +10,15 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.link import LinkError, MavlinkClient
-from planner.geodesy import LocalFrame
-from planner.scenario import load_scenario
-from tests.conftest import ROOT, SCENARIOS, Sitl, free_port
+from tests.helpers.paths import ROOT, SCENARIOS
+from tests.helpers.processes import Sitl, free_port
 from tests.helpers.relay import LossyRelay
-from tests.test_sitl_pymavlink import items_for, start_mission, wait_for
+from tests.helpers.mavlink import frame_of, items_for, start_mission, wait_for
+
+pytestmark = pytest.mark.fleet
 
 SMALL = SCENARIOS / "small.toml"
 WINDY = ROOT / "tests" / "data" / "windy.toml"
-
-
-def frame_of(path) -> LocalFrame:
-    s = load_scenario(path)
-    return LocalFrame(s.origin.lat, s.origin.lon, s.origin.alt)
 
 
 @pytest.mark.parametrize("loss", [0.2])
@@ -101,7 +97,8 @@ def test_a_vehicle_flown_into_strong_wind_reports_a_crash(sitl):
 def test_two_processes_see_each_other_over_zenoh_and_drop_a_silent_neighbour(tmp_path):
     import zenoh
 
-    from sim_vehicles.bus import decode_state, make_config
+    from utm_protocol.bus import make_config
+    from utm_protocol.messages import decode_state
 
     epoch = str(time.time())
     first = Sitl(SMALL, "--only", "1", "--no-obstacles", "--epoch", epoch, speedup=5.0)

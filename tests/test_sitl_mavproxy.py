@@ -21,7 +21,10 @@ import pytest
 
 from planner.geodesy import LocalFrame
 from planner.scenario import load_scenario
-from tests.conftest import SCENARIOS, stop_process
+from tests.helpers.paths import SCENARIOS
+from tests.helpers.processes import stop_process
+
+pytestmark = pytest.mark.fleet
 
 SMALL = SCENARIOS / "small.toml"
 POINTS = [(0.5, 0.5), (3.0, 1.0), (5.0, 0.0)]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 import asyncio
 import math
 
@@ -9,12 +11,14 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from planner.geodesy import LocalFrame
 from planner.scenario import load_scenario
-from tests.conftest import SCENARIOS
+from tests.helpers.paths import SCENARIOS
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.mission_raw import MissionItem, MissionRawAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+pytestmark = pytest.mark.fleet
 
 SMALL = SCENARIOS / "small.toml"
 

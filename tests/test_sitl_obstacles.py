@@ -11,10 +11,13 @@ import zenoh
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.link import MavlinkClient
-from sim_vehicles.bus import decode_state, make_config
-from tests.conftest import ROOT, SCENARIOS
-from tests.test_sitl_faults import frame_of
-from tests.test_sitl_pymavlink import items_for, start_mission, wait_for
+from utm_protocol.bus import make_config
+from utm_protocol.messages import decode_state
+from tests.helpers.paths import ROOT, SCENARIOS
+from tests.helpers.mavlink import frame_of
+from tests.helpers.mavlink import items_for, start_mission, wait_for
+
+pytestmark = pytest.mark.fleet
 
 HEADON = ROOT / "tests" / "data" / "headon.toml"
 

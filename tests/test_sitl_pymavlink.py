@@ -9,35 +9,15 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.link import LinkError, MavlinkClient
-from planner.geodesy import LocalFrame
 from planner.scenario import load_scenario
-from tests.conftest import SCENARIOS
+from tests.helpers.mavlink import frame_of, items_for, wait_for
+from tests.helpers.paths import SCENARIOS
+
+pytestmark = pytest.mark.fleet
 
 SMALL = SCENARIOS / "small.toml"
 
 
-def frame_of(scenario) -> LocalFrame:
-    return LocalFrame(scenario.origin.lat, scenario.origin.lon, scenario.origin.alt)
-
-
-def items_for(client: MavlinkClient, sysid: int, frame: LocalFrame, points, alt: float = 5.0):
-    return [client.waypoint_item(sysid, i, *frame.to_geodetic(x, y)[:2], alt) for i, (x, y) in enumerate(points)]
-
-
-def start_mission(client: MavlinkClient, sysid: int, frame: LocalFrame, points) -> None:
-    """Upload a waypoint mission, arm and switch to PX4's mission mode."""
-    client.upload_mission(sysid, items_for(client, sysid, frame, points))
-    client.arm(sysid)
-    client.set_mission_mode(sysid)
-
-
-def wait_for(predicate, timeout: float, what: str) -> None:
-    deadline = time.time() + timeout
-    while time.time() < deadline:
-        if predicate():
-            return
-        time.sleep(0.05)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 @pytest.fixture

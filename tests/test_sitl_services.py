@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 import struct
 import subprocess
 import sys
@@ -11,11 +13,15 @@ import zenoh
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.link import MavlinkClient
-from sim_vehicles.bus import decode_state, make_config
+from utm_protocol.bus import make_config
+from utm_protocol.messages import decode_state
 from sim_vehicles.params import INT32, pack, unpack
-from tests.conftest import ROOT, SCENARIOS, Sitl, free_port
-from tests.test_sitl_faults import frame_of
-from tests.test_sitl_pymavlink import items_for, wait_for
+from tests.helpers.paths import ROOT, SCENARIOS
+from tests.helpers.processes import Sitl, free_port
+from tests.helpers.mavlink import frame_of
+from tests.helpers.mavlink import items_for, wait_for
+
+pytestmark = pytest.mark.fleet
 
 SMALL = SCENARIOS / "small.toml"
 
@@ -100,7 +106,7 @@ def test_setting_utm_avoider_swaps_the_vehicles_avoider():
     from gcs.sitl import free_layout, free_tcp_port
     from planner.scenario import load_scenario
     from sim_vehicles.fleet import Fleet, FleetOptions
-    from sim_vehicles.link import Ports
+    from utm_protocol.ports import Ports
 
     fleet = Fleet(load_scenario(SMALL), FleetOptions(ports=Ports.from_base(free_layout(3), 3), listen=[f"tcp/127.0.0.1:{free_tcp_port()}"],
                                                      serve_forecast=False))

@@ -24,7 +24,6 @@ collides in 23% of the 4-agent shared cases instead of 7%).
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -135,7 +134,6 @@ class DrlPolicy:
         self._since = math.inf
         self.detour = Detour() if detour else None
         self.course = course
-        self.decision_seconds = 0.0
         self.decisions = 0
         self.drawn = 0  # decisions the policy made (the others were clear courses)
 
@@ -143,7 +141,6 @@ class DrlPolicy:
         self._since += observation.dt
         if self._held is not None and self._since < DECISION_PERIOD - 1e-9:
             return self._held
-        began = time.perf_counter()
         target = observation.waypoint
         distance = math.hypot(*(target - observation.position))
         if distance > LOOKAHEAD:
@@ -154,7 +151,6 @@ class DrlPolicy:
         if command is None:
             command = self._draw(observation, target, distance)
         self._held, self._since = command, 0.0
-        self.decision_seconds += time.perf_counter() - began
         self.decisions += 1
         return command
 

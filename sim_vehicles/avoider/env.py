@@ -20,8 +20,6 @@ the encounters with movers.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from sim_vehicles.avoider.base import Neighbour, Observation

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.fleet
+
 SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
 
 

@@ -1,0 +1,153 @@
+"""The contract package: strict decoding, formatter/parser pairs, and the import boundary."""
+
+from __future__ import annotations
+
+import ast
+import json
+import time
+
+import numpy as np
+import pytest
+
+from tests.helpers.mavlink import wait_for
+from tests.helpers.paths import ROOT, SCENARIOS
+from utm_protocol import modes, statustext
+from utm_protocol.messages import (Forecast, MessageError, Mission, State, decode_forecast, decode_mission, decode_state,
+                                   encode_forecast, encode_mission, encode_state)
+
+GOOD_STATE = {"v": 1, "kind": "vehicle", "id": 2, "t": 1.5, "p": [1.0, 2.0], "vel": [0.5, -0.5], "r": 0.6,
+              "status": "flying", "tracked": [["vehicle", 1], ["obstacle", 1]]}
+
+
+def test_state_round_trip():
+    s = State("vehicle", 3, 12.25, np.array([1.5, -2.0]), np.array([0.1, 0.2]), 0.6, "flying", (("obstacle", 1),))
+    back = decode_state(encode_state(s))
+    assert (back.kind, back.id, back.t, back.radius, back.status, back.tracked) == ("vehicle", 3, 12.25, 0.6, "flying", (("obstacle", 1),))
+    assert back.position.tolist() == [1.5, -2.0] and back.velocity.tolist() == [0.1, 0.2]
+
+
+@pytest.mark.parametrize("change, field", [
+    ({"p": [1.0]}, "p"),  # one coordinate: once enough to kill the whole fleet
+    ({"p": [1.0, 2.0, 3.0]}, "p"),
+    ({"p": "here"}, "p"),
+    ({"vel": [1.0, "fast"]}, "vel"),
+    ({"id": "2"}, "id"),
+    ({"id": True}, "id"),
+    ({"id": -1}, "id"),
+    ({"t": None}, "t"),
+    ({"t": -5.0}, "t"),
+    ({"r": 1e999}, "r"),  # overflows to infinity
+    ({"kind": "bird"}, "kind"),
+    ({"status": "teleporting"}, "status"),
+    ({"status": 7}, "status"),
+    ({"tracked": [["vehicle"]]}, "tracked"),
+    ({"tracked": "everyone"}, "tracked"),
+    ({"v": 2}, "version"),
+    ({"v": "1"}, "version"),
+])
+def test_state_decode_rejects_bad_fields(change, field):
+    with pytest.raises(MessageError, match=field):
+        decode_state(json.dumps({**GOOD_STATE, **change}).encode())
+
+
+@pytest.mark.parametrize("payload", [b"", b"\xff\xfe", b"[1, 2]", b'"state"', b"{" * 100000,
+                                     json.dumps(GOOD_STATE).replace("1.5", "NaN").encode(),
+                                     json.dumps(GOOD_STATE).replace("1.5", "-Infinity").encode()])
+def test_state_decode_rejects_what_is_not_a_state_object(payload):
+    with pytest.raises(MessageError):
+        decode_state(payload)
+
+
+def test_missing_field_is_named():
+    data = dict(GOOD_STATE)
+    del data["vel"]
+    with pytest.raises(MessageError, match="'vel' is missing"):
+        decode_state(json.dumps(data).encode())
+
+
+def test_encoding_a_non_finite_state_is_refused():
+    s = State("vehicle", 1, 0.0, np.array([np.nan, 0.0]), np.zeros(2), 0.6, "flying")
+    with pytest.raises(MessageError):
+        encode_state(s)
+
+
+def test_forecast_round_trip_and_strict_decode():
+    f = Forecast("paper", (0.0, 1000.0, 0.0, 1000.0), 2, 3, 7.0, np.arange(6, dtype=float))
+    back = decode_forecast(encode_forecast(f))
+    assert back.scenario == "paper" and back.bounds == f.bounds and (back.rows, back.cols) == (2, 3)
+    assert back.speeds.tolist() == list(range(6))
+    good = json.loads(encode_forecast(f))
+    for change, field in (({"speeds": [1.0] * 5}, "speeds"), ({"speeds": [-1.0] * 6}, "speeds"), ({"rows": 0}, "rows"),
+                          ({"bounds": [0, 1, 0]}, "bounds"), ({"bounds": [5, 1, 0, 1]}, "bounds"), ({"zeta": "7"}, "zeta")):
+        with pytest.raises(MessageError, match=field):
+            decode_forecast(json.dumps({**good, **change}).encode())
+
+
+def test_mission_round_trip_and_strict_decode():
+    back = decode_mission(encode_mission(Mission(4, np.array([[0.0, 1.0], [2.5, 3.0]]))))
+    assert back.id == 4 and back.waypoints.tolist() == [[0.0, 1.0], [2.5, 3.0]]
+    with pytest.raises(MessageError, match="waypoints"):
+        decode_mission(json.dumps({"v": 1, "id": 4, "waypoints": [[0.0, 1.0], [2.0]]}).encode())
+
+
+def test_statustext_formatters_round_trip_within_50_characters():
+    assert statustext.parse_crash(statustext.crash(3, "wind 9 m/s exceeds zeta 7 m/s")) == (3, "wind 9 m/s exceeds zeta 7 m/s")
+    long = statustext.crash(12, "a reason far longer than any STATUSTEXT can carry in one message")
+    assert len(long) <= statustext.MAX_LENGTH and statustext.parse_crash(long)[0] == 12
+    assert statustext.parse_filter_report(statustext.filter_report(2, 0.125, 800)) == (2, 12.5, 800)
+    assert statustext.parse_separation_lost(statustext.separation_lost(1, "obstacle", 1)) == (1, "obstacle", 1)
+    assert statustext.parse_crash("UAV 1 mission complete") is None
+    assert statustext.parse_filter_report("UAV 1 crashed: x") is None
+
+
+def test_px4_mode_encoding():
+    assert modes.split_custom_mode(modes.MISSION) == (modes.MAIN_AUTO, modes.AUTO_MISSION)
+    assert modes.MISSION == 4 << 16 | 4 << 24 and modes.LOITER == 4 << 16 | 3 << 24
+
+
+def _imports(package: str) -> set[str]:
+    names = set()
+    for path in (ROOT / package).rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                names.update(a.name.split(".")[0] for a in node.names)
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                names.add(node.module.split(".")[0])
+            elif isinstance(node, ast.Constant) and isinstance(node.value, str) and node.value.startswith(("gcs.", "sim_vehicles.")):
+                names.add(node.value.split(".")[0])  # __import__("...") and the like
+    return names
+
+
+def test_the_station_and_the_vehicles_never_import_each_other():
+    assert "sim_vehicles" not in _imports("gcs")
+    assert "gcs" not in _imports("sim_vehicles")
+    assert not _imports("utm_protocol") & {"gcs", "sim_vehicles", "planner"}
+    assert not _imports("planner") & {"gcs", "sim_vehicles", "utm_protocol"}
+
+
+@pytest.mark.fleet
+def test_bad_states_on_the_bus_are_counted_and_the_fleet_flies_on(sitl):
+    """Forged states with a wrong shape, NaN or an unknown version reach every vehicle's
+    subscriber; the fleet drops them, counts them and keeps publishing its own states."""
+    from utm_protocol.bus import Bus, make_config
+
+    fleet = sitl(SCENARIOS / "small.toml", "--stats")
+    listener = Bus(make_config([], [fleet.zenoh]))
+    heard: list[State] = []
+    listener.on_states(heard.append)
+    try:
+        wait_for(lambda: any(s.kind == "vehicle" for s in heard), 20, "the fleet's states")
+        forged = [json.dumps({**GOOD_STATE, "p": [3.0]}), json.dumps({**GOOD_STATE, "v": 9}),
+                  json.dumps(GOOD_STATE).replace("1.5", "NaN"), "not json"]
+        for payload in forged:
+            listener.session.put("utm/vehicle/9/state", payload.encode())
+        time.sleep(1.0)
+        assert listener.rejected_total >= len(forged)  # the same forged samples, seen from this side
+        heard.clear()
+        time.sleep(1.0)
+        assert fleet.process.poll() is None, fleet.process.communicate()[1][-2000:]
+        assert {s.id for s in heard if s.kind == "vehicle"} == {1, 2, 3}
+    finally:
+        listener.close()
+    out, _ = fleet.stop()
+    assert "rejected on the bus: 4 (" in out, out[-2000:]

@@ -1,0 +1,139 @@
+"""The zenoh session both sides open, and typed publish/subscribe over the contract's keys.
+
+Default configuration (DESIGN.md): peer mode, explicit TCP endpoints on loopback, multicast
+scouting off, so nothing listens on all interfaces unless an endpoint says so. A session in
+router mode (``make_config(mode="router")``) joins processes on several hosts.
+
+Subscribers decode every sample strictly (``messages``); a sample that does not decode is
+dropped and counted in ``Bus.rejected`` by reason, and a callback that raises is counted too:
+neither ever reaches zenoh's thread or the caller. Callbacks run on zenoh's threads, so keep
+them short.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import threading
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import zenoh
+
+from utm_protocol import keys
+from utm_protocol.messages import (Forecast, MessageError, Mission, State, decode_forecast, decode_mission, decode_state,
+                                   encode_forecast, encode_mission, encode_state)
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+def make_config(listen: Sequence[str] = (), connect: Sequence[str] = (), mode: str = "peer") -> zenoh.Config:
+    config = zenoh.Config()
+    config.insert_json5("mode", json.dumps(mode))
+    config.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    config.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    return config
+
+
+class Bus:
+    """One zenoh session speaking the UTM contract."""
+
+    def __init__(self, config: zenoh.Config) -> None:
+        self.session = zenoh.open(config)
+        self._publishers: dict[str, Any] = {}
+        self._keep: list[Any] = []  # subscribers, tokens, queryables: alive as long as the bus
+        self.rejected: collections.Counter[str] = collections.Counter()  # "<message>: <reason>" -> count
+        self._lock = threading.Lock()
+
+    def close(self) -> None:
+        for entity in self._keep:
+            try:
+                entity.undeclare()
+            except Exception:  # already gone with the session
+                pass
+        self._keep.clear()
+        self.session.close()
+
+    @property
+    def rejected_total(self) -> int:
+        with self._lock:
+            return sum(self.rejected.values())
+
+    def _reject(self, what: str, reason: str) -> None:
+        with self._lock:
+            self.rejected[f"{what}: {reason}"[:160]] += 1
+
+    def _subscribe(self, key: str, what: str, decode: Callable[[bytes], Any], callback: Callable[[Any], None]) -> None:
+        def handler(sample: Any) -> None:
+            try:
+                message = decode(sample.payload.to_bytes())
+            except MessageError as exc:
+                self._reject(what, str(exc))
+                return
+            try:
+                callback(message)
+            except Exception as exc:  # a consumer's bug must not kill zenoh's thread
+                self._reject(what, f"handler failed ({exc.__class__.__name__})")
+
+        self._keep.append(self.session.declare_subscriber(key, handler))
+
+    # -- publishing ----------------------------------------------------------------------
+    def put(self, key: str, payload: bytes) -> None:
+        pub = self._publishers.get(key)
+        if pub is None:
+            # block rather than drop when a subscriber lags: monitoring needs every state
+            pub = self._publishers[key] = self.session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE
+            )
+        pub.put(payload)
+
+    def publish_state(self, s: State) -> None:
+        try:
+            payload = encode_state(s)
+        except MessageError as exc:  # a non-finite state of our own: never put on the wire
+            self._reject("own state", str(exc))
+            return
+        self.put(keys.state_key(s.kind, s.id), payload)
+
+    def publish_mission(self, m: Mission) -> None:
+        self.put(keys.mission_key(m.id), encode_mission(m))
+
+    def declare_alive(self, kind: str, ident: int) -> None:
+        self._keep.append(self.session.liveliness().declare_token(keys.alive_key(kind, ident)))
+
+    def serve_wind_forecast(self, forecast: Callable[[], Forecast]) -> None:
+        def handler(query: Any) -> None:
+            query.reply(keys.WIND_FORECAST, encode_forecast(forecast()))
+
+        self._keep.append(self.session.declare_queryable(keys.WIND_FORECAST, handler))
+
+    # -- receiving -----------------------------------------------------------------------
+    def on_states(self, callback: Callable[[State], None]) -> None:
+        for key in keys.STATE_SUBSCRIPTIONS:
+            self._subscribe(key, "state", decode_state, callback)
+
+    def on_missions(self, callback: Callable[[Mission], None]) -> None:
+        self._subscribe(keys.MISSION_SUBSCRIPTION, "mission", decode_mission, callback)
+
+    def on_liveliness(self, callback: Callable[[str, int, bool], None]) -> None:
+        """callback(kind, id, alive) as tokens appear (alive) and vanish (a process gone, its session closed)."""
+        def handler(sample: Any) -> None:
+            parsed = keys.parse_alive_key(str(sample.key_expr))
+            if parsed is None:
+                self._reject("liveliness", f"key outside the contract {str(sample.key_expr)[:60]!r}")
+                return
+            callback(*parsed, sample.kind == zenoh.SampleKind.PUT)
+
+        self._keep.append(self.session.liveliness().declare_subscriber(keys.ALIVE_SUBSCRIPTION, handler, history=True))
+
+    def get_wind_forecast(self, timeout: float = 3.0) -> Forecast | None:
+        """The first valid answer of the utm/wind/forecast queryable, or None when none comes."""
+        for reply in self.session.get(keys.WIND_FORECAST, timeout=timeout):
+            try:
+                return decode_forecast(reply.ok.payload.to_bytes())
+            except MessageError as exc:
+                self._reject("forecast", str(exc))
+            except AttributeError:  # an error reply
+                self._reject("forecast", "error reply")
+        return None

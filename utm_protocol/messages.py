@@ -1,0 +1,215 @@
+"""The versioned payloads of the UTM bus, with their encoders and strict decoders.
+
+Every payload is a JSON object carrying the schema version ``"v": 1``:
+
+  state:    {"v", "kind": "vehicle"|"obstacle", "id", "t" (simulated s), "p": [x, y] (local m),
+             "vel": [vx, vy] (m/s), "r" (m), "status", "tracked": [[kind, id], ...]}
+  mission:  {"v", "id", "waypoints": [[x, y], ...]}
+  forecast: {"v", "scenario", "bounds": [x_min, x_max, y_min, y_max], "rows", "cols", "zeta",
+             "speeds": [rows * cols region speeds, row-major from the south-west]}
+
+Whatever comes from the network is untrusted. A decoder accepts a payload only when it is a
+JSON object of the known version whose fields all have the right type and shape and every number
+is finite (NaN and Infinity literals included); anything else raises ``MessageError`` naming the
+field, which the bus counts and drops. Unknown extra fields are ignored (room to grow within v1).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from enum import Enum
+from typing import Any
+
+import numpy as np
+
+SCHEMA_VERSION = 1
+MAX_ID = 2**31 - 1
+MAX_TRACKED = 1024
+MAX_WAYPOINTS = 10_000
+MAX_REGIONS = 1_000_000
+
+
+class VehicleStatus(str, Enum):
+    """What a vehicle is doing, as its state says."""
+
+    IDLE = "idle"  # on the ground, disarmed
+    ARMED = "armed"  # armed, holding position
+    FLYING = "flying"  # following the mission
+    DONE = "done"  # mission complete, holding at its last waypoint
+    CRASHED = "crashed"
+
+
+OBSTACLE_STATUSES = ("waiting", "moving", "done")
+STATUSES = {"vehicle": tuple(s.value for s in VehicleStatus), "obstacle": OBSTACLE_STATUSES}
+
+
+class MessageError(ValueError):
+    """A payload that is not a valid message of the contract; the text says which field and why."""
+
+
+@dataclass(frozen=True)
+class State:
+    """One published state: who, when (simulated s), where, how fast, how big."""
+
+    kind: str  # "vehicle" or "obstacle"
+    id: int
+    t: float
+    position: np.ndarray
+    velocity: np.ndarray
+    radius: float
+    status: str = ""
+    tracked: tuple[tuple[str, int], ...] = ()  # what this object itself tracks (vehicles only)
+
+
+@dataclass(frozen=True)
+class Mission:
+    """The local waypoints of the mission a vehicle accepted."""
+
+    id: int
+    waypoints: np.ndarray  # (N, 2)
+
+
+@dataclass(frozen=True)
+class Forecast:
+    """The wind field in force: one speed per region of the scenario's rows x cols grid."""
+
+    scenario: str
+    bounds: tuple[float, float, float, float]
+    rows: int
+    cols: int
+    zeta: float
+    speeds: np.ndarray  # (rows * cols,)
+
+
+# -- field checks ------------------------------------------------------------------------------
+def _reject_constant(name: str) -> float:
+    raise MessageError(f"non-finite number {name}")
+
+
+def _object(payload: bytes) -> dict:
+    try:
+        data = json.loads(payload, parse_constant=_reject_constant)
+    except MessageError:
+        raise
+    except (ValueError, TypeError, RecursionError) as exc:
+        raise MessageError(f"not JSON ({exc.__class__.__name__})") from None
+    if not isinstance(data, dict):
+        raise MessageError(f"not a JSON object but {type(data).__name__}")
+    version = data.get("v")
+    if type(version) is not int or version != SCHEMA_VERSION:
+        raise MessageError(f"unknown schema version {version!r} (this side speaks {SCHEMA_VERSION})")
+    return data
+
+
+def _field(data: dict, name: str) -> Any:
+    if name not in data:
+        raise MessageError(f"field '{name}' is missing")
+    return data[name]
+
+
+def _number(value: Any, name: str, minimum: float = -math.inf, maximum: float = math.inf) -> float:
+    if type(value) not in (int, float):
+        raise MessageError(f"field '{name}' must be a number, got {type(value).__name__}")
+    number = float(value)
+    if not math.isfinite(number):
+        raise MessageError(f"field '{name}' is not finite")
+    if not minimum <= number <= maximum:
+        raise MessageError(f"field '{name}' = {number:g} is outside [{minimum:g}, {maximum:g}]")
+    return number
+
+
+def _integer(value: Any, name: str, minimum: int = 0, maximum: int = MAX_ID) -> int:
+    if type(value) is not int:
+        raise MessageError(f"field '{name}' must be an integer, got {type(value).__name__}")
+    if not minimum <= value <= maximum:
+        raise MessageError(f"field '{name}' = {value} is outside [{minimum}, {maximum}]")
+    return value
+
+
+def _vector(value: Any, name: str, size: int) -> np.ndarray:
+    if not isinstance(value, list) or len(value) != size:
+        raise MessageError(f"field '{name}' must be a list of {size} numbers")
+    return np.array([_number(x, name) for x in value], dtype=float)
+
+
+def _choice(value: Any, name: str, choices: tuple[str, ...]) -> str:
+    if not isinstance(value, str) or value not in choices:
+        raise MessageError(f"field '{name}' must be one of {', '.join(choices)}, got {value!r}"[:200])
+    return value
+
+
+def _dumps(data: dict) -> bytes:
+    try:
+        return json.dumps(data, allow_nan=False, separators=(",", ":")).encode()
+    except ValueError as exc:
+        raise MessageError(f"cannot encode: {exc}") from None
+
+
+# -- state -------------------------------------------------------------------------------------
+def encode_state(s: State) -> bytes:
+    return _dumps({
+        "v": SCHEMA_VERSION, "kind": s.kind, "id": int(s.id), "t": round(float(s.t), 4),
+        "p": [round(float(s.position[0]), 4), round(float(s.position[1]), 4)],
+        "vel": [round(float(s.velocity[0]), 4), round(float(s.velocity[1]), 4)],
+        "r": float(s.radius), "status": str(s.status), "tracked": [[k, int(i)] for k, i in s.tracked],
+    })
+
+
+def decode_state(payload: bytes) -> State:
+    d = _object(payload)
+    kind = _choice(_field(d, "kind"), "kind", ("vehicle", "obstacle"))
+    tracked_raw = d.get("tracked", [])
+    if not isinstance(tracked_raw, list) or len(tracked_raw) > MAX_TRACKED:
+        raise MessageError(f"field 'tracked' must be a list of at most {MAX_TRACKED} [kind, id] pairs")
+    tracked = []
+    for pair in tracked_raw:
+        if not isinstance(pair, list) or len(pair) != 2:
+            raise MessageError("field 'tracked' must hold [kind, id] pairs")
+        tracked.append((_choice(pair[0], "tracked", ("vehicle", "obstacle")), _integer(pair[1], "tracked")))
+    return State(
+        kind, _integer(_field(d, "id"), "id"), _number(_field(d, "t"), "t", 0.0),
+        _vector(_field(d, "p"), "p", 2), _vector(_field(d, "vel"), "vel", 2),
+        _number(_field(d, "r"), "r", 0.0, 1000.0), _choice(d.get("status", ""), "status", STATUSES[kind]), tuple(tracked),
+    )
+
+
+# -- mission -----------------------------------------------------------------------------------
+def encode_mission(m: Mission) -> bytes:
+    points = np.round(np.asarray(m.waypoints, dtype=float).reshape(-1, 2), 4).tolist()
+    return _dumps({"v": SCHEMA_VERSION, "id": int(m.id), "waypoints": points})
+
+
+def decode_mission(payload: bytes) -> Mission:
+    d = _object(payload)
+    raw = _field(d, "waypoints")
+    if not isinstance(raw, list) or len(raw) > MAX_WAYPOINTS:
+        raise MessageError(f"field 'waypoints' must be a list of at most {MAX_WAYPOINTS} [x, y] points")
+    points = np.array([_vector(p, "waypoints", 2) for p in raw], dtype=float).reshape(-1, 2)
+    return Mission(_integer(_field(d, "id"), "id"), points)
+
+
+# -- wind forecast -----------------------------------------------------------------------------
+def encode_forecast(f: Forecast) -> bytes:
+    return _dumps({
+        "v": SCHEMA_VERSION, "scenario": f.scenario, "bounds": [float(b) for b in f.bounds], "rows": int(f.rows),
+        "cols": int(f.cols), "zeta": float(f.zeta), "speeds": np.asarray(f.speeds, dtype=float).round(6).tolist(),
+    })
+
+
+def decode_forecast(payload: bytes) -> Forecast:
+    d = _object(payload)
+    rows = _integer(_field(d, "rows"), "rows", 1, MAX_REGIONS)
+    cols = _integer(_field(d, "cols"), "cols", 1, MAX_REGIONS)
+    raw = _field(d, "speeds")
+    if not isinstance(raw, list) or len(raw) != rows * cols:
+        raise MessageError(f"field 'speeds' must be a list of rows x cols = {rows * cols} numbers")
+    speeds = np.array([_number(x, "speeds", 0.0) for x in raw], dtype=float)
+    name = _field(d, "scenario")
+    if not isinstance(name, str) or len(name) > 200:
+        raise MessageError("field 'scenario' must be a string of at most 200 characters")
+    bounds = tuple(_vector(_field(d, "bounds"), "bounds", 4).tolist())
+    if not (bounds[0] < bounds[1] and bounds[2] < bounds[3]):
+        raise MessageError("field 'bounds' must be [x_min, x_max, y_min, y_max] with min < max")
+    return Forecast(name, bounds, rows, cols, _number(_field(d, "zeta"), "zeta", 0.0), speeds)
