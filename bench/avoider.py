@@ -55,7 +55,7 @@ def main() -> None:
     torch.set_num_threads(1)
     ours = load_policy()
     net = PolicyNetwork()
-    net.load_state_dict(torch.load(WEIGHTS, weights_only=True))
+    net.load_state_dict(torch.load(WEIGHTS.with_suffix(".pt"), weights_only=True))
     net.eval()
     rng = np.random.default_rng(0)
     print(f"machine: {machine()}")

@@ -4,8 +4,8 @@
   gcs fly SCENARIO [--db URL] [--spawn-sitl] [--speedup X] [--out DIR] [--direct] [--time-limit S]
   gcs plan SCENARIO [--db URL] [--out DIR]
 
-Exit status: 0 flown and every UAV reached its target, 1 a UAV did not (crashed, lost,
-unfinished) or the flight could not go on, 2 bad input, 3 no feasible path, 4 database problem.
+Exit statuses: `planner.exits` (0 every UAV reached its target, 1 a UAV did not, 2 bad input,
+3 no feasible path, 4 database, 5 no vehicles answered, 6 the flight could not go on, 130 Ctrl-C).
 """
 
 from __future__ import annotations
@@ -14,9 +14,11 @@ import argparse
 import sys
 from pathlib import Path
 
-from planner.astar import NoPathError
-from planner.database import StoreError, open_store
-from planner.scenario import Scenario, ScenarioError, load_scenario
+from planner import exits
+from planner.database import open_store
+from planner.offline import build_database
+from planner.outputs import writable_directory
+from planner.scenario import Scenario, load_scenario
 from planner.service import PlanningService, mission_key
 from utm_protocol.avoiders import AVOIDER_NAMES, DEFAULT_AVOIDER
 
@@ -32,22 +34,21 @@ def _positive_float(text: str) -> float:
 
 def ensure_database(scenario: Scenario, db: str | None, count: int, say) -> None:
     """Build the offline database (IV.A) for this mission if the store holds none of its plans."""
+    import os
+
     with open_store(db) as store:
         mission = store.find_mission(mission_key(scenario)[0])
         if mission is not None and next(store.plans_after(mission), None) is not None:
             return
-        where = store.url
-    say(f"building the historical database for {scenario.name} in {where} ({count} wind scenarios)...")
-    from planner.cli import main as planner_main
-
-    args = ["db", "build", str(scenario.path), "--count", str(count), "--quiet"] + (["--db", db] if db else [])
-    if planner_main(args) != 0:
-        raise StoreError(f"{where}: building the database failed")
+        say(f"building the historical database for {scenario.name} in {store.url} ({count} wind scenarios)...")
+        done = build_database(scenario, store, count, workers=os.cpu_count() or 1)
+    say(f"stored {done.stored} of {done.generated} wind scenarios with A* paths in {done.seconds:.1f} s"
+        + (f"; {len(done.infeasible)} had no feasible path for some UAV" if done.infeasible else ""))
 
 
 def fly(scenario: Scenario, args: argparse.Namespace, say=print) -> int:
     from gcs.sitl import SpawnedFleet
-    from gcs.station import GroundStation, StationError, StationOptions, summary_table
+    from gcs.station import GroundStation, StationOptions, summary_table
 
     fleet = None
     options = StationOptions(db=args.db, out=Path(args.out), speedup=args.speedup, live=not args.quiet,
@@ -63,9 +64,6 @@ def fly(scenario: Scenario, args: argparse.Namespace, say=print) -> int:
     try:
         station.connect()
         data = station.run(direct=args.direct, time_limit=args.time_limit)
-    except StationError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
     finally:
         station.close()
         if fleet is not None:
@@ -75,11 +73,14 @@ def fly(scenario: Scenario, args: argparse.Namespace, say=print) -> int:
     say(summary_table(data))
     say(f"report {data['files']['report']}; picture {data['files']['figure']}; "
         f"telemetry logs {', '.join(data['files']['tlogs'])}; QGroundControl plans {', '.join(data['files']['plans'])}")
-    return 0 if data["all_reached"] and not any(u["separation_violations"] for u in data["uavs"]) else 1
+    if data["interrupted"]:
+        return exits.INTERRUPTED
+    return exits.OK if data["all_reached"] and not any(u["separation_violations"] for u in data["uavs"]) else exits.MISSION_FAILED
 
 
 def cmd_fly(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
+    writable_directory(args.out)  # before anything is built, spawned or flown
     if args.build_db:
         ensure_database(scenario, args.db, args.build_db, print)
     return fly(scenario, args)
@@ -87,6 +88,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     scenario = load_scenario(PAPER)
+    writable_directory(args.out)
     print(f"demo: the paper's IV.C experiment ({scenario.description})")
     ensure_database(scenario, args.db, 100, print)
     args.spawn_sitl = True
@@ -97,11 +99,12 @@ def cmd_plan(args: argparse.Namespace) -> int:
     from gcs.mission import write_plans
 
     scenario = load_scenario(args.scenario)
+    out = writable_directory(args.out)
     with open_store(args.db) as store:
         result = PlanningService(store).plan(scenario, scenario.current_wind(args.wind_seed))
     for u in result.uavs:
         print(f"UAV {u.uav_id}: {len(u.waypoints)} waypoints, {u.length:.1f} m ({u.method})")
-    files = write_plans(Path(args.out), scenario, {u.uav_id: u.waypoints for u in result.uavs})
+    files = write_plans(out, scenario, {u.uav_id: u.waypoints for u in result.uavs})
     print(f"QGroundControl plans: {', '.join(str(f) for f in files)}")
     return 0
 
@@ -148,23 +151,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    try:
-        return args.func(args)
-    except ScenarioError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except NoPathError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 3
-    except StoreError as exc:
-        print(f"error: database {exc}", file=sys.stderr)
-        return 4
-    except (RuntimeError, OSError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+    return exits.run(lambda: args.func(args))
 
 
 if __name__ == "__main__":

@@ -184,11 +184,17 @@ class MavlinkClient:
             with self._lock:
                 self._waiters.remove(waiter)
 
-    def wait_heartbeats(self, system_ids: list[int], timeout: float = 10.0) -> None:
+    def wait_heartbeats(self, system_ids: list[int], timeout: float = 10.0,
+                        on_wait: Callable[[list[int], float], None] | None = None) -> None:
+        """Wait until every vehicle's heartbeat has been heard; ``on_wait(missing, seconds left)`` once a second meanwhile."""
         deadline = time.time() + timeout
+        next_word = time.time() + 1.0
         while time.time() < deadline:
             if all(s in self.vehicles for s in system_ids):
                 return
+            if on_wait is not None and time.time() >= next_word:
+                next_word += 1.0
+                on_wait([s for s in system_ids if s not in self.vehicles], deadline - time.time())
             time.sleep(0.05)
         missing = [s for s in system_ids if s not in self.vehicles]
         raise LinkError(f"no heartbeat from vehicle(s) {missing} within {timeout:g} s on UDP port {self.port}")

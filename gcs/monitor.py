@@ -4,6 +4,11 @@ Positions come from the UTM state bus (zenoh, every control step in simulated ti
 separations and deviations are measured at the vehicles' own rate; mission progress, crash
 reports and liveness come over MAVLink. A vehicle whose heartbeat has been silent for
 ``lost_after`` wall seconds is marked lost and the others carry on.
+
+Separation is the gap between two discs: centre distance minus both radii (negative: they
+overlap). Clearance to static obstacles and to regions of wind above zeta is the gap between the
+UAV's disc and the shape. Times in events are flight time: simulated seconds since the first
+state heard after the missions started, the clock of the report's table.
 """
 
 from __future__ import annotations
@@ -16,22 +21,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from gcs.link import MavlinkClient
+from planner.geometry import distance_to_polyline, polyline_length
 from planner.scenario import Scenario
 from utm_protocol import statustext
 from utm_protocol.messages import State
 
 BUS_CRASH = "crashed (reported on the bus)"  # until the vehicle's own STATUSTEXT says why
-
-
-def cross_track(point: np.ndarray, polyline: np.ndarray) -> float:
-    """Distance from a point to the nearest segment of a polyline."""
-    a, b = polyline[:-1], polyline[1:]
-    if len(a) == 0:
-        return float(np.hypot(*(point - polyline[0])))
-    ab = b - a
-    t = np.clip(np.einsum("ij,ij->i", point - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12), 0.0, 1.0)
-    nearest = a + t[:, None] * ab
-    return float(np.min(np.hypot(*(point - nearest).T)))
 
 
 @dataclass
@@ -47,7 +42,9 @@ class UavRecord:
     lost: bool = False
     lost_at: float | None = None  # wall time it was marked lost
     min_separation_uav: float = math.inf  # centre distance minus both radii
-    min_separation_obstacle: float = math.inf
+    min_separation_obstacle: float = math.inf  # to dynamic obstacles
+    min_clearance_static: float = math.inf  # disc to static obstacles
+    min_clearance_strong_wind: float = math.inf  # disc to regions with wind above zeta
     separation_violations: int = 0
     max_cross_track: float = 0.0
     cross_track_sum: float = 0.0
@@ -70,10 +67,7 @@ class UavRecord:
         return self.finished - self.started
 
     def flown_length(self) -> float:
-        if len(self.trajectory) < 2:
-            return 0.0
-        points = np.asarray(self.trajectory)[:, 1:]
-        return float(np.hypot(*np.diff(points, axis=0).T).sum())
+        return polyline_length(np.asarray(self.trajectory).reshape(-1, 3)[:, 1:])
 
 
 class Monitor:
@@ -83,8 +77,19 @@ class Monitor:
         self.obstacles: dict[int, list[tuple[float, float, float]]] = {}
         self._latest: dict[tuple[str, int], State] = {}
         self._lock = threading.Lock()
-        self.events: list[str] = []
+        self.events: list[dict] = []  # {"flight_time_s", "text"}
         self.sim_time = 0.0  # the latest simulated time heard
+        self.began: float | None = None  # simulated time of the first state of the flight
+        self.interrupted = False
+
+    def flight_time(self) -> float:
+        """Simulated seconds since the flight began (0 before any state)."""
+        return 0.0 if self.began is None else self.sim_time - self.began
+
+    def note(self, text: str, t: float | None = None) -> None:
+        """An event at simulated time t (default: now), kept with its flight time."""
+        at = self.sim_time if t is None else t
+        self.events.append({"flight_time_s": None if self.began is None else round(at - self.began, 2), "text": text})
 
     def on_state(self, s: State) -> None:
         """Called for every state heard on the bus (from zenoh's thread)."""
@@ -95,6 +100,8 @@ class Monitor:
                 return
             self._latest[key] = s
             self.sim_time = max(self.sim_time, s.t)
+            if self.began is None:
+                self.began = s.t
             if s.kind == "obstacle":
                 self.obstacles.setdefault(s.id, []).append((s.t, float(s.position[0]), float(s.position[1])))
                 self._separations(s)
@@ -107,20 +114,26 @@ class Monitor:
             first_crash = s.status == "crashed" and record.status != "crashed"  # where it came down is part of the flight
             if record.started is not None and (s.status in ("flying", "done") or first_crash):
                 record.trajectory.append((s.t, float(s.position[0]), float(s.position[1])))
-                deviation = cross_track(np.asarray(s.position, dtype=float), record.planned)
+                deviation = distance_to_polyline(s.position, record.planned)
                 record.max_cross_track = max(record.max_cross_track, deviation)
                 record.cross_track_sum += deviation
                 record.cross_track_count += 1
-                region = self.scenario.regions.region_index(float(s.position[0]), float(s.position[1]))
-                if self.wind[region] > self.scenario.wind.zeta:
-                    record.entered_strong_wind = True
+                self._clearances(record, s)
             if s.status == "done" and record.finished is None:
                 record.finished = s.t
-                self.events.append(f"UAV {s.id} reached its target at t = {s.t:.1f} s")
+                self.note(f"UAV {s.id} reached its target", s.t)
             if s.status == "crashed" and not record.crash_reason:
                 record.crash_reason = BUS_CRASH
             record.status = s.status
             self._separations(s)
+
+    def _clearances(self, record: UavRecord, s: State) -> None:
+        x, y = float(s.position[0]), float(s.position[1])
+        world = self.scenario.world
+        if self.wind[self.scenario.regions.region_index(x, y)] > self.scenario.wind.zeta:
+            record.entered_strong_wind = True
+        record.min_clearance_static = min(record.min_clearance_static, world.obstacle_distance(x, y) - record.radius)
+        record.min_clearance_strong_wind = min(record.min_clearance_strong_wind, world.strong_wind_distance(x, y, self.wind) - record.radius)
 
     def _separations(self, s: State) -> None:
         for key, other in self._latest.items():
@@ -152,11 +165,11 @@ class Monitor:
                     crash = statustext.parse_crash(text)
                     if crash is not None and crash[0] == uav_id and record.crash_reason in ("", BUS_CRASH):
                         record.crash_reason = crash[1]
-                        self.events.append(text)
+                        self.note(text)
                 if not record.lost and record.finished is None and now - state.last_heartbeat > self.lost_after:
                     record.lost = True
                     record.lost_at = now
-                    self.events.append(f"UAV {uav_id} lost: no heartbeat for {now - state.last_heartbeat:.1f} s")
+                    self.note(f"UAV {uav_id} lost: no heartbeat for {now - state.last_heartbeat:.1f} s")
 
     def finished(self) -> bool:
         return all(r.outcome != "unfinished" for r in self.uavs.values())

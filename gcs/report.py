@@ -1,19 +1,44 @@
-"""The flight report: JSON per UAV and the sum of flight times J, and a picture like Figures 6 to 8."""
+"""The flight report: JSON per UAV and the sum of flight times J, and a picture like Figures 6 to 8.
+
+``report.json`` is strict JSON (RFC 8259): no NaN or Infinity, a measure that has no value (no
+neighbour ever seen, no flight time) is null. Separation is the gap between two discs (centre
+distance minus both radii); clearance is the gap between a UAV's disc and a static obstacle or a
+region of wind above zeta. Event times are flight time, as in the table.
+"""
 
 from __future__ import annotations
 
 import json
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from gcs.monitor import Monitor
+from planner.geometry import polyline_length
 from planner.scenario import Scenario
+
+DEFINITIONS = {
+    "separation": "gap between two discs: centre distance minus both radii (m; negative = overlap)",
+    "clearance": "gap between a UAV's disc and a static obstacle or a region of wind above zeta (m)",
+    "flight_time_s": "simulated seconds from the first state heard after the missions started",
+}
 
 
 def _finite(value: float | None, digits: int = 3) -> float | None:
     return None if value is None or not math.isfinite(value) else round(float(value), digits)
+
+
+def strict(value: Any) -> Any:
+    """A copy of a JSON-able value with every non-finite float replaced by None."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: strict(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [strict(v) for v in value]
+    return value
 
 
 def report(monitor: Monitor, scenario: Scenario, planning: dict) -> dict:
@@ -24,54 +49,65 @@ def report(monitor: Monitor, scenario: Scenario, planning: dict) -> dict:
             "outcome": r.outcome,
             "crash_reason": r.crash_reason,
             "flight_time_s": _finite(r.flight_time),
-            "planned_length_m": round(float(np.hypot(*np.diff(r.planned, axis=0).T).sum()), 3),
+            "planned_length_m": round(polyline_length(r.planned), 3),
             "flown_length_m": round(r.flown_length(), 3),
             "min_separation_to_uavs_m": _finite(r.min_separation_uav),
-            "min_separation_to_obstacles_m": _finite(r.min_separation_obstacle),
+            "min_separation_to_dynamic_obstacles_m": _finite(r.min_separation_obstacle),
+            "min_clearance_to_static_obstacles_m": _finite(r.min_clearance_static),
+            "min_clearance_to_strong_wind_m": _finite(r.min_clearance_strong_wind),
             "separation_violations": r.separation_violations,
             "max_cross_track_m": round(r.max_cross_track, 3),
             "mean_cross_track_m": round(r.cross_track_sum / r.cross_track_count, 3) if r.cross_track_count else None,
             "entered_strong_wind": r.entered_strong_wind,
-            "avoider_filter_override_pct": r.filter_override_pct,
+            "avoider_filter_override_pct": _finite(r.filter_override_pct, 1),
         })
     times = [u["flight_time_s"] for u in uavs]
     return {
         "scenario": scenario.name,
+        "interrupted": monitor.interrupted,
         "uavs": uavs,
         "J_total_flight_time_s": round(sum(times), 3) if all(t is not None for t in times) else None,
         "all_reached": all(u["outcome"] == "completed" for u in uavs),
         "events": monitor.events,
         "planning": planning,
+        "definitions": DEFINITIONS,
     }
 
 
 def write_report(out: Path, data: dict) -> Path:
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(data, indent=2))
+    out.write_text(json.dumps(strict(data), indent=2, allow_nan=False))
     return out
 
 
 def trajectory_figure(out: Path, monitor: Monitor, scenario: Scenario, wind: np.ndarray,
                       title: str = "flown trajectories (planned dashed)") -> Path:
-    from planner.plots import PATH_COLOURS, draw_plan, plt
+    from planner.plots import OBSTACLE_COLOUR, draw_plan, plt, strong_wind_handle, uav_colour
 
-    fig, ax = plt.subplots(figsize=(7.5, 6.5))
+    fig, ax = plt.subplots(figsize=(9.5, 6.5))
     draw_plan(ax, scenario, wind, {}, f"{scenario.name}: {title}")
+    handles = []
+    for ident, track in monitor.obstacles.items():  # under the UAVs, so that a UAV's line shows through
+        points = np.asarray(track)[:, 1:]
+        handles += ax.plot(points[:, 0], points[:, 1], "-", color=OBSTACLE_COLOUR, linewidth=4.0, alpha=0.35, zorder=3,
+                           label=f"dynamic obstacle {ident}")
+        handles += ax.plot(*points[0], "s", color=OBSTACLE_COLOUR, markersize=7, zorder=4, label=f"obstacle {ident} start")
+        handles += ax.plot(*points[-1], "X", color=OBSTACLE_COLOUR, markersize=9, zorder=4, label=f"obstacle {ident} end")
     for i, uav in enumerate(scenario.uavs):
         record = monitor.uavs.get(uav.id)
         if record is None:
             continue
-        colour = PATH_COLOURS[i % len(PATH_COLOURS)]
-        ax.plot(record.planned[:, 0], record.planned[:, 1], "--", color=colour, linewidth=1.0, alpha=0.7)
+        colour = uav_colour(i)
+        ax.plot(record.planned[:, 0], record.planned[:, 1], "--", color=colour, linewidth=1.0, alpha=0.8, zorder=5)
         if record.trajectory:
             points = np.asarray(record.trajectory)[:, 1:]
-            ax.plot(points[:, 0], points[:, 1], "-", color=colour, linewidth=1.8, label=f"UAV {uav.id} ({record.outcome})")
-    for ident, track in monitor.obstacles.items():
-        points = np.asarray(track)[:, 1:]
-        ax.plot(points[:, 0], points[:, 1], ":", color="black", linewidth=1.5, label=f"dynamic obstacle {ident}")
-    ax.legend(loc="upper left", fontsize=8, framealpha=0.8)
+            handles += ax.plot(points[:, 0], points[:, 1], "-", color=colour, linewidth=1.6, zorder=6,
+                               label=f"UAV {uav.id} ({record.outcome})")
+    handles += ax.plot([], [], "--", color="grey", linewidth=1.0, label="planned path")
+    handles.append(strong_wind_handle(scenario))
+    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.28, 1.0), fontsize=8, framealpha=0.9, borderaxespad=0.0)
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
+    fig.savefig(out, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return out

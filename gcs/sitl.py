@@ -73,7 +73,7 @@ class SpawnedFleet:
         return self.ports.gcs_remote
 
     def _spawn(self, *args: str, listen: str) -> subprocess.Popen:
-        command = [sys.executable, "-m", "sim_vehicles", str(self.scenario), "--speedup", str(self.speedup),
+        command = [sys.executable, "-m", "sim_vehicles", "fly", str(self.scenario), "--speedup", str(self.speedup),
                    "--base-port", str(self.base), "--zenoh-listen", listen, "--avoider", self.avoider, "--quiet", *self.extra, *args]
         return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_die_with_parent)
 

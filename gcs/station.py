@@ -26,7 +26,10 @@ from gcs.link import LinkError, MavlinkClient
 from gcs.mission import mission_items, same_mission, write_plans
 from gcs.monitor import Monitor
 from gcs.report import report, trajectory_figure, write_report
+from planner import exits
 from planner.database import open_store
+from planner.exits import CliError
+from planner.geometry import polyline_length
 from planner.scenario import Scenario
 from planner.service import PlanningService, PlanResult
 from utm_protocol.bus import DEFAULT_ENDPOINT, Bus, make_config
@@ -46,8 +49,22 @@ class StationOptions:
     speedup: float = 1.0
 
 
-class StationError(Exception):
+class StationError(CliError):
     """The flight cannot go on; the message says why."""
+
+    status = exits.LINK
+
+
+class NoVehiclesError(StationError):
+    """No heartbeat, or no state on the bus, from some vehicle within the wait."""
+
+    status = exits.NO_VEHICLES
+
+
+class ScenarioMismatchError(StationError):
+    """The vehicles fly another world than the station's scenario."""
+
+    status = exits.BAD_INPUT
 
 
 def scenario_mismatch(scenario: Scenario, forecast: Forecast) -> list[str]:
@@ -70,7 +87,7 @@ def direct_paths(scenario: Scenario) -> dict[int, np.ndarray]:
 def flight_time_limit(scenario: Scenario, paths: dict[int, np.ndarray]) -> float:
     """Simulated seconds a flight may take: 3x the longest mission at its UAV's top speed, plus 10 s."""
     speed = {u.id: u.max_speed for u in scenario.uavs}
-    longest = max(float(np.hypot(*np.diff(p, axis=0).T).sum()) / speed[i] for i, p in paths.items())
+    longest = max(polyline_length(p) / speed[i] for i, p in paths.items())
     return 3.0 * longest + 10.0
 
 
@@ -93,18 +110,35 @@ class GroundStation:
         self.client.on_message(self._log_tlog)
         self.bus = Bus(make_config([], self.options.zenoh_connect))
         self.bus.on_states(self._on_state)
+        self.bus.on_liveliness(self._on_liveliness)
         ids = [u.id for u in self.scenario.uavs]
+        self.say(f"waiting up to {self.options.heartbeat_timeout:g} s for the heartbeats of vehicle(s) {ids} on UDP {self.client.port}")
         try:
-            self.client.wait_heartbeats(ids, timeout=self.options.heartbeat_timeout)
+            self.client.wait_heartbeats(ids, self.options.heartbeat_timeout,
+                                        lambda missing, left: self.say(f"  still waiting for the heartbeat of vehicle(s) {missing}: {left:.0f} s left"))
         except LinkError as exc:
-            raise StationError(str(exc)) from None
-        deadline = time.time() + self.options.heartbeat_timeout
-        while time.time() < deadline and not {s.id for s in self._pending if s.kind == "vehicle"} >= set(ids):
-            time.sleep(0.05)
-        heard = {s.id for s in self._pending if s.kind == "vehicle"}
-        if not heard >= set(ids):
-            raise StationError(f"no state on the zenoh bus ({', '.join(self.options.zenoh_connect)}) from vehicle(s) {sorted(set(ids) - heard)}")
+            raise NoVehiclesError(str(exc)) from None
+        self._wait_for_states(ids)
+        forecast = self.bus.get_wind_forecast(timeout=3.0)
+        if forecast is not None and (differences := scenario_mismatch(self.scenario, forecast)):
+            raise ScenarioMismatchError(f"the vehicles fly another world than {self.scenario.path}: theirs has {'; '.join(differences)}")
         self.say(f"connected to {len(ids)} vehicles on UDP {self.client.port} (system ids {ids}) and on zenoh")
+
+    def _wait_for_states(self, ids: list[int]) -> None:
+        where = ", ".join(self.options.zenoh_connect)
+        deadline = time.time() + self.options.heartbeat_timeout
+        next_word = time.time() + 1.0
+        missing = set(ids)
+        while time.time() < deadline:
+            with self._lock:
+                missing = set(ids) - {s.id for s in self._pending if s.kind == "vehicle"}
+            if not missing:
+                return
+            if time.time() >= next_word:
+                next_word += 1.0
+                self.say(f"  waiting for the states of vehicle(s) {sorted(missing)} on zenoh ({where}): {deadline - time.time():.0f} s left")
+            time.sleep(0.05)
+        raise NoVehiclesError(f"no state on the zenoh bus ({where}) from vehicle(s) {sorted(missing)} within {self.options.heartbeat_timeout:g} s")
 
     def close(self) -> None:
         if self.bus is not None:
@@ -121,6 +155,12 @@ class GroundStation:
                 self._pending.append(s)
                 return
         self.monitor.on_state(s)
+
+    def _on_liveliness(self, kind: str, ident: int, alive: bool) -> None:
+        """A vehicle's liveliness token appeared or vanished (zenoh's thread): noted as an event during the flight."""
+        monitor = self.monitor
+        if monitor is not None and kind == "vehicle" and ident in monitor.uavs:
+            monitor.note(f"UAV {ident} {'joined' if alive else 'left'} the zenoh bus (liveliness token {'declared' if alive else 'gone'})")
 
     def _log_tlog(self, system_id: int, msg: Any) -> None:
         """MAVProxy's .tlog: each packet after its receive time as big-endian microseconds."""
@@ -220,40 +260,48 @@ class GroundStation:
             self.monitor = Monitor(self.scenario, paths, self.client, wind, self.options.lost_after)
             self._pending = []  # states from before the flight are not part of it
         self.start()
-        # the limit counts from the vehicles' time at the start, not from their clocks' zero: set-up
-        # (planning, uploads) already took simulated time, and no state may have come in yet
-        began: float | None = None
+        try:
+            self._watch(time_limit, on_tick)
+            time.sleep(0.3)  # the last states
+        except KeyboardInterrupt:  # Ctrl-C: what has been flown is still reported
+            self.monitor.interrupted = True
+            self.monitor.note("interrupted (Ctrl-C): the flight was not finished; the report is partial")
+        self.monitor.check_links()
+        for event in self.monitor.events:
+            self.say(f"  event at {event['flight_time_s'] if event['flight_time_s'] is not None else '-'} s: {event['text']}")
+        return self.monitor
+
+    def _watch(self, time_limit: float, on_tick: Callable[[Monitor], None] | None) -> None:
+        """Until every UAV has finished or `time_limit` simulated seconds of flight (or, should the
+        vehicles' clock stall, that long in wall time plus 20 s)."""
+        monitor = self.monitor
         deadline = time.time() + time_limit / self.options.speedup + 20.0
         next_line = 0.0
         while time.time() < deadline:
-            if began is None and self.monitor.sim_time > 0:
-                began = self.monitor.sim_time
-            self.monitor.check_links()
+            monitor.check_links()
             if on_tick is not None:
-                on_tick(self.monitor)
-            if self.monitor.finished():
-                break
-            if began is not None and self.monitor.sim_time - began >= time_limit:
+                on_tick(monitor)
+            if monitor.finished():
+                return
+            if monitor.flight_time() >= time_limit:
                 self.say(f"time limit: {time_limit:.0f} s of flight, unfinished UAVs stay so")
-                break
+                return
             if self.options.live and time.time() >= next_line:
                 next_line = time.time() + 1.0
-                self.say(self.monitor.live_line())
+                self.say(monitor.live_line())
             time.sleep(0.05)
-        time.sleep(0.3)  # the last states
-        self.monitor.check_links()
-        for event in self.monitor.events:
-            self.say(f"  event: {event}")
-        return self.monitor
 
     def outputs(self, monitor: Monitor, wind: np.ndarray, paths: dict[int, np.ndarray], planning: dict, direct: bool = False) -> dict:
         out = self.options.out
         data = report(monitor, self.scenario, planning)
+        data["bus_rejected"] = self.bus.rejected_total if self.bus is not None else 0
         for f in self._tlogs.values():
             f.flush()
         title = "flown trajectories, no path planning (direct)" if direct else "flown trajectories (planned dashed)"
+        if monitor.interrupted:
+            title += ", interrupted"
         data["files"] = {
-            "report": str(write_report(out / "report.json", data)),
+            "report": str(out / "report.json"),
             "figure": str(trajectory_figure(out / "trajectories.png", monitor, self.scenario, wind, title)),
             "plans": [str(p) for p in write_plans(out, self.scenario, paths)],
             "tlogs": [str(out / f"uav{i}.tlog") for i in sorted(self._tlogs)],
@@ -276,12 +324,18 @@ def planning_record(result: PlanResult, wind_source: str) -> dict:
 
 
 def summary_table(data: dict) -> str:
-    lines = [f"{'UAV':>4} {'outcome':>10} {'time s':>8} {'length m':>9} {'min sep UAV':>12} {'min sep obst':>13} {'max xtrack':>11}"]
+    """The report as a table: separations are disc-to-disc gaps, clearances disc-to-shape gaps (m)."""
+    columns = [("UAV", 4), ("outcome", 10), ("time s", 8), ("length m", 9), ("sep UAV", 8), ("sep dyn obst", 13),
+               ("clear static", 13), ("clear wind", 11), ("max xtrack", 11)]
+    keys = ["flight_time_s", "flown_length_m", "min_separation_to_uavs_m", "min_separation_to_dynamic_obstacles_m",
+            "min_clearance_to_static_obstacles_m", "min_clearance_to_strong_wind_m", "max_cross_track_m"]
     fmt = lambda v, w: f"{v:>{w}.1f}" if isinstance(v, (int, float)) else f"{'-':>{w}}"  # noqa: E731
+    lines = [" ".join(f"{name:>{w}}" for name, w in columns)]
     for u in data["uavs"]:
-        lines.append(f"{u['id']:>4} {u['outcome']:>10} {fmt(u['flight_time_s'], 8)} {fmt(u['flown_length_m'], 9)} "
-                     f"{fmt(u['min_separation_to_uavs_m'], 12)} {fmt(u['min_separation_to_obstacles_m'], 13)} {fmt(u['max_cross_track_m'], 11)}")
+        cells = [f"{u['id']:>4}", f"{u['outcome']:>10}"] + [fmt(u[k], w) for k, (_, w) in zip(keys, columns[2:])]
+        lines.append(" ".join(cells))
     j = data["J_total_flight_time_s"]
     lines.append(f"J = sum of flight times = {j:.1f} s" if j is not None else "J undefined: not every UAV reached its target")
+    if data.get("interrupted"):
+        lines.append("interrupted: the flight did not finish; this report is partial")
     return "\n".join(lines)
-

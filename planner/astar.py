@@ -24,6 +24,7 @@ from typing import Protocol
 import numba
 import numpy as np
 
+from planner.geometry import polyline_length
 from planner.gridsearch import WORKSPACE, Workspace, heap_pop, heap_push, heap_reserve, heuristic, open_start, trace_cells
 from planner.jps import jps_search
 from planner.world import FreeSpace
@@ -55,12 +56,6 @@ class GridPath:
     waypoints: np.ndarray
     length: float
     expanded: int = 0
-
-    @staticmethod
-    def polyline_length(waypoints: np.ndarray) -> float:
-        if len(waypoints) < 2:
-            return 0.0
-        return float(np.hypot(*np.diff(waypoints, axis=0).T).sum())
 
 
 @numba.njit(cache=True)
@@ -171,7 +166,7 @@ def astar(
         [grid.x_min + (cells % grid.nx + 0.5) * grid.beta, grid.y_min + (cells // grid.nx + 0.5) * grid.beta]
     )
     waypoints = _dedupe(np.vstack([np.asarray(start, float), centroids, np.asarray(goal, float)]))
-    return GridPath(waypoints, GridPath.polyline_length(waypoints), int(expanded))
+    return GridPath(waypoints, polyline_length(waypoints), int(expanded))
 
 
 def _dedupe(points: np.ndarray) -> np.ndarray:
@@ -183,7 +178,7 @@ def _dedupe(points: np.ndarray) -> np.ndarray:
 def shortcut(space: FreeSpace, path: GridPath) -> GridPath:
     """Line of sight: from each kept waypoint jump to one still visible whose successor is not."""
     waypoints = path.waypoints[space.line_of_sight(path.waypoints)]
-    return GridPath(waypoints, GridPath.polyline_length(waypoints), path.expanded)
+    return GridPath(waypoints, polyline_length(waypoints), path.expanded)
 
 
 @dataclass(frozen=True)

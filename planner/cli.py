@@ -1,7 +1,6 @@
 """`planner` command line: plan with A*, generate wind scenarios, build and query the database.
 
-Exit status: 0 done, 2 bad input (scenario file, wind file, arguments), 3 no feasible path,
-4 database problem (cannot connect, wrong schema), 1 other errors.
+Exit statuses: `planner.exits` (0 done, 2 bad input, 3 no feasible path, 4 database problem).
 """
 
 from __future__ import annotations
@@ -15,24 +14,16 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.astar import NoPathError, UavPath, plan_all
-from planner.database import StoreError, open_store
-from planner.scenario import Scenario, ScenarioError, load_scenario
-from planner.service import PlanningService, UavPlan
+from planner import exits
+from planner.astar import UavPath
+from planner.database import Store, open_store
+from planner.exits import BAD_INPUT, CliError
+from planner.offline import build_database, plan_scenario
+from planner.outputs import plot_file, writable_directory
+from planner.scenario import Scenario, load_scenario
+from planner.service import PlanningService
 from planner.similarity import SimilarityParams
 from planner.wind import scenarios as wind_scenarios
-
-EXIT_BAD_INPUT = 2
-EXIT_NO_PATH = 3
-EXIT_DATABASE = 4
-
-
-class CliError(Exception):
-    """A user-facing error: printed without a traceback, with its exit status."""
-
-    def __init__(self, message: str, status: int = 1) -> None:
-        super().__init__(message)
-        self.status = status
 
 
 def _non_negative_int(text: str) -> int:
@@ -47,14 +38,6 @@ def _positive_int(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
     return value
-
-
-def plan_scenario(scenario: Scenario, wind: np.ndarray) -> list[UavPath]:
-    """Fresh A* (Algorithm 1) for every UAV, C_free built once per radius."""
-    planning = scenario.planning
-    return plan_all(
-        scenario.world.free_spaces(wind), scenario.uavs, planning.epsilon, planning.heuristic, planning.shortcut, planning.search
-    )
 
 
 def _plan_json(plans: list[UavPath], seconds: float) -> dict:
@@ -74,8 +57,16 @@ def _plan_json(plans: list[UavPath], seconds: float) -> dict:
     }
 
 
+def say_created(store: Store) -> None:
+    """Commands that write may make a new database; they say so."""
+    if store.created:
+        print(f"created a new planner database at {store.url}", file=sys.stderr)
+
+
 def cmd_plan(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
+    if args.plot:
+        plot_file(args.plot)
     wind = scenario.current_wind(args.wind_seed)
     began = time.perf_counter()
     plans = plan_scenario(scenario, wind)
@@ -99,10 +90,9 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
 def cmd_wind(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
+    out = writable_directory(args.out)
     speeds = wind_scenarios(scenario.wind, scenario.regions, args.count, args.wind_seed)
-    out = Path(args.out)
     try:
-        out.mkdir(parents=True, exist_ok=True)
         np.save(out / "wind.npy", speeds)
         meta = {
             "scenario": str(scenario.path),
@@ -123,92 +113,73 @@ def cmd_wind(args: argparse.Namespace) -> int:
     return 0
 
 
-_WORKER_SCENARIO: Scenario | None = None
-
-
-def _init_worker(path: str) -> None:
-    global _WORKER_SCENARIO
-    _WORKER_SCENARIO = load_scenario(path)
-
-
-def _plan_snapshot(job: tuple[int, np.ndarray]) -> tuple[int, list[UavPlan] | str, float]:
-    index, wind = job
-    began = time.perf_counter()
-    try:
-        plans = plan_scenario(_WORKER_SCENARIO, wind)
-    except NoPathError as exc:
-        return index, str(exc), time.perf_counter() - began
-    return index, [UavPlan(p.uav_id, p.path.waypoints, p.path.length, "astar") for p in plans], time.perf_counter() - began
-
-
 def cmd_db_build(args: argparse.Namespace) -> int:
-    import multiprocessing
-
     from tqdm import tqdm
 
     scenario = load_scenario(args.scenario)
-    speeds = wind_scenarios(scenario.wind, scenario.regions, args.count, args.wind_seed)
-    jobs = list(enumerate(speeds))
-    workers = max(1, min(args.workers, len(jobs)))
-    pool = multiprocessing.get_context("fork").Pool(workers, _init_worker, (str(scenario.path),)) if workers > 1 else None
-    if pool is None:
-        _init_worker(str(scenario.path))
-    skipped: list[str] = []
-    began = time.perf_counter()
-    try:
-        with open_store(args.db) as store:
-            service = PlanningService(store)
-            results = pool.imap(_plan_snapshot, jobs) if pool else map(_plan_snapshot, jobs)
-            for index, outcome, seconds in tqdm(results, total=len(jobs), desc="offline A*", unit="scenario", disable=args.quiet):
-                if isinstance(outcome, str):
-                    skipped.append(f"scenario {index}: {outcome}")
-                    continue
-                service.insert(scenario, speeds[index], outcome, seconds)
-            stored = store.stats()["plans"]
-            where = store.url
-    finally:
-        if pool:
-            pool.terminate()
-    made = len(jobs) - len(skipped)
-    print(f"stored {made} of {len(jobs)} wind scenarios with A* paths for {len(scenario.uavs)} UAVs in {time.perf_counter() - began:.1f} s "
-          f"({workers} worker{'s' if workers > 1 else ''}); {where} now holds {stored} plans")
-    if skipped:
-        print(f"skipped {len(skipped)} scenarios in which a UAV has no feasible path, e.g.:")
-        for line in skipped[:3]:
+    with open_store(args.db) as store:
+        say_created(store)
+        done = build_database(scenario, store, args.count, args.wind_seed, args.workers, args.force,
+                              progress=lambda results: tqdm(results, desc="offline A*", unit="scenario", disable=args.quiet))
+        where = store.url
+    workers = f"{done.workers} worker{'s' if done.workers > 1 else ''}"
+    print(f"stored {done.stored} of {done.generated} wind scenarios with A* paths for {len(scenario.uavs)} UAVs in {done.seconds:.1f} s "
+          f"({workers}); {where} now holds {done.plans_in_store} plans")
+    if done.already_stored:
+        print(f"skipped {done.already_stored} scenarios already stored for this mission (--force stores them again)")
+    if done.infeasible:
+        print(f"skipped {len(done.infeasible)} scenarios in which a UAV has no feasible path, e.g.:")
+        for line in done.infeasible[:3]:
             print(f"  {line}")
     return 0
 
 
+def _snapshots_of(data: np.ndarray, rows: int, cols: int, path: str) -> np.ndarray:
+    """(N, rows * cols) snapshots from an array shaped (L,), (rows, cols), (N, L) or (N, rows, cols);
+    any other shape is a grid that does not match the scenario's, refused rather than reshaped."""
+    regions = rows * cols
+    shape = data.shape
+    if shape in ((regions,), (rows, cols)):
+        return data.reshape(1, regions)
+    if len(shape) == 2 and shape[1] == regions or len(shape) == 3 and shape[1:] == (rows, cols):
+        return data.reshape(len(data), regions)
+    raise CliError(f"{path}: a wind grid shaped {'x'.join(map(str, shape)) or 'scalar'} does not match the scenario's "
+                   f"{rows} x {cols} regions (give {regions} speeds per snapshot, or rows x cols)", BAD_INPUT)
+
+
 def load_wind_file(path: str, scenario: Scenario, index: int) -> np.ndarray:
-    """Wind speeds from .npy or .json (a list, rows x cols, or `planner wind` output)."""
+    """Wind speeds from .npy or .json (a list, rows x cols, or `planner wind` output) on the scenario's grid."""
     file = Path(path)
-    regions = scenario.wind.rows * scenario.wind.cols
+    rows, cols = scenario.wind.rows, scenario.wind.cols
     try:
         if file.suffix.lower() == ".npy":
             data = np.load(file, allow_pickle=False)
         else:
             raw = json.loads(file.read_text())
+            if isinstance(raw, dict) and (raw.get("rows"), raw.get("cols")) not in ((None, None), (rows, cols)):
+                raise CliError(f"{path}: wind for a {raw.get('rows')} x {raw.get('cols')} grid, but the scenario has "
+                               f"{rows} x {cols} regions", BAD_INPUT)
             data = np.asarray(raw["speeds"] if isinstance(raw, dict) else raw, dtype=float)
     except FileNotFoundError:
-        raise CliError(f"{path}: no such wind file", EXIT_BAD_INPUT) from None
+        raise CliError(f"{path}: no such wind file", BAD_INPUT) from None
     except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise CliError(f"{path}: cannot read wind speeds ({exc})", EXIT_BAD_INPUT) from None
-    data = np.asarray(data, dtype=float)
-    if data.size % regions or data.size == 0:
-        raise CliError(f"{path}: holds {data.size} speeds, not a multiple of the scenario's {regions} regions", EXIT_BAD_INPUT)
-    snapshots = data.reshape(-1, regions)
+        raise CliError(f"{path}: cannot read wind speeds ({exc})", BAD_INPUT) from None
+    snapshots = _snapshots_of(np.asarray(data, dtype=float), rows, cols, path)
     if not 0 <= index < len(snapshots):
-        raise CliError(f"{path}: --wind-index {index} out of range (the file holds {len(snapshots)} scenarios)", EXIT_BAD_INPUT)
+        raise CliError(f"{path}: --wind-index {index} out of range (the file holds {len(snapshots)} scenarios)", BAD_INPUT)
     wind = snapshots[index]
     if not np.all(np.isfinite(wind)) or wind.min() < 0:
-        raise CliError(f"{path}: wind speeds must be finite and non-negative", EXIT_BAD_INPUT)
+        raise CliError(f"{path}: wind speeds must be finite and non-negative", BAD_INPUT)
     return wind
 
 
 def cmd_db_query(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
+    if args.plot:
+        plot_file(args.plot)
     wind = load_wind_file(args.wind, scenario, args.wind_index) if args.wind else scenario.current_wind(args.wind_seed)
-    with open_store(args.db) as store:
+    with open_store(args.db, create=not args.no_insert) as store:
+        say_created(store)
         service = PlanningService(store, SimilarityParams(args.alpha, args.z_max))
         result = service.plan(scenario, wind, insert=not args.no_insert)
     if args.json:
@@ -242,7 +213,7 @@ def cmd_db_query(args: argparse.Namespace) -> int:
 
 
 def cmd_db_stats(args: argparse.Namespace) -> int:
-    with open_store(args.db) as store:
+    with open_store(args.db, create=False) as store:
         stats = store.stats()
     if args.json:
         print(json.dumps(stats))
@@ -284,6 +255,7 @@ def build_parser() -> argparse.ArgumentParser:
     build.add_argument("--db", default=None, help=db_help)
     build.add_argument("--workers", type=_positive_int, default=max(1, os.cpu_count() or 1), help="planning processes (default: one per core)")
     build.add_argument("--wind-seed", type=_non_negative_int, default=None)
+    build.add_argument("--force", action="store_true", help="store every snapshot, even those the database already holds for this mission")
     build.add_argument("--quiet", action="store_true", help="no progress bar")
     build.set_defaults(func=cmd_db_build)
 
@@ -309,25 +281,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    try:
-        return args.func(args)
-    except ScenarioError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except NoPathError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_NO_PATH
-    except StoreError as exc:
-        print(f"error: database {exc}", file=sys.stderr)
-        return EXIT_DATABASE
-    except CliError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return exc.status
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+    args = build_parser().parse_args(argv)
+    return exits.run(lambda: args.func(args))
 
 
 if __name__ == "__main__":

@@ -88,6 +88,7 @@ class Store(ABC):
     """Table 1 over a SQL database. Use `open_store(url)`; close it (or use `with`)."""
 
     url: str
+    created: bool = False  # this opening created the schema (a new database)
 
     # -- backend hooks ---------------------------------------------------------------------
     @abstractmethod
@@ -115,10 +116,13 @@ class Store(ABC):
         self.close()
 
     # -- schema ----------------------------------------------------------------------------
-    def _check_schema(self) -> None:
+    def _check_schema(self, create: bool) -> None:
         tables = self._existing_tables()
         if not tables & set(TABLES):
+            if not create:
+                raise StoreError(f"{self.url}: holds no planner database (`planner db build` makes one)")
             self._create_schema()
+            self.created = True
             return
         if "meta" not in tables:
             raise StoreError(f"{self.url}: holds tables but no planner schema version; it is not a planner database")
@@ -262,16 +266,19 @@ class Store(ABC):
 
 
 class SqliteStore(Store):
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, create: bool = True) -> None:
         self.path = Path(path)
         self.url = str(self.path)
+        if not create and not self.path.is_file():
+            raise StoreError(f"{self.url}: no such database file (`planner db build` makes one)")
         try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
+            if create:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
             self._conn = sqlite3.connect(str(self.path), timeout=60.0, isolation_level=None, check_same_thread=False)
             self._conn.execute("PRAGMA busy_timeout = 60000")
             self._conn.execute("PRAGMA journal_mode = WAL")
             self._conn.execute("PRAGMA foreign_keys = ON")
-            self._check_schema()
+            self._check_schema(create)
         except sqlite3.DatabaseError as exc:
             raise StoreError(f"{self.url}: cannot open as a SQLite planner database: {exc}") from None
         except OSError as exc:
@@ -314,7 +321,7 @@ class SqliteStore(Store):
 
 
 class PostgresStore(Store):
-    def __init__(self, url: str) -> None:
+    def __init__(self, url: str, create: bool = True) -> None:
         import psycopg
 
         self.url = _redact(url)
@@ -325,7 +332,10 @@ class PostgresStore(Store):
             reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
             raise StoreError(f"{self.url}: cannot connect to the PostgreSQL server: {reason}") from None
         try:
-            self._check_schema()
+            self._check_schema(create)
+        except StoreError:
+            self._conn.close()
+            raise
         except psycopg.Error as exc:
             self._conn.close()
             raise StoreError(f"{self.url}: {exc}") from None
@@ -383,15 +393,17 @@ def default_database_path() -> Path:
     return Path(platformdirs.user_data_dir("utm-groundstation")) / "history.sqlite"
 
 
-def open_store(url: str | Path | None = None) -> Store:
-    """`postgresql://...` opens PostgreSQL; a path or `sqlite:///path` opens SQLite; None the default file."""
+def open_store(url: str | Path | None = None, create: bool = True) -> Store:
+    """`postgresql://...` opens PostgreSQL; a path or `sqlite:///path` opens SQLite; None the default file.
+    With ``create=False`` (read-only commands) a database that does not exist yet is an error instead of
+    being made empty; ``Store.created`` says whether this opening made it."""
     if url is None:
-        return SqliteStore(default_database_path())
+        return SqliteStore(default_database_path(), create)
     text = str(url)
     if text.startswith(("postgresql://", "postgres://")):
-        return PostgresStore(text)
+        return PostgresStore(text, create)
     if text.startswith("sqlite:///"):
         text = text[len("sqlite:///") :]  # sqlite:///rel/path or sqlite:////abs/path
     elif "://" in text:
         raise StoreError(f"{text}: unknown database URL scheme (use a file path, sqlite:///PATH or postgresql://...)")
-    return SqliteStore(Path(text))
+    return SqliteStore(Path(text), create)

@@ -15,7 +15,20 @@ import numpy as np  # noqa: E402
 from planner.scenario import Scenario  # noqa: E402
 from planner.world import Circle, Polygon, Raster, Rectangle, region_rectangles  # noqa: E402
 
-PATH_COLOURS = ("tab:red", "tab:blue", "tab:green", "tab:orange", "tab:purple", "tab:brown", "tab:pink")
+WIND_COLOUR_MAP = "Blues"
+# one colour per UAV, kept apart from the wind's blues (no blue or cyan among them)
+UAV_COLOURS = ("#d62728", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#bcbd22", "#7f7f7f")
+OBSTACLE_COLOUR = "black"
+
+
+def uav_colour(index: int) -> str:
+    """The colour of the scenario's index-th UAV, in every picture."""
+    return UAV_COLOURS[index % len(UAV_COLOURS)]
+
+
+def strong_wind_handle(scenario: Scenario) -> mpatches.Patch:
+    """A legend entry for the hatching of regions above zeta."""
+    return mpatches.Patch(fill=False, edgecolor="black", hatch="xx", label=f"wind above zeta = {scenario.wind.zeta:g} m/s")
 
 
 def draw_wind(ax, scenario: Scenario, wind: np.ndarray) -> None:
@@ -24,7 +37,7 @@ def draw_wind(ax, scenario: Scenario, wind: np.ndarray) -> None:
     x_min, x_max, y_min, y_max = scenario.bounds
     image = np.asarray(wind).reshape(params.rows, params.cols)
     mesh = ax.imshow(
-        image, origin="lower", extent=(x_min, x_max, y_min, y_max), cmap="Blues",
+        image, origin="lower", extent=(x_min, x_max, y_min, y_max), cmap=WIND_COLOUR_MAP,
         vmin=params.w_min, vmax=params.w_max, interpolation="nearest", alpha=0.85,
     )
     for region, rect in enumerate(region_rectangles(scenario.regions)):
@@ -52,7 +65,7 @@ def draw_obstacles(ax, scenario: Scenario) -> None:
 
 def draw_paths(ax, scenario: Scenario, paths: dict[int, np.ndarray], style: str = "-") -> None:
     for i, uav in enumerate(scenario.uavs):
-        colour = PATH_COLOURS[i % len(PATH_COLOURS)]
+        colour = uav_colour(i)
         if uav.id in paths:
             points = np.asarray(paths[uav.id])
             ax.plot(points[:, 0], points[:, 1], style, color=colour, linewidth=1.6, label=f"UAV {uav.id}")
@@ -73,7 +86,8 @@ def draw_plan(ax, scenario: Scenario, wind: np.ndarray, paths: dict[int, np.ndar
     if title:
         ax.set_title(title)
     if paths:
-        ax.legend(loc="upper left", fontsize=8, framealpha=0.8)
+        handles, _ = ax.get_legend_handles_labels()
+        ax.legend(handles=handles + [strong_wind_handle(scenario)], loc="upper left", fontsize=8, framealpha=0.8)
 
 
 def save_panels(out: Path, scenario: Scenario, panels: Sequence[tuple[str, np.ndarray, dict[int, np.ndarray]]]) -> Path:

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner.geometry import polyline_length
 from planner.astar import GridPath, NoPathError, astar, shortcut
 from planner.world import FreeSpace
 
@@ -81,7 +82,7 @@ def tune_path(
             raise NoPathError(uav_id, f"its {label} ({point[0]:g}, {point[1]:g}) is not in the current free space")
     k = space.first_unsafe(points)  # the loop below from the first waypoint it would not keep
     if k == len(points):
-        return TunedPath(GridPath(points, GridPath.polyline_length(points)), 0)
+        return TunedPath(GridPath(points, polyline_length(points)), 0)
     kept = list(points[:k])
     repaired = 0
     while k < len(points):
@@ -99,7 +100,7 @@ def tune_path(
         repaired += 1
         k = k + seg_out - 1  # the walk goes on from next_free towards the end of its segment
     waypoints = _dedupe(np.asarray(kept))
-    path = GridPath(waypoints, GridPath.polyline_length(waypoints))
+    path = GridPath(waypoints, polyline_length(waypoints))
     if repaired and use_shortcut:
         path = shortcut(space, path)
     return TunedPath(path, repaired)

@@ -24,6 +24,7 @@ import numba
 import numpy as np
 from scipy import ndimage
 
+from planner.geometry import near_rectangle, nearest_on_segments, rectangle_distance
 from planner.wind import RegionGrid
 
 
@@ -37,6 +38,10 @@ class Rectangle:
     def contains(self, x: float, y: float) -> bool:
         return self.x_min <= x <= self.x_max and self.y_min <= y <= self.y_max
 
+    def distance(self, x: float, y: float) -> float:
+        """From (x, y) to the rectangle, 0 inside."""
+        return float(rectangle_distance(np.array([x, y]), np.array([[self.x_min, self.y_min, self.x_max, self.y_max]]))[0])
+
 
 @dataclass(frozen=True)
 class Circle:
@@ -46,6 +51,9 @@ class Circle:
 
     def contains(self, x: float, y: float) -> bool:
         return math.hypot(x - self.x, y - self.y) <= self.radius
+
+    def distance(self, x: float, y: float) -> float:
+        return max(math.hypot(x - self.x, y - self.y) - self.radius, 0.0)
 
 
 @dataclass(frozen=True)
@@ -60,6 +68,12 @@ class Polygon:
 
     def contains(self, x: float, y: float) -> bool:
         return bool(self._path.contains_point((x, y)))
+
+    def distance(self, x: float, y: float) -> float:
+        if self.contains(x, y):
+            return 0.0
+        vertices = np.asarray(self.vertices, dtype=float)
+        return float(nearest_on_segments(np.array([x, y]), vertices, np.roll(vertices, -1, axis=0))[1].min())
 
 
 @dataclass(frozen=True, eq=False)
@@ -76,6 +90,26 @@ class Raster:
         h, w = self.occupied.shape
         col, row = math.floor((x - x0) / (x1 - x0) * w), h - 1 - math.floor((y - y0) / (y1 - y0) * h)
         return 0 <= col < w and 0 <= row < h and bool(self.occupied[row, col])
+
+    @functools.cached_property
+    def _free_distance(self) -> np.ndarray:
+        """Per pixel, metres from its centre to the nearest occupied pixel's centre (0 on occupied ones)."""
+        x0, x1, y0, y1 = self.bounds
+        h, w = self.occupied.shape
+        if not self.occupied.any():
+            return np.full((h, w), np.inf)
+        return ndimage.distance_transform_edt(~self.occupied, sampling=((y1 - y0) / h, (x1 - x0) / w))
+
+    def distance(self, x: float, y: float) -> float:
+        """From (x, y) to the occupied pixels, to within half a pixel (0 on one)."""
+        x0, x1, y0, y1 = self.bounds
+        h, w = self.occupied.shape
+        cx, cy = np.clip(x, x0, x1), np.clip(y, y0, y1)
+        col = min(max(math.floor((cx - x0) / (x1 - x0) * w), 0), w - 1)
+        row = min(max(h - 1 - math.floor((cy - y0) / (y1 - y0) * h), 0), h - 1)
+        half = 0.5 * min((x1 - x0) / w, (y1 - y0) / h)
+        inside = float(self._free_distance[row, col])
+        return math.hypot(x - cx, y - cy) + (max(inside - half, 0.0) if inside > 0 else 0.0)
 
 
 Obstacle = Rectangle | Circle | Polygon | Raster
@@ -159,11 +193,7 @@ def _mark_polygon(mask: np.ndarray, grid: Grid, polygon: Polygon, margin: float)
     px, py = np.meshgrid(xs[cols], ys[rows])
     points = np.column_stack([px.ravel(), py.ravel()])
     inside = MplPath(vertices).contains_points(points)
-    nearest = np.full(len(points), np.inf)
-    for a, b in zip(vertices, np.roll(vertices, -1, axis=0)):
-        edge = b - a
-        t = np.clip(((points - a) @ edge) / max(edge @ edge, 1e-12), 0.0, 1.0)
-        nearest = np.minimum(nearest, np.hypot(*(points - (a + t[:, None] * edge)).T))
+    nearest = nearest_on_segments(points, vertices, np.roll(vertices, -1, axis=0))[1].min(axis=-1)
     blocked = inside | (nearest < margin)
     mask[rows, cols] |= blocked.reshape(px.shape)
 
@@ -232,21 +262,10 @@ def region_rectangles(regions: RegionGrid) -> list[Rectangle]:
 
 
 @numba.njit(cache=True)
-def _near_rect(rects, margin, x, y):
-    """Whether (x, y) is closer than `margin` to any rectangle row (x_min, y_min, x_max, y_max)."""
-    for k in range(rects.shape[0]):
-        dx = max(rects[k, 0] - x, 0.0, x - rects[k, 2])
-        dy = max(rects[k, 1] - y, 0.0, y - rects[k, 3])
-        if dx * dx + dy * dy < margin * margin:
-            return True
-    return False
-
-
-@numba.njit(cache=True)
 def _cell_blocked(static, rects, margin, x0, y0, beta, row, col):
     if static[row, col]:
         return True
-    return rects.shape[0] > 0 and _near_rect(rects, margin, x0 + (col + 0.5) * beta, y0 + (row + 0.5) * beta)
+    return rects.shape[0] > 0 and near_rectangle(rects, margin, x0 + (col + 0.5) * beta, y0 + (row + 0.5) * beta)
 
 
 @numba.njit(cache=True)
@@ -261,7 +280,7 @@ def _rasterize(static, rects, margin, x0, y0, beta):
         one = rects[k : k + 1]
         for row in range(r0, r1):
             for col in range(c0, c1):
-                if not out[row, col] and _near_rect(one, margin, x0 + (col + 0.5) * beta, y0 + (row + 0.5) * beta):
+                if not out[row, col] and near_rectangle(one, margin, x0 + (col + 0.5) * beta, y0 + (row + 0.5) * beta):
                     out[row, col] = True
     return out
 
@@ -524,6 +543,15 @@ class World:
             return spaces[radius]
 
         return space_for
+
+    def obstacle_distance(self, x: float, y: float) -> float:
+        """From (x, y) to the nearest static obstacle (0 inside one, inf with none)."""
+        return min((obstacle.distance(x, y) for obstacle in self.obstacles), default=math.inf)
+
+    def strong_wind_distance(self, x: float, y: float, wind: np.ndarray) -> float:
+        """From (x, y) to the nearest region whose wind exceeds zeta (0 inside one, inf with none)."""
+        strong = self.region_bounds()[self.strong_regions(wind)]
+        return float(rectangle_distance(np.array([x, y]), strong).min()) if len(strong) else math.inf
 
     def in_obstacle(self, x: float, y: float) -> bool:
         """Whether a point lies inside a static obstacle itself (no clearance)."""

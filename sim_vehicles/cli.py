@@ -1,9 +1,11 @@
-"""`sim-vehicles` command line: run a scenario's SITL fleet, or a zenoh router.
+"""`sim-vehicles` command line: a scenario's SITL fleet, a zenoh router, the learned avoider.
 
-  sim-vehicles SCENARIO [--speedup X] [--base-port P] [--avoider NAME] [--zenoh-connect E] ...
+  sim-vehicles fly SCENARIO [--speedup X] [--base-port P] [--avoider NAME] [--zenoh-connect E] ...
+  sim-vehicles SCENARIO ...              (the same: `fly` is the default command)
   sim-vehicles router [--listen E]
+  sim-vehicles avoider train|eval|cases|select ...
 
-Exit status: 0 done (or Ctrl-C), 2 bad input, 1 other errors.
+Exit statuses: `planner.exits` (0 done, or stopped by Ctrl-C / SIGTERM; 2 bad input).
 """
 
 from __future__ import annotations
@@ -16,10 +18,13 @@ import sys
 import threading
 import time
 
+from planner import exits
+from planner.exits import CliError
 from planner.scenario import ScenarioError, load_scenario
 from sim_vehicles.avoider.evaluate import POLICIES
+from utm_protocol.avoiders import AVOIDER_NAMES, DEFAULT_AVOIDER, help_text
 
-EXIT_BAD_INPUT = 2
+COMMANDS = ("fly", "router", "avoider")
 CLOSE_TIMEOUT = 5.0  # s for the fleet's links to close at the end
 
 
@@ -30,17 +35,12 @@ def _positive_float(text: str) -> float:
     return value
 
 
-def fleet_parser() -> argparse.ArgumentParser:
-    from sim_vehicles.avoider import AVOIDERS
-
-    p = argparse.ArgumentParser(prog="sim-vehicles", description="Simulated point-mass UAVs on MAVLink and zenoh (SITL).")
+def add_fleet_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="scenario TOML file")
     p.add_argument("--speedup", type=_positive_float, default=1.0, help="simulated seconds per wall second (default 1)")
     p.add_argument("--base-port", type=int, default=None,
                    help="UDP layout base: API clients on P + i, ground stations on P + 10 (default PX4's 14540 / 14550)")
-    p.add_argument("--avoider", default="drl", choices=sorted(AVOIDERS),
-                   help="onboard avoider: drl (the learned policy behind conflict detection, inside the safety filter; the default), drl-raw (the policy alone), "
-                        "safe (straight with the safety filter) or straight")
+    p.add_argument("--avoider", default=DEFAULT_AVOIDER, choices=AVOIDER_NAMES, help=f"onboard avoider: {help_text()}")
     p.add_argument("--zenoh-listen", action="append", default=None, metavar="ENDPOINT",
                    help="zenoh endpoint to listen on (default tcp/127.0.0.1:7447; repeatable)")
     p.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT", help="zenoh peer or router to join (repeatable)")
@@ -52,15 +52,14 @@ def fleet_parser() -> argparse.ArgumentParser:
     p.add_argument("--until-done", action="store_true", help="stop once every vehicle has finished its mission or crashed")
     p.add_argument("--quiet", action="store_true", help="no live status line")
     p.add_argument("--stats", action="store_true", help="print the fleet's counters at the end (MAVLink traffic, rejected bus messages, separation losses)")
-    return p
+    p.set_defaults(func=run_fleet)
 
 
-def run_fleet(argv: list[str]) -> int:
+def run_fleet(args: argparse.Namespace) -> int:
     from sim_vehicles.fleet import Fleet, FleetOptions, counters_line, status_line
     from utm_protocol.bus import DEFAULT_ENDPOINT
     from utm_protocol.ports import Ports
 
-    args = fleet_parser().parse_args(argv)
     scenario = load_scenario(args.scenario)
     known = {u.id for u in scenario.uavs}
     if args.only and not set(args.only) <= known:
@@ -75,11 +74,9 @@ def run_fleet(argv: list[str]) -> int:
     try:
         fleet = Fleet(scenario, options)
     except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        raise CliError(str(exc)) from None
     except OSError as exc:
-        print(f"error: cannot open the vehicles' ports: {exc}", file=sys.stderr)
-        return 1
+        raise CliError(f"cannot open the vehicles' ports ({exc.strerror or exc}): choose another --base-port") from None
     # Ctrl-C and SIGTERM end the loop between steps rather than raise wherever the main thread is
     # (inside a zenoh call, say); SIGUSR1 prints every thread's stack, for a fleet that will not stop
     for stop_signal in (signal.SIGINT, signal.SIGTERM):
@@ -117,14 +114,11 @@ def _close_within(fleet, seconds: float) -> bool:
     return not closer.is_alive()
 
 
-def run_router(argv: list[str]) -> int:
-    from utm_protocol.bus import DEFAULT_ENDPOINT, make_config
-
+def run_router(args: argparse.Namespace) -> int:
     import zenoh
 
-    p = argparse.ArgumentParser(prog="sim-vehicles router", description="A zenoh router joining vehicles on several hosts.")
-    p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT", help=f"default {DEFAULT_ENDPOINT}")
-    args = p.parse_args(argv)
+    from utm_protocol.bus import DEFAULT_ENDPOINT, make_config
+
     listen = args.listen or [DEFAULT_ENDPOINT]
     session = zenoh.open(make_config(listen, [], mode="router"))
     print(f"zenoh router listening on {', '.join(listen)} (Ctrl-C stops)", flush=True)
@@ -157,9 +151,8 @@ def _policy_list(text: str) -> tuple[str, ...]:
     return names
 
 
-def avoider_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="sim-vehicles avoider", description="Train and evaluate the onboard DRL avoider.")
-    sub = p.add_subparsers(dest="action", required=True)
+def add_avoider_commands(p: argparse.ArgumentParser) -> None:
+    sub = p.add_subparsers(dest="action", required=True, metavar="{train,eval,cases,select}")
     train_p = sub.add_parser("train", help="train the policy with PPO (resumes from DIR/checkpoint.pt)")
     train_p.add_argument("--out", default="avoider-training", help="directory for the checkpoint, snapshots/, log.csv and curve.png")
     train_p.add_argument("--iterations", type=int, default=400)
@@ -180,7 +173,10 @@ def avoider_parser() -> argparse.ArgumentParser:
     eval_p.add_argument("--policy", default="drl", choices=POLICIES,
                         help="drl: the learned policy behind conflict detection, with its detour and the safety filter (default); "
                              "drl-raw: the policy alone")
-    eval_p.add_argument("--dt", type=float, default=0.05, help="simulation step (default 0.05 s, the 20 Hz control rate)")
+    eval_p.add_argument("--dt", type=float, default=None, help="simulation step (default: the --scenario's control period, else 0.05 s)")
+    eval_p.add_argument("--scenario", default=None, metavar="FILE",
+                        help="fly as this scenario's vehicles: its [vehicles] sensing_range and control rate (default 8 m, 20 Hz)")
+    eval_p.add_argument("--quiet", action="store_true", help="no progress bar")
     eval_p.add_argument("--limit", type=int, default=None, help="evaluate only the first N cases")
     eval_p.add_argument("--baselines", type=_policy_list, default=("orca", "straight"), metavar="A,B",
                         help="policies to run on the same cases for comparison (default orca,straight)")
@@ -198,17 +194,15 @@ def avoider_parser() -> argparse.ArgumentParser:
     select_p.add_argument("--cases", action="append", required=True, help="a case file to score on (repeatable)")
     select_p.add_argument("--weights", default=None, help="copy the best snapshot here, with the scores beside it")
     select_p.add_argument("--json", action="store_true")
-    return p
+    p.set_defaults(func=run_avoider)
 
 
-def run_avoider(argv: list[str]) -> int:
-    args = avoider_parser().parse_args(argv)
+def run_avoider(args: argparse.Namespace) -> int:
     handler = {"train": _train, "eval": _evaluate, "cases": _write_cases, "select": _select}[args.action]
     try:
-        return handler(args, argv)
+        return handler(args, args.argv[1:])
     except (OSError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        raise CliError(str(exc)) from None
 
 
 def _provenance(argv: list[str]) -> dict:
@@ -234,9 +228,13 @@ def _train(args: argparse.Namespace, argv: list[str]) -> int:
 
 
 def _evaluate(args: argparse.Namespace, argv: list[str]) -> int:
-    from sim_vehicles.avoider.evaluate import evaluate_file, format_metrics
+    from sim_vehicles.avoider.evaluate import SENSING_RANGE, evaluate_file, format_metrics
 
-    metrics = evaluate_file(args.cases, args.policy, args.dt, args.limit, args.baselines, weights=args.weights)
+    vehicles = load_scenario(args.scenario).vehicles if args.scenario else None
+    dt = args.dt if args.dt is not None else (1.0 / vehicles.control_rate_hz if vehicles else 0.05)
+    sensing_range = vehicles.sensing_range if vehicles else SENSING_RANGE
+    metrics = evaluate_file(args.cases, args.policy, dt, args.limit, args.baselines, weights=args.weights,
+                            sensing_range=sensing_range, progress=not args.quiet)
     print(__import__("json").dumps(metrics) if args.json else format_metrics(metrics))
     return 0
 
@@ -272,25 +270,36 @@ def _select(args: argparse.Namespace, argv: list[str]) -> int:
     scores = select(snapshots, case_sets, progress=show)
     table = [{"snapshot": str(s.snapshot), "failed": s.failed, "extra_s": round(s.extra, 3), "per_file": list(s.detail)} for s in scores]
     if args.weights:
-        shutil.copyfile(scores[0].snapshot, args.weights)
-        Path(args.weights).with_suffix(".json").write_text(json.dumps({**_provenance(argv), "cases": args.cases, "scores": table}, indent=2))
+        from sim_vehicles.avoider import weights
+
+        out = Path(args.weights)
+        if scores[0].snapshot.suffix == out.suffix:
+            shutil.copyfile(scores[0].snapshot, out)
+        weights.save_numpy(weights.load(scores[0].snapshot), out)  # the copy the vehicles fly
+        out.with_suffix(".json").write_text(json.dumps({**_provenance(argv), "cases": args.cases, "scores": table}, indent=2))
     print(json.dumps(table) if args.json else f"best: {scores[0].snapshot}" + (f" -> {args.weights}" if args.weights else ""))
     return 0
 
 
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="sim-vehicles", description="Simulated point-mass UAVs on MAVLink and zenoh (SITL), and their learned avoider.",
+                                epilog="`sim-vehicles SCENARIO ...` is short for `sim-vehicles fly SCENARIO ...`.")
+    sub = p.add_subparsers(dest="command", required=True, metavar="{fly,router,avoider}")
+    add_fleet_arguments(sub.add_parser("fly", help="run a scenario's vehicles and dynamic obstacles (the default command)"))
+    router = sub.add_parser("router", help="a zenoh router joining fleets and stations on several hosts")
+    router.add_argument("--listen", action="append", default=None, metavar="ENDPOINT", help="default tcp/127.0.0.1:7447")
+    router.set_defaults(func=run_router)
+    add_avoider_commands(sub.add_parser("avoider", help="train, evaluate and select the learned avoider"))
+    return p
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    try:
-        if argv and argv[0] == "router":
-            return run_router(argv[1:])
-        if argv and argv[0] == "avoider":
-            return run_avoider(argv[1:])
-        return run_fleet(argv)
-    except ScenarioError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        return 0
+    if argv and argv[0] not in COMMANDS and argv[0] not in ("-h", "--help"):
+        argv = ["fly", *argv]  # `sim-vehicles SCENARIO ...`, as before subcommands
+    args = build_parser().parse_args(argv)
+    args.argv = argv
+    return exits.run(lambda: args.func(args))
 
 
 if __name__ == "__main__":

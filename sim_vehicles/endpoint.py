@@ -23,7 +23,6 @@ from sim_vehicles.clock import SimClock
 from sim_vehicles.dynamics import Status
 from sim_vehicles.link import UdpLink
 from sim_vehicles.mission import MissionServer
-from sim_vehicles.avoider import make_avoider
 from sim_vehicles.params import ParamTable, vehicle_params
 from sim_vehicles.vehicle import Vehicle
 from utm_protocol.avoiders import avoider_of_code
@@ -98,11 +97,11 @@ class Endpoint:
         elif name == "NAV_ACC_RAD":
             self.vehicle.acceptance_radius = float(value)
         elif name == "UTM_SENS_RANGE":
-            self.vehicle.tracks.sensing_range = float(value)
+            self.vehicle.set_sensing_range(float(value))
         elif name == "UTM_AVOIDER":
             chosen = avoider_of_code(int(value))
             if chosen is not None:
-                self.vehicle.avoider = make_avoider(chosen)
+                self.vehicle.use_avoider(chosen)
 
     # -- incoming ------------------------------------------------------------------------
     def poll(self, wall: float) -> None:

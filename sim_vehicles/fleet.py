@@ -18,7 +18,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from planner.scenario import Scenario
-from sim_vehicles.avoider import make_avoider
 from sim_vehicles.clock import SimClock
 from sim_vehicles.dynamics import Status
 from sim_vehicles.endpoint import Endpoint
@@ -64,7 +63,7 @@ class Fleet:
         chosen = [(i, u) for i, u in enumerate(scenario.uavs) if options.only is None or u.id in options.only]
         options.ports.check(max((i for i, _ in chosen), default=0) + 1)
         self.bus = Bus(make_config(options.listen, options.connect))
-        self.vehicles = [Vehicle(scenario, uav, self.wind, make_avoider(options.avoider)) for _, uav in chosen]
+        self.vehicles = [Vehicle(scenario, uav, self.wind, options.avoider) for _, uav in chosen]
         self.endpoints = [Endpoint(v, i, self.clock, options.ports) for (i, _), v in zip(chosen, self.vehicles)]
         self.movers = [Mover(spec, scenario) for spec in scenario.dynamic_obstacles] if options.obstacles else []
         self._heard: collections.deque[State] = collections.deque()

@@ -13,6 +13,7 @@ crash, separation lost) for the MAVLink endpoint to report.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -20,9 +21,10 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from planner.geodesy import LocalFrame
+from planner.geometry import nearest_on_rectangles, nearest_on_segments, rectangle_distance
 from planner.scenario import Scenario, Uav
 from planner.world import Circle, Polygon, Rectangle
-from sim_vehicles.avoider import Avoider, Neighbour, Observation, SafetyFilter
+from sim_vehicles.avoider import AvoiderSettings, Neighbour, Observation, SafetyFilter, make_avoider
 from sim_vehicles.dynamics import PointMass, Status, separation_lost, wind_crash_reason
 from sim_vehicles.mission import MissionItem
 from sim_vehicles.tracks import TrackTable
@@ -48,13 +50,14 @@ class Events:
 
 
 class Vehicle:
-    def __init__(self, scenario: Scenario, uav: Uav, wind: np.ndarray, avoider: Avoider) -> None:
+    def __init__(self, scenario: Scenario, uav: Uav, wind: np.ndarray, avoider: str = "drl") -> None:
         self.scenario, self.uav, self.wind = scenario, uav, np.asarray(wind, dtype=float)
         self.id = uav.id
         self.frame = LocalFrame(scenario.origin.lat, scenario.origin.lon, scenario.origin.alt)
         self.body = PointMass(uav.start[0], uav.start[1], uav.radius, uav.max_speed)
         self.home = np.array(uav.start, dtype=float)
-        self.avoider = avoider
+        self.avoider_settings = AvoiderSettings.for_vehicle(scenario.vehicles, uav.id)
+        self.avoider = make_avoider(avoider, self.avoider_settings)
         self.cruise_speed = uav.max_speed
         self.acceptance_radius = scenario.vehicles.acceptance_radius
         self.altitude = scenario.vehicles.altitude
@@ -71,6 +74,16 @@ class Vehicle:
         self.separation_losses = 0
         self._in_conflict: set[tuple[str, int]] = set()
         self.t = 0.0
+
+    def use_avoider(self, name: str) -> None:
+        """Swap the avoider in flight (UTM_AVOIDER), built from this vehicle's settings."""
+        self.avoider = make_avoider(name, self.avoider_settings)
+
+    def set_sensing_range(self, metres: float) -> None:
+        """UTM_SENS_RANGE: what the tracks keep and what the avoider is shown."""
+        self.tracks.sensing_range = metres
+        self.avoider_settings = dataclasses.replace(self.avoider_settings, sensing_range=metres)
+        self.use_avoider(self.avoider.name)
 
     # -- state ---------------------------------------------------------------------------
     @property
@@ -216,10 +229,7 @@ class Vehicle:
         rects = self._shapes[0]
         if len(rects) == 0:
             return rects
-        p = self.body.position
-        dx = np.maximum(np.maximum(rects[:, 0] - p[0], 0.0), p[0] - rects[:, 2])
-        dy = np.maximum(np.maximum(rects[:, 1] - p[1], 0.0), p[1] - rects[:, 3])
-        return rects[np.hypot(dx, dy) <= self.tracks.sensing_range]
+        return rects[rectangle_distance(self.body.position, rects) <= self.tracks.sensing_range]
 
     def static_neighbours(self) -> list[Neighbour]:
         """Paper III.C: static obstacles and strong-wind areas enter as zero-velocity objects,
@@ -231,18 +241,14 @@ class Vehicle:
         reach = self.tracks.sensing_range
         points = []
         if len(rects):
-            nearest = np.column_stack([np.clip(p[0], rects[:, 0], rects[:, 2]), np.clip(p[1], rects[:, 1], rects[:, 3])])
-            points += [q for q in nearest if 0 < math.dist(q, p) <= reach]
+            points += [q for q in nearest_on_rectangles(p, rects) if 0 < math.dist(q, p) <= reach]
         for cx, cy, r in circles:
             d = math.hypot(p[0] - cx, p[1] - cy)
             if r < d <= r + reach:
                 points.append(np.array([cx, cy]) + (p - (cx, cy)) * (r / d))
         for vertices in polygons:
-            a, b = vertices, np.roll(vertices, -1, axis=0)
-            ab = b - a
-            t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12), 0, 1)
-            edge_points = a + t[:, None] * ab
-            q = edge_points[int(np.argmin(np.hypot(*(edge_points - p).T)))]
+            edge_points, gaps = nearest_on_segments(p, vertices, np.roll(vertices, -1, axis=0))
+            q = edge_points[int(np.argmin(gaps))]
             if 0 < math.dist(q, p) <= reach:
                 points.append(q)
         return [Neighbour(np.asarray(q, dtype=float), np.zeros(2), 0.0, "static") for q in points]

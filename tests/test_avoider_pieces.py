@@ -13,7 +13,8 @@ import torch
 
 from sim_vehicles.avoider.env import LEARNER, STATIC, MultiAgentEnv, sample_case
 from sim_vehicles.avoider.evaluate import evaluate_file, load_cases, run_case
-from sim_vehicles.avoider.network import ACTIONS, NumpyPolicy, PolicyNetwork
+from sim_vehicles.avoider.inference import ACTIONS, NumpyPolicy
+from sim_vehicles.avoider.network import PolicyNetwork
 from sim_vehicles.avoider.observation import MAX_OTHERS, build, build_batch
 from sim_vehicles.avoider.train import TrainConfig, advantages, train
 from tests.helpers.paths import ROOT
@@ -122,11 +123,11 @@ def test_behind_the_course_the_policy_decides_only_encounters_with_movers():
 def test_training_behind_the_course_trains_on_the_policys_own_steps(tmp_path):
     cfg = TrainConfig(iterations=1, envs=4, steps=20, minibatch=64, checkpoint_every=1, threads=1, course=True, agents=(2, 2))
     train(tmp_path, cfg, progress=False)
-    row = torch.load(tmp_path / "checkpoint.pt", weights_only=False)["history"][-1]
+    row = torch.load(tmp_path / "checkpoint.pt", weights_only=True)["history"][-1]
     assert 0.0 < row["policy_share"] < 1.0  # some steps flown by the course, some decided by the policy
     plain = TrainConfig(**{**cfg.__dict__, "course": False})
     train(tmp_path / "plain", plain, progress=False)
-    assert torch.load(tmp_path / "plain" / "checkpoint.pt", weights_only=False)["history"][-1]["policy_share"] == 1.0
+    assert torch.load(tmp_path / "plain" / "checkpoint.pt", weights_only=True)["history"][-1]["policy_share"] == 1.0
 
 
 def test_gae_stops_at_an_agents_done():
@@ -141,10 +142,10 @@ def test_gae_stops_at_an_agents_done():
 def test_training_runs_checkpoints_and_resumes(tmp_path):
     cfg = TrainConfig(iterations=2, envs=4, steps=8, minibatch=64, checkpoint_every=1, threads=1)
     train(tmp_path, cfg, progress=False)
-    first = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
+    first = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
     assert first["iteration"] == 2 and len(first["history"]) == 2
     train(tmp_path, TrainConfig(**{**cfg.__dict__, "iterations": 3}), progress=False, weights=tmp_path / "w.pt", provenance={"command": "test"})
-    again = torch.load(tmp_path / "checkpoint.pt", weights_only=False)
+    again = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
     assert again["iteration"] == 3 and len(again["history"]) == 3
     assert (tmp_path / "log.csv").read_text().count("\n") == 4 and (tmp_path / "curve.png").exists()
     assert json.loads((tmp_path / "w.json").read_text())["command"] == "test"
@@ -263,13 +264,15 @@ def test_select_keeps_the_snapshot_that_flies_best(tmp_path):
                           capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert made.returncode == 0 and len(load_cases(cases)) == 3
     best = tmp_path / "best.pt"
-    result = subprocess.run(run + ["select", str(untrained), str(WEIGHTS), "--cases", str(cases), "--weights", str(best), "--json"],
+    shipped = WEIGHTS.with_suffix(".pt")
+    result = subprocess.run(run + ["select", str(untrained), str(shipped), "--cases", str(cases), "--weights", str(best), "--json"],
                             capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert result.returncode == 0, result.stderr
     table = json.loads(result.stdout)
-    assert [row["snapshot"] for row in table] == [str(WEIGHTS), str(untrained)]
+    assert [row["snapshot"] for row in table] == [str(shipped), str(untrained)]
     assert table[0]["failed"] <= table[1]["failed"] and table[0]["extra_s"] < table[1]["extra_s"]
-    assert best.read_bytes() == WEIGHTS.read_bytes()
+    assert best.read_bytes() == shipped.read_bytes()
+    assert best.with_suffix(".npz").read_bytes() == WEIGHTS.read_bytes()  # and the copy vehicles fly, without torch
     assert json.loads(best.with_suffix(".json").read_text())["scores"] == table
     missing = subprocess.run(run + ["select", str(tmp_path / "none.pt"), "--cases", str(cases)], capture_output=True, text=True,
                              cwd=ROOT, timeout=60)

@@ -19,7 +19,7 @@ CASES = ROOT / "tests" / "data" / "two_agent_cases.json"  # 20 cases of our own 
 @pytest.mark.parametrize("weights", [WEIGHTS, ALONE_WEIGHTS], ids=["drl", "drl-raw"])
 def test_weights_load_into_the_network_and_say_how_they_were_made(weights):
     net = PolicyNetwork()
-    net.load_state_dict(torch.load(weights, weights_only=True))  # every tensor present, every shape right
+    net.load_state_dict(torch.load(weights.with_suffix(".pt"), weights_only=True))  # every tensor present, every shape right
     provenance = json.loads(weights.with_suffix(".json").read_text())
     assert provenance["command"].startswith("sim-vehicles avoider train") and len(provenance["commit"]) == 40
     assert provenance["command"] == provenance["stages"][-1]["command"]
@@ -53,3 +53,42 @@ def test_the_filtered_policy_solves_most_two_agent_cases():
     raw = evaluate(cases, "drl-raw", 0.05)
     assert raw["policy_pct"] == 100.0
     assert raw["success_pct"] >= 80.0  # the bare policy: 100; an untrained network: 0 (with or without the filter)
+
+
+@pytest.mark.parametrize("weights", [WEIGHTS, ALONE_WEIGHTS], ids=["drl", "drl-raw"])
+def test_the_numpy_weights_vehicles_fly_are_the_torch_ones_exactly(weights):
+    state = torch.load(weights.with_suffix(".pt"), weights_only=True)
+    with np.load(weights, allow_pickle=False) as flown:
+        assert set(flown.files) == set(state)
+        for name, tensor in state.items():
+            np.testing.assert_array_equal(flown[name], tensor.numpy(), err_msg=name)
+
+
+def test_the_flight_code_loads_no_torch():
+    import subprocess
+    import sys
+
+    code = ("import sys, sim_vehicles.fleet, sim_vehicles.avoider.drl as d; from sim_vehicles.avoider import make_avoider; "
+            "make_avoider('drl'); make_avoider('drl-raw'); print('torch' in sys.modules)")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "False"
+
+
+def test_a_scenario_with_a_20_m_sensing_range_shows_the_avoider_a_neighbour_at_15_m(write_scenario):
+    """The sensing range comes from [vehicles], for the tracks and for what the policy is shown."""
+    from planner.scenario import load_scenario
+    from sim_vehicles.avoider.base import Neighbour, Observation
+    from sim_vehicles.vehicle import Vehicle
+    from tests.helpers.paths import MINIMAL
+
+    seen = {}
+    for sensing in (8.0, 20.0):
+        scenario = load_scenario(write_scenario(MINIMAL + f"\n[vehicles]\nsensing_range = {sensing}\n", name=f"s{sensing:g}.toml"))
+        vehicle = Vehicle(scenario, scenario.uavs[0], scenario.current_wind(), "drl")
+        policy = vehicle.avoider.inner
+        far = Neighbour(np.array([20.0, 5.0]), np.array([-1.0, 0.0]), 0.6)
+        obs = Observation(np.array([5.0, 5.0]), np.zeros(2), 0.6, 5.0, 0.0, np.array([50.0, 5.0]), True, 0.05, (far,))
+        _, others = policy.observe(obs, obs.waypoint)
+        seen[sensing] = (vehicle.tracks.sensing_range, policy.sensing_range, len(others))
+    assert seen == {8.0: (8.0, 8.0, 0), 20.0: (20.0, 20.0, 1)}

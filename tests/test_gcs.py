@@ -101,7 +101,58 @@ def test_bad_scenario_unreachable_database_and_unroutable_goal_are_clear_errors(
 def test_no_vehicles_is_a_clear_error(tmp_path):
     result = gcs("fly", str(SMALL), "--gcs-port", str(free_port()), "--zenoh-connect", f"tcp/127.0.0.1:{free_port()}",
                  "--db", str(tmp_path / "h.sqlite"), "--quiet", "--connect-timeout", "2", timeout=120)
-    assert result.returncode == 1 and "no heartbeat from vehicle(s) [1, 2, 3]" in result.stderr
+    assert result.returncode == 5 and "no heartbeat from vehicle(s) [1, 2, 3]" in result.stderr
+    assert "waiting up to 2 s for the heartbeats of vehicle(s) [1, 2, 3]" in result.stdout
+    assert "still waiting for the heartbeat of vehicle(s) [1, 2, 3]: 1 s left" in result.stdout, result.stdout
+
+
+@pytest.mark.parametrize("command", [["demo"], ["fly", str(SMALL), "--spawn-sitl"], ["plan", str(SMALL)]])
+def test_an_unwritable_out_is_refused_before_anything_starts(tmp_path, command):
+    blocker = tmp_path / "file"
+    blocker.write_text("a file, not a directory")
+    result = gcs(*command, "--out", str(blocker / "out"), "--db", str(tmp_path / "h.sqlite"), timeout=60)
+    assert result.returncode == 2 and f"--out {blocker / 'out'}: cannot write there" in result.stderr, result.stderr
+    assert "Traceback" not in result.stderr and "spawned" not in result.stdout and not (tmp_path / "h.sqlite").exists()
+
+
+@pytest.mark.fleet
+def test_vehicles_that_fly_another_scenario_are_named(sitl, tmp_path):
+    fleet = sitl(SMALL)
+    result = gcs("fly", str(SCENARIOS / "paper.toml"), "--gcs-port", str(fleet.gcs_port), "--zenoh-connect", fleet.zenoh,
+                 "--db", str(tmp_path / "h.sqlite"), "--quiet", timeout=120)
+    assert result.returncode == 2, result.stdout + result.stderr
+    assert "the vehicles fly another world" in result.stderr and "scenario 'paper-iv-d-small', not 'paper-iv'" in result.stderr
+    assert "a 2 x 2 wind grid, not 10 x 10" in result.stderr and "bounds" in result.stderr
+
+
+@pytest.mark.fleet
+def test_ctrl_c_during_a_flight_writes_the_partial_report_and_picture(tmp_path):
+    import signal
+    import time
+
+    out = tmp_path / "out"
+    command = [sys.executable, "-m", "gcs", "fly", str(SMALL), "--spawn-sitl", "--speedup", "2", "--db", str(tmp_path / "h.sqlite"),
+               "--out", str(out)]
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    try:
+        lines = []
+        deadline = time.time() + 120
+        while time.time() < deadline and not any("missions started" in line for line in lines):
+            lines.append(process.stdout.readline())
+        assert any("missions started" in line for line in lines), "".join(lines)
+        time.sleep(3.0)
+        process.send_signal(signal.SIGINT)
+        stdout, stderr = process.communicate(timeout=60)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    assert process.returncode == 130, stdout + stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["interrupted"] and not report["all_reached"]
+    assert any("interrupted" in e["text"] for e in report["events"])
+    assert all(len(u) and u["flown_length_m"] > 0 for u in report["uavs"])  # what was flown is kept
+    assert (out / "trajectories.png").stat().st_size > 10_000
+    assert "report is partial" in stdout and "Traceback" not in stderr
 
 
 @pytest.mark.fleet
@@ -117,8 +168,8 @@ def test_paper_iv_c_three_uavs_and_the_head_on_obstacle(tmp_path):
         assert uav["outcome"] == "completed" and uav["separation_violations"] == 0
         assert not uav["entered_strong_wind"]
         assert uav["min_separation_to_uavs_m"] > 0
-        assert uav["min_separation_to_obstacles_m"] is None or uav["min_separation_to_obstacles_m"] > 0
-    assert report["uavs"][0]["min_separation_to_obstacles_m"] is not None  # UAV 1 met the obstacle head-on
+        assert uav["min_separation_to_dynamic_obstacles_m"] is None or uav["min_separation_to_dynamic_obstacles_m"] > 0
+    assert report["uavs"][0]["min_separation_to_dynamic_obstacles_m"] is not None  # UAV 1 met the obstacle head-on
 
 
 @pytest.mark.fleet

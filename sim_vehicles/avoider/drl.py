@@ -29,14 +29,16 @@ from pathlib import Path
 
 import numpy as np
 
+from planner.scenario import Vehicles
+from sim_vehicles.avoider import weights
 from sim_vehicles.avoider.base import Command, Observation
 from sim_vehicles.avoider.course import ClearCourse
-from sim_vehicles.avoider.network import ACTIONS, NumpyPolicy
+from sim_vehicles.avoider.inference import ACTIONS, NumpyPolicy
 from sim_vehicles.avoider.observation import build
 from sim_vehicles.avoider.safety import SafetyFilter
 
-WEIGHTS = Path(__file__).resolve().parent / "weights" / "policy.pt"  # drl: trained behind the course
-ALONE_WEIGHTS = WEIGHTS.with_name("policy-alone.pt")  # drl-raw: trained to fly alone
+WEIGHTS = Path(__file__).resolve().parent / "weights" / "policy.npz"  # drl: trained behind the course (torch's copy: .pt)
+ALONE_WEIGHTS = WEIGHTS.with_name("policy-alone.npz")  # drl-raw: trained to fly alone
 DECISION_PERIOD = 0.1
 TEMPERATURE = 0.25  # the softmax is drawn at logits / TEMPERATURE; 0 takes the most probable action
 LOOKAHEAD = 10.0  # the policy was trained on goals up to ~20 m away: a farther waypoint is seen 10 m ahead on its leg
@@ -104,19 +106,8 @@ def weights_for(course: bool) -> Path:
 
 
 def load_policy(path: Path = WEIGHTS) -> NumpyPolicy:
-    import torch
-
-    if not path.exists():
-        raise FileNotFoundError(f"no trained weights at {path}: run `sim-vehicles avoider train --weights {path}`")
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises many kinds for a file that is not its own
-        raise ValueError(f"{path}: not a weights file ({exc.__class__.__name__})") from None
-    state = state.get("net", state) if isinstance(state, dict) else state  # a training checkpoint holds them under "net"
-    try:
-        return NumpyPolicy({k: v.numpy() for k, v in state.items()})
-    except (AttributeError, KeyError) as exc:
-        raise ValueError(f"{path}: not the avoider network's weights (missing {exc})") from None
+    """The onboard network from a weights file (.npz without torch; a .pt or training checkpoint through torch)."""
+    return NumpyPolicy(weights.load(path))
 
 
 class DrlPolicy:
@@ -124,7 +115,7 @@ class DrlPolicy:
 
     name = "drl-raw"
 
-    def __init__(self, policy: NumpyPolicy | None = None, sensing_range: float = 8.0, temperature: float = TEMPERATURE,
+    def __init__(self, policy: NumpyPolicy | None = None, sensing_range: float = Vehicles.sensing_range, temperature: float = TEMPERATURE,
                  seed: int = 0, detour: bool = False, course: ClearCourse | None = None) -> None:
         self.policy = policy or load_policy(weights_for(course is not None))
         self.sensing_range = sensing_range
@@ -154,13 +145,16 @@ class DrlPolicy:
         self.decisions += 1
         return command
 
+    def observe(self, observation: Observation, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The policy's input: the host vector and the others within its sensing range (GA3C-CADRL's observation)."""
+        n = observation.arrays
+        return build(observation.position, observation.heading, target, observation.max_speed,
+                     observation.radius, n.position, n.velocity, n.radius, self.sensing_range)
+
     def _draw(self, observation: Observation, target: np.ndarray, distance: float) -> Command:
         """The policy's command: one action drawn from its softmax at the temperature."""
         self.drawn += 1
-        n = observation.arrays
-        host, others = build(observation.position, observation.heading, target, observation.max_speed,
-                             observation.radius, n.position, n.velocity, n.radius, self.sensing_range)
-        logits = self.policy.logits(host, others)
+        logits = self.policy.logits(*self.observe(observation, target))
         if self.temperature <= 0:
             choice = int(np.argmax(logits))
         else:
@@ -171,6 +165,6 @@ class DrlPolicy:
         return Command(speed, observation.heading + turn)
 
 
-def make_drl(seed: int = 0, policy: NumpyPolicy | None = None) -> SafetyFilter:
+def make_drl(seed: int = 0, policy: NumpyPolicy | None = None, sensing_range: float = Vehicles.sensing_range) -> SafetyFilter:
     """The ``drl`` avoider: the learned policy behind conflict detection, with its detour, inside the safety filter."""
-    return SafetyFilter(DrlPolicy(policy, seed=seed, detour=True, course=ClearCourse()), name="drl")
+    return SafetyFilter(DrlPolicy(policy, sensing_range, seed=seed, detour=True, course=ClearCourse()), name="drl")

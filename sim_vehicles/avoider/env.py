@@ -24,7 +24,7 @@ import numpy as np
 
 from sim_vehicles.avoider.base import Neighbour, Observation
 from sim_vehicles.avoider.course import ClearCourse
-from sim_vehicles.avoider.network import ACTIONS
+from sim_vehicles.avoider.inference import ACTIONS
 from sim_vehicles.avoider.observation import build_batch
 
 LEARNER, NONCOOPERATIVE, STATIC = 0, 1, 2

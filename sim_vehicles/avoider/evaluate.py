@@ -21,13 +21,13 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from sim_vehicles.avoider.base import Neighbour, Observation
-from sim_vehicles.avoider.straight import StraightAvoider
+from sim_vehicles.avoider.factory import AvoiderSettings, make_avoider
 
 if TYPE_CHECKING:
-    from sim_vehicles.avoider.network import NumpyPolicy
+    from sim_vehicles.avoider.inference import NumpyPolicy
 
 GOAL_TOLERANCE = 0.2
-SENSING_RANGE = 8.0
+SENSING_RANGE = AvoiderSettings.sensing_range  # the scenario default; `eval --scenario` takes a scenario's
 POLICIES = ("drl", "drl-raw", "orca", "straight", "safe")  # what `run_case` can run
 
 
@@ -57,24 +57,18 @@ def load_network(name: str, weights: str | Path | None = None) -> "NumpyPolicy":
     return load_policy(Path(weights) if weights else weights_for(course=name == "drl"))
 
 
-def _avoiders(name: str, n: int, network: "NumpyPolicy | None" = None) -> list:
-    if name == "straight":
-        return [StraightAvoider() for _ in range(n)]
-    from sim_vehicles.avoider.safety import SafetyFilter
-
-    if name == "safe":
-        return [SafetyFilter(StraightAvoider(), name="safe") for _ in range(n)]
-    from sim_vehicles.avoider.drl import DrlPolicy, make_drl
-
-    policy = network or load_network(name)
-    if name == "drl-raw":
-        return [DrlPolicy(policy, seed=i) for i in range(n)]
-    return [make_drl(seed=i, policy=policy) for i in range(n)]
+def _avoiders(name: str, n: int, network: "NumpyPolicy | None", sensing_range: float) -> list:
+    """One avoider per agent, seeded by its index, as a vehicle of that sensing range builds it."""
+    if name in ("drl", "drl-raw") and network is None:
+        network = load_network(name)
+    return [make_avoider(name, AvoiderSettings(sensing_range, seed=i), network) for i in range(n)]
 
 
-def run_case(rows: np.ndarray, policy: str, dt: float, network: "NumpyPolicy | None" = None) -> dict:
+def run_case(rows: np.ndarray, policy: str, dt: float, network: "NumpyPolicy | None" = None,
+             sensing_range: float = SENSING_RANGE) -> dict:
     """Simulate one case; returns its outcome, each agent's arrival time and the decision time.
-    `network` is the learned policy's network for drl and drl-raw (default: their shipped weights)."""
+    `network` is the learned policy's network for drl and drl-raw (default: their shipped weights);
+    each agent senses the others within `sensing_range`."""
     n = len(rows)
     position, goal = rows[:, 0:2].copy(), rows[:, 2:4].copy()
     speed, radius = rows[:, 4], rows[:, 5]
@@ -84,8 +78,8 @@ def run_case(rows: np.ndarray, policy: str, dt: float, network: "NumpyPolicy | N
     heading = np.arctan2(*(goal - position).T[::-1])
     arrived = np.full(n, np.nan)
     decision, decisions = 0.0, 0
-    orca = _orca_sim(rows, dt) if policy == "orca" else None
-    avoiders = None if orca is not None else _avoiders(policy, n, network)
+    orca = _orca_sim(rows, dt, sensing_range) if policy == "orca" else None
+    avoiders = None if orca is not None else _avoiders(policy, n, network, sensing_range)
     t = 0.0
     outcome = "stuck"
     filters = [a for a in (avoiders or []) if hasattr(a, "override_rate")]
@@ -98,7 +92,7 @@ def run_case(rows: np.ndarray, policy: str, dt: float, network: "NumpyPolicy | N
             new_velocity = np.zeros((n, 2))
             for i in np.flatnonzero(~done):
                 others = [Neighbour(position[j], velocity[j], radius[j], "vehicle") for j in range(n)
-                          if j != i and math.dist(position[i], position[j]) - radius[j] <= SENSING_RANGE]
+                          if j != i and math.dist(position[i], position[j]) - radius[j] <= sensing_range]
                 obs = Observation(position[i], velocity[i], radius[i], speed[i], heading[i], goal[i], True, dt, tuple(others))
                 cmd = avoiders[i].decide(obs)
                 v = min(max(cmd.speed, 0.0), speed[i])
@@ -125,14 +119,14 @@ def run_case(rows: np.ndarray, policy: str, dt: float, network: "NumpyPolicy | N
             "policy_drawn": sum(p.drawn for p in learned), "policy_decisions": sum(p.decisions for p in learned)}
 
 
-def _orca_sim(rows: np.ndarray, dt: float):
+def _orca_sim(rows: np.ndarray, dt: float, sensing_range: float):
     import pyrvo
 
-    sim = pyrvo.RVOSimulator(dt, 8.0, 10, 2.0, 2.0, 0.5, 1.0)
+    sim = pyrvo.RVOSimulator(dt, sensing_range, 10, 2.0, 2.0, 0.5, 1.0)
     for x, y, _, _, v, r in rows:
         # a safety margin on the radius, as ORCA is usually run: agents that have arrived stop and do
         # not reciprocate, and the discrete step lets the others graze them
-        sim.add_agent([float(x), float(y)], 8.0, 10, 2.0, 2.0, float(r) * 1.1 + 0.05, float(v))
+        sim.add_agent([float(x), float(y)], sensing_range, 10, 2.0, 2.0, float(r) * 1.1 + 0.05, float(v))
     return sim
 
 
@@ -152,8 +146,12 @@ def _orca_step(sim, position: np.ndarray, goal: np.ndarray, speed: np.ndarray, d
     return out
 
 
-def evaluate(cases: list[np.ndarray], policy: str, dt: float, network: "NumpyPolicy | None" = None) -> dict:
-    results = [run_case(rows, policy, dt, network) for rows in cases]
+def evaluate(cases: list[np.ndarray], policy: str, dt: float, network: "NumpyPolicy | None" = None,
+             sensing_range: float = SENSING_RANGE, progress: bool = False) -> dict:
+    from tqdm import tqdm
+
+    rows = tqdm(cases, desc=f"{policy:>8}", unit="case", disable=not progress, leave=False)
+    results = [run_case(case, policy, dt, network, sensing_range) for case in rows]
     count = len(results)
     share = lambda k: 100.0 * sum(r["outcome"] == k for r in results) / count  # noqa: E731
     decisions = sum(r["decisions"] for r in results)
@@ -183,13 +181,17 @@ def extra_time_percentiles(runs: list[dict]) -> dict[str, dict[str, float | None
 
 
 def evaluate_file(path: str | Path, policy: str, dt: float, limit: int | None = None, baselines: tuple[str, ...] = ("orca", "straight"),
-                  per_case: bool = False, weights: str | Path | None = None) -> dict:
+                  per_case: bool = False, weights: str | Path | None = None, sensing_range: float = SENSING_RANGE,
+                  progress: bool = False) -> dict:
     """Evaluate `policy` and the baselines on a case file; `per_case` keeps every case's outcome and
-    extra times; `weights` are the learned policy's for drl and drl-raw (default: the shipped ones of each)."""
+    extra times; `weights` are the learned policy's for drl and drl-raw (default: the shipped ones of each);
+    `progress` shows a bar per policy on stderr."""
     cases = load_cases(path)[:limit]
     names = [policy] + [b for b in baselines if b != policy]
+    if "orca" in names:
+        _require_pyrvo()
     networks = {name: load_network(name, weights) for name in names if name in ("drl", "drl-raw")}
-    runs = [evaluate(cases, name, dt, networks.get(name)) for name in names]
+    runs = [evaluate(cases, name, dt, networks.get(name), sensing_range, progress) for name in names]
     extra = extra_time_percentiles(runs)
     summary = []
     for r in runs:
@@ -198,7 +200,14 @@ def evaluate_file(path: str | Path, policy: str, dt: float, limit: int | None = 
             keep["cases_detail"] = [{"outcome": c["outcome"], "extra_s": [round(e, 3) if math.isfinite(e) else None for e in c["extra"]]}
                                     for c in r["results"]]
         summary.append(keep)
-    return {"file": str(path), "dt": dt, "weights": str(weights) if weights else None, "policies": summary}
+    return {"file": str(path), "dt": dt, "sensing_range": sensing_range, "weights": str(weights) if weights else None, "policies": summary}
+
+
+def _require_pyrvo() -> None:
+    try:
+        import pyrvo  # noqa: F401
+    except ImportError:
+        raise ValueError("the ORCA baseline needs pyrvo (pip install pyrvo), or leave it out with --baselines straight") from None
 
 
 def format_metrics(metrics: dict) -> str:

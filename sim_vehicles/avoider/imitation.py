@@ -13,7 +13,8 @@ import torch
 from torch import nn
 
 from sim_vehicles.avoider.env import LEARNER, STATIC, MultiAgentEnv
-from sim_vehicles.avoider.network import ACTIONS, PolicyNetwork
+from sim_vehicles.avoider.inference import ACTIONS
+from sim_vehicles.avoider.network import PolicyNetwork
 
 SPEED = np.array([a[0] for a in ACTIONS])
 TURN = np.array([a[1] for a in ACTIONS])

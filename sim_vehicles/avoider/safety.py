@@ -18,6 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner.geometry import rectangle_distance
+
 from sim_vehicles.avoider.base import Avoider, Command, Observation
 
 # How far ahead and how wide: 0.5 s and 0.1 m, chosen on cases of env.sample_case (10 agents: at
@@ -77,9 +79,7 @@ def first_rect_entry(position: np.ndarray, radius: float, rects: np.ndarray, vel
         return np.full(len(velocities), np.inf)
     times = np.linspace(0.0, horizon, max(int(horizon / 0.05), 1) + 1)[1:]
     points = position + velocities[:, None, :] * times[None, :, None]  # (K, S, 2)
-    dx = np.maximum(np.maximum(rects[:, 0] - points[..., 0, None], 0.0), points[..., 0, None] - rects[:, 2])
-    dy = np.maximum(np.maximum(rects[:, 1] - points[..., 1, None], 0.0), points[..., 1, None] - rects[:, 3])
-    inside = (np.hypot(dx, dy) < radius * 0.999).any(axis=-1)  # (K, S)
+    inside = (rectangle_distance(points, rects) < radius * 0.999).any(axis=-1)  # (K, S)
     return np.where(inside.any(axis=1), times[np.argmax(inside, axis=1)], np.inf)
 
 

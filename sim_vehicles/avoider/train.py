@@ -25,6 +25,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from sim_vehicles.avoider import weights
 from sim_vehicles.avoider.course import ClearCourse
 from sim_vehicles.avoider.env import MultiAgentEnv
 from sim_vehicles.avoider.network import PolicyNetwork
@@ -152,7 +153,9 @@ def update(net: PolicyNetwork, optim: torch.optim.Optimizer, batch: dict, adv: n
 
 def save_weights(net: PolicyNetwork, path: Path, provenance: dict) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({k: v.detach().clone() for k, v in net.state_dict().items()}, path)
+    state = {k: v.detach().clone() for k, v in net.state_dict().items()}
+    torch.save(state, path)
+    weights.save_numpy({k: v.numpy() for k, v in state.items()}, path)  # what the vehicles fly, without torch
     path.with_suffix(".json").write_text(json.dumps(provenance, indent=2))
 
 
@@ -174,7 +177,7 @@ def train(out: Path, cfg: TrainConfig, progress: bool = True, weights: Path | No
     rng = np.random.default_rng(cfg.seed)
     start, history = 0, []
     if checkpoint.exists():
-        state = torch.load(checkpoint, weights_only=False)
+        state = torch.load(checkpoint, weights_only=True)  # tensors and plain data only, never code
         net.load_state_dict(state["net"])
         optim.load_state_dict(state["optim"])
         start, history = state["iteration"], state["history"]

@@ -43,7 +43,7 @@ def test_a_star_with_drl_reaches_every_target_in_the_1000_m_scenario(paper_runs)
         assert uav["separation_violations"] == 0 and not uav["entered_strong_wind"]
         # each vehicle reported how often its safety filter overrode the policy (STATUSTEXT at the end)
         assert 0.0 <= uav["avoider_filter_override_pct"] < 50.0
-    assert report["uavs"][0]["min_separation_to_obstacles_m"] > 0  # UAV 1 met the head-on obstacle (IV.C)
+    assert report["uavs"][0]["min_separation_to_dynamic_obstacles_m"] > 0  # UAV 1 met the head-on obstacle (IV.C)
     assert Path(report["files"]["figure"]).stat().st_size > 10_000
 
 

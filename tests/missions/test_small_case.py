@@ -36,3 +36,6 @@ def test_a_vehicle_killed_mid_flight_is_marked_lost_and_the_others_finish(sitl_f
     assert outcomes == {1: "completed", 2: "lost", 3: "completed"}
     lost_at = flight.station.monitor.uavs[2].lost_at
     assert lost_at - killed["at"] <= 3.5
+    texts = [e["text"] for e in report["events"]]
+    assert "UAV 2 left the zenoh bus (liveliness token gone)" in texts, texts
+    assert all(e["flight_time_s"] is not None and e["flight_time_s"] >= 0 for e in report["events"])

@@ -1,0 +1,59 @@
+"""Plane geometry shared by the planner, the vehicles and the station: one home for each measure.
+
+Rectangles are rows (x_min, y_min, x_max, y_max); polylines are (N, 2) arrays of points.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+
+def polyline_length(points: np.ndarray) -> float:
+    """Sum of the segment lengths of a polyline (0 for fewer than two points)."""
+    points = np.asarray(points, dtype=float).reshape(-1, 2)
+    return float(np.hypot(*np.diff(points, axis=0).T).sum()) if len(points) > 1 else 0.0
+
+
+def nearest_on_segments(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For segments a[k] -> b[k] (K, 2) and points (..., 2): the point of each segment nearest to each
+    point, (..., K, 2), and its distance, (..., K)."""
+    points = np.asarray(points, dtype=float)[..., None, :]
+    ab = b - a
+    t = np.clip(((points - a) * ab).sum(axis=-1) / np.maximum((ab * ab).sum(axis=-1), 1e-12), 0.0, 1.0)
+    nearest = a + t[..., None] * ab
+    gap = points - nearest
+    return nearest, np.hypot(gap[..., 0], gap[..., 1])
+
+
+def distance_to_polyline(point: np.ndarray, polyline: np.ndarray) -> float:
+    """Distance from a point to the nearest segment of a polyline (to its point, when it has one)."""
+    polyline = np.asarray(polyline, dtype=float).reshape(-1, 2)
+    if len(polyline) == 1:
+        return float(np.hypot(*(point - polyline[0])))
+    return float(nearest_on_segments(np.asarray(point, dtype=float), polyline[:-1], polyline[1:])[1].min())
+
+
+def nearest_on_rectangles(point: np.ndarray, rects: np.ndarray) -> np.ndarray:
+    """The point of each rectangle (M, 4) nearest to `point` (the point itself when inside): (M, 2)."""
+    return np.column_stack([np.clip(point[0], rects[:, 0], rects[:, 2]), np.clip(point[1], rects[:, 1], rects[:, 3])])
+
+
+def rectangle_distance(points: np.ndarray, rects: np.ndarray) -> np.ndarray:
+    """Distance from each point (..., 2) to each rectangle (M, 4), 0 inside: shape (..., M)."""
+    points = np.asarray(points, dtype=float)
+    dx = np.maximum(np.maximum(rects[:, 0] - points[..., 0, None], 0.0), points[..., 0, None] - rects[:, 2])
+    dy = np.maximum(np.maximum(rects[:, 1] - points[..., 1, None], 0.0), points[..., 1, None] - rects[:, 3])
+    return np.hypot(dx, dy)
+
+
+@numba.njit(cache=True)
+def near_rectangle(rects, margin, x, y):
+    """Whether (x, y) is closer than `margin` to any rectangle row: ``rectangle_distance`` < margin, compiled
+    for the free-space kernels."""
+    for k in range(rects.shape[0]):
+        dx = max(rects[k, 0] - x, 0.0, x - rects[k, 2])
+        dy = max(rects[k, 1] - y, 0.0, y - rects[k, 3])
+        if dx * dx + dy * dy < margin * margin:
+            return True
+    return False
