@@ -6,6 +6,8 @@ ground station all work in the local frame whose (0, 0) is the scenario's origin
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass
 
 import pymap3d
@@ -35,3 +37,13 @@ class LocalFrame:
     def from_int(self, lat_e7: int, lon_e7: int) -> tuple[float, float]:
         x, y, _ = self.to_local(lat_e7 / 1e7, lon_e7 / 1e7)
         return x, y
+
+
+def ned_yaw(enu_heading: float) -> float:
+    """Yaw clockwise from north (NED, as MAVLink's ATTITUDE), in [-pi, pi), of a heading counter-clockwise from east (ENU)."""
+    return (math.pi / 2 - enu_heading + math.pi) % (2 * math.pi) - math.pi
+
+
+def compass_degrees(enu_heading: float) -> float:
+    """The same direction as a compass heading in [0, 360) degrees (GLOBAL_POSITION_INT.hdg, VFR_HUD.heading)."""
+    return math.degrees(ned_yaw(enu_heading)) % 360.0

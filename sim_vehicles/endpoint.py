@@ -19,6 +19,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from planner.geodesy import compass_degrees, ned_yaw
 from sim_vehicles.clock import SimClock
 from sim_vehicles.dynamics import Status
 from sim_vehicles.link import UdpLink
@@ -293,7 +294,7 @@ class Endpoint:
             health = HEALTHY if b.status != Status.CRASHED else 0
             return self.mav.sys_status_encode(SENSORS, SENSORS, health, 250, 16000, -1, 95, 0, 0, 0, 0, 0, 0)
         if msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            hdg = int((math.degrees(math.pi / 2 - b.heading) % 360) * 100)
+            hdg = int(compass_degrees(b.heading) * 100)
             return self.mav.global_position_int_encode(
                 boot, int(round(lat * 1e7)), int(round(lon * 1e7)), int(alt * 1000), int(up * 1000),
                 int(b.vy * 100), int(b.vx * 100), 0, hdg,
@@ -302,7 +303,7 @@ class Endpoint:
             hx, hy = v.home
             return self.mav.local_position_ned_encode(boot, b.y - hy, b.x - hx, -up, b.vy, b.vx, 0.0)
         if msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
-            return self.mav.attitude_encode(boot, 0.0, 0.0, math.pi / 2 - b.heading, 0.0, 0.0, 0.0)
+            return self.mav.attitude_encode(boot, 0.0, 0.0, ned_yaw(b.heading), 0.0, 0.0, 0.0)
         if msg_id == mavlink.MAVLINK_MSG_ID_GPS_RAW_INT:
             return self.mav.gps_raw_int_encode(
                 int(clock.now() * 1e6), mavlink.GPS_FIX_TYPE_3D_FIX, int(round(lat * 1e7)), int(round(lon * 1e7)),
@@ -320,7 +321,7 @@ class Endpoint:
             return self._mission_current()
         if msg_id == mavlink.MAVLINK_MSG_ID_VFR_HUD:
             speed = math.hypot(b.vx, b.vy)
-            return self.mav.vfr_hud_encode(speed, speed, int(math.degrees(math.pi / 2 - b.heading)) % 360, 50 if v.armed else 0,
+            return self.mav.vfr_hud_encode(speed, speed, int(compass_degrees(b.heading)) % 360, 50 if v.armed else 0,
                                            v.frame.alt0 + up, 0.0)
         if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return self._autopilot_version()

@@ -15,10 +15,11 @@ with nothing near weaves 15 degrees either side of its line (it keeps straight i
 at 0 (the most probable action) symmetric encounters deadlock more often. Chosen on cases of
 our own generator (``env.sample_case``), not the shared test cases.
 Two sets of weights ship in this package, each with the commands and commits that made it in
-the ``.json`` beside it: ``weights/policy.pt`` for ``drl``, fine-tuned behind the course (the
-encounters it is left), and ``weights/policy-alone.pt`` for ``drl-raw``, the stage before that
+the ``.json`` beside it: ``weights/policy`` for ``drl``, fine-tuned behind the course (the
+encounters it is left), and ``weights/policy-alone`` for ``drl-raw``, the stage before that
 fine-tuning, trained to fly every decision itself (with the fine-tuned weights the bare policy
-collides in 23% of the 4-agent shared cases instead of 7%).
+collides in 23% of the 4-agent shared cases instead of 7%). Vehicles fly the ``.npz`` copies
+(numpy only, so flight never imports torch); training and the benchmark use the ``.pt`` files.
 """
 
 from __future__ import annotations

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from planner.scenario import Vehicles
 from sim_vehicles.avoider.base import Neighbour, Observation
 from sim_vehicles.avoider.course import ClearCourse
 from sim_vehicles.avoider.inference import ACTIONS
@@ -71,7 +72,7 @@ def sample_case(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarra
 
 
 class MultiAgentEnv:
-    def __init__(self, envs: int, agents: int, rng: np.random.Generator, dt: float = 0.1, sensing_range: float = 8.0,
+    def __init__(self, envs: int, agents: int, rng: np.random.Generator, dt: float = 0.1, sensing_range: float = Vehicles.sensing_range,
                  course: ClearCourse | None = None) -> None:
         self.E, self.N, self.rng, self.dt, self.sensing_range = envs, agents, rng, dt, sensing_range
         self.course = course

@@ -23,9 +23,9 @@ TURN = np.array([a[1] for a in ACTIONS])
 def _orca(env: MultiAgentEnv, e: int):
     import pyrvo
 
-    sim = pyrvo.RVOSimulator(env.dt, 8.0, 10, 2.0, 2.0, 0.5, 1.0)
+    sim = pyrvo.RVOSimulator(env.dt, env.sensing_range, 10, 2.0, 2.0, 0.5, 1.0)
     for i in range(env.N):
-        sim.add_agent([float(env.position[e, i, 0]), float(env.position[e, i, 1])], 8.0, 10, 2.0, 2.0,
+        sim.add_agent([float(env.position[e, i, 0]), float(env.position[e, i, 1])], env.sensing_range, 10, 2.0, 2.0,
                       float(env.radius[e, i]) * 1.1 + 0.05, float(env.speed[e, i]) if env.kind[e, i] != STATIC else 0.0)
     return sim
 
