@@ -29,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import machine, median_seconds  # noqa: E402
 
 from planner.astar import NoPathError  # noqa: E402
-from planner.cli import plan_scenario  # noqa: E402
+from planner.offline import plan_scenario  # noqa: E402
 from planner.database import open_store  # noqa: E402
 from planner.scenario import load_scenario  # noqa: E402
 from planner.service import PlanningService, UavPlan  # noqa: E402

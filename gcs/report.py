@@ -91,8 +91,10 @@ def trajectory_figure(out: Path, monitor: Monitor, scenario: Scenario, wind: np.
         points = np.asarray(track)[:, 1:]
         handles += ax.plot(points[:, 0], points[:, 1], "-", color=OBSTACLE_COLOUR, linewidth=4.0, alpha=0.35, zorder=3,
                            label=f"dynamic obstacle {ident}")
-        handles += ax.plot(*points[0], "s", color=OBSTACLE_COLOUR, markersize=7, zorder=4, label=f"obstacle {ident} start")
-        handles += ax.plot(*points[-1], "X", color=OBSTACLE_COLOUR, markersize=9, zorder=4, label=f"obstacle {ident} end")
+        handles += ax.plot(*points[0], "s", color=OBSTACLE_COLOUR, markerfacecolor="white", markersize=6, zorder=8,
+                           label=f"obstacle {ident} start")
+        handles += ax.plot(*points[-1], "X", color=OBSTACLE_COLOUR, markeredgecolor="white", markersize=8, zorder=8,
+                           label=f"obstacle {ident} end")
     for i, uav in enumerate(scenario.uavs):
         record = monitor.uavs.get(uav.id)
         if record is None:
@@ -104,8 +106,10 @@ def trajectory_figure(out: Path, monitor: Monitor, scenario: Scenario, wind: np.
             handles += ax.plot(points[:, 0], points[:, 1], "-", color=colour, linewidth=1.6, zorder=6,
                                label=f"UAV {uav.id} ({record.outcome})")
     handles += ax.plot([], [], "--", color="grey", linewidth=1.0, label="planned path")
+    handles += ax.plot([], [], "o", color="grey", markeredgecolor="black", label="UAV start")
+    handles += ax.plot([], [], "*", color="grey", markeredgecolor="black", markersize=10, label="UAV goal")
     handles.append(strong_wind_handle(scenario))
-    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.28, 1.0), fontsize=8, framealpha=0.9, borderaxespad=0.0)
+    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.2, 1.0), fontsize=8, framealpha=0.9, borderaxespad=0.0)
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110, bbox_inches="tight")

@@ -170,6 +170,10 @@ def test_paper_iv_c_three_uavs_and_the_head_on_obstacle(tmp_path):
         assert uav["min_separation_to_uavs_m"] > 0
         assert uav["min_separation_to_dynamic_obstacles_m"] is None or uav["min_separation_to_dynamic_obstacles_m"] > 0
     assert report["uavs"][0]["min_separation_to_dynamic_obstacles_m"] is not None  # UAV 1 met the obstacle head-on
+    for uav in report["uavs"]:  # the paper's world has no buildings; its strong-wind regions were kept clear of
+        assert uav["min_clearance_to_static_obstacles_m"] is None and uav["min_clearance_to_strong_wind_m"] > 0
+    assert report["definitions"]["separation"].startswith("gap between two discs")
+    assert all(isinstance(e["flight_time_s"], float) and isinstance(e["text"], str) for e in report["events"])
 
 
 @pytest.mark.fleet

@@ -150,7 +150,7 @@ def evaluate(cases: list[np.ndarray], policy: str, dt: float, network: "NumpyPol
              sensing_range: float = SENSING_RANGE, progress: bool = False) -> dict:
     from tqdm import tqdm
 
-    rows = tqdm(cases, desc=f"{policy:>8}", unit="case", disable=not progress, leave=False)
+    rows = tqdm(cases, desc=f"{policy:>8}", unit="case", disable=not progress)
     results = [run_case(case, policy, dt, network, sensing_range) for case in rows]
     count = len(results)
     share = lambda k: 100.0 * sum(r["outcome"] == k for r in results) / count  # noqa: E731

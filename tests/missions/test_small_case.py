@@ -17,6 +17,7 @@ def test_three_uavs_reach_their_targets_around_the_buildings(sitl_fleet):
         assert uav["separation_violations"] == 0
         assert not uav["entered_strong_wind"]
         assert uav["max_cross_track_m"] < 0.5  # the straight avoider follows its A* path
+        assert uav["min_clearance_to_static_obstacles_m"] >= 0  # A* keeps the radius clear of the building
 
 
 def test_a_vehicle_killed_mid_flight_is_marked_lost_and_the_others_finish(sitl_fleet):
