@@ -281,8 +281,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    return exits.run(lambda: args.func(args))
+    return exits.dispatch(build_parser(), argv)
 
 
 if __name__ == "__main__":

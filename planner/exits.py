@@ -16,6 +16,7 @@ Every error is one line on stderr, ``error: ...``, never a traceback.
 
 from __future__ import annotations
 
+import argparse
 import sys
 from collections.abc import Callable
 
@@ -70,3 +71,9 @@ def run(command: Callable[[], int]) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return INTERRUPTED
+
+
+def dispatch(parser: argparse.ArgumentParser, argv: list[str] | None = None) -> int:
+    """Parse the arguments and run the chosen subcommand (``func``) under `run`."""
+    args = parser.parse_args(argv)
+    return run(lambda: args.func(args))
