@@ -17,7 +17,7 @@ from pathlib import Path
 from planner import exits
 from planner.database import open_store
 from planner.offline import build_database
-from planner.outputs import writable_directory
+from planner.outputs import say_created, writable_directory
 from planner.scenario import Scenario, load_scenario
 from planner.service import PlanningService, mission_key
 from utm_protocol.avoiders import AVOIDER_NAMES, DEFAULT_AVOIDER
@@ -37,6 +37,7 @@ def ensure_database(scenario: Scenario, db: str | None, count: int, say) -> None
     import os
 
     with open_store(db) as store:
+        say_created(store, say)
         mission = store.find_mission(mission_key(scenario)[0])
         if mission is not None and next(store.plans_after(mission), None) is not None:
             return
@@ -101,6 +102,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     out = writable_directory(args.out)
     with open_store(args.db) as store:
+        say_created(store)
         result = PlanningService(store).plan(scenario, scenario.current_wind(args.wind_seed))
     for u in result.uavs:
         print(f"UAV {u.uav_id}: {len(u.waypoints)} waypoints, {u.length:.1f} m ({u.method})")

@@ -29,6 +29,7 @@ from gcs.report import report, trajectory_figure, write_report
 from planner import exits
 from planner.database import open_store
 from planner.exits import CliError
+from planner.outputs import say_created
 from planner.geometry import polyline_length
 from planner.scenario import Scenario
 from planner.service import PlanningService, PlanResult
@@ -185,6 +186,7 @@ class GroundStation:
 
     def plan(self, wind: np.ndarray) -> PlanResult:
         with open_store(self.options.db) as store:
+            say_created(store, self.say)
             result = PlanningService(store).plan(self.scenario, wind)
         m = result.match
         where = f"retrieved plan {m.id} at distance {m.distance:.3f}" if m else "no stored plan for this mission"

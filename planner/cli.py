@@ -16,10 +16,10 @@ import numpy as np
 
 from planner import exits
 from planner.astar import UavPath
-from planner.database import Store, open_store
+from planner.database import open_store
 from planner.exits import BAD_INPUT, CliError
 from planner.offline import build_database, plan_scenario
-from planner.outputs import plot_file, writable_directory
+from planner.outputs import plot_file, say_created, writable_directory
 from planner.scenario import Scenario, load_scenario
 from planner.service import PlanningService
 from planner.similarity import SimilarityParams
@@ -55,12 +55,6 @@ def _plan_json(plans: list[UavPath], seconds: float) -> dict:
         ],
         "seconds": round(seconds, 6),
     }
-
-
-def say_created(store: Store) -> None:
-    """Commands that write may make a new database; they say so."""
-    if store.created:
-        print(f"created a new planner database at {store.url}", file=sys.stderr)
 
 
 def cmd_plan(args: argparse.Namespace) -> int:

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import sys
 import tempfile
 from pathlib import Path
 
+from planner.database import Store
 from planner.exits import BAD_INPUT, CliError
 
 
@@ -32,3 +34,9 @@ def plot_file(path: str | Path, option: str = "--plot") -> Path:
         raise CliError(f"{option} {path}: unsupported picture format {out.suffix or '(none)'!r}; use one of {known}", BAD_INPUT)
     writable_directory(out.parent if str(out.parent) else ".", option=f"{option} {path}: its directory")
     return out
+
+
+def say_created(store: Store, say=lambda text: print(text, file=sys.stderr)) -> None:
+    """Commands that write may make a new database; they say so."""
+    if store.created:
+        say(f"created a new planner database at {store.url}")
