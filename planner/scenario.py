@@ -263,8 +263,14 @@ def _parse_wind(top: _Table) -> WindParams:
             raise t.error(key, f"must be a probability in [0, 1], got {value:g}")
         probabilities[key] = value
     seed = t.integer("seed", d.seed, minimum=0)
+    period = t.number("update_period_s", d.update_period_s, non_negative=True)
+    lead = t.number("forecast_lead_s", period, non_negative=True) if t.has("forecast_lead_s") else None
+    if lead is not None and lead > period:
+        raise t.error("forecast_lead_s", f"must be at most update_period_s ({period:g} s): one snapshot is announced at a time, got {lead:g}")
+    error = t.number("forecast_error", d.forecast_error, non_negative=True)
     t.finish()
-    return WindParams(rows, cols, w_min, w_max, resolution, zeta, seed, initial, speeds, **probabilities)
+    return WindParams(rows, cols, w_min, w_max, resolution, zeta, seed, initial, speeds, **probabilities,
+                      update_period_s=period, forecast_lead_s=lead, forecast_error=error)
 
 
 def _parse_planning(top: _Table) -> Planning:

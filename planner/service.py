@@ -12,6 +12,7 @@ obstacles) and, per UAV, the same start and goal cells at the mission's beta and
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import time
@@ -23,6 +24,7 @@ import numpy as np
 
 from planner.astar import NoPathError, astar, shortcut
 from planner.database import PathRecord, PlanRecord, Store
+from planner.geometry import nearest_on_segments, polyline_length
 from planner.scenario import Scenario
 from planner.similarity import Match, SimilarityIndex, SimilarityParams
 from planner.tuning import tune_path
@@ -191,6 +193,54 @@ class PlanningService:
         timings["total_s"] = time.perf_counter() - began
         retrieved_paths = {} if record is None else {u: p.waypoints for u, p in record.paths.items()}
         return PlanResult(uavs, match, None if record is None else record.speeds, retrieved_paths, plan_id, timings)
+
+    def replan(self, scenario: Scenario, wind: np.ndarray, positions: dict[int, tuple[float, float]]) -> dict[int, UavPlan | NoPathError]:
+        """Mid-flight plans from where UAVs are to their goals under new wind (the online phase in flight).
+
+        One query (eq. 5) finds the stored plan of this mission whose wind is nearest; each UAV's
+        stored path is taken from its point nearest the UAV and tuned (Algorithm 2) from the UAV's
+        position, else planned fresh with A* from there. A UAV whose position has left C_free first
+        flies to the nearest free point. A UAV with no way on gets its ``NoPathError`` back.
+        """
+        wind = np.asarray(wind, dtype=float)
+        _, match = self.query(scenario, wind)
+        record = self.load_plan(match.id) if match else None
+        space_for = scenario.world.free_spaces(wind)
+        planning = scenario.planning
+        out: dict[int, UavPlan | NoPathError] = {}
+        for uav_id, position in positions.items():
+            uav = scenario.uav(uav_id)
+            space = space_for(uav.radius)
+            here = np.asarray(position, dtype=float)
+            start, prefix = here, here[None, :0].reshape(0, 2)
+            if not space.point_is_free(*here):
+                escape = space.nearest_free(*here)
+                if escape is None:
+                    out[uav_id] = NoPathError(uav_id, "no cell of the world is free")
+                    continue
+                start, prefix = np.array(escape), here[None, :]
+            stored = record.paths[uav_id].waypoints if record is not None and uav_id in record.paths else None
+            reason = "the store has no plan for this mission" if stored is None else ""
+            plan = None
+            if stored is not None:
+                nearest = int(np.argmin(nearest_on_segments(start, stored[:-1], stored[1:])[1])) if len(stored) > 1 else 0
+                try:
+                    tuned = tune_path(space, np.vstack([start, stored[nearest + 1:]]), tuple(start), uav.goal, uav_id,
+                                      planning.epsilon, planning.heuristic, planning.shortcut, planning.search)
+                    plan = UavPlan(uav_id, np.vstack([prefix, tuned.path.waypoints]), 0.0, "tuned", tuned.repaired, record.id, match.distance)
+                except NoPathError as exc:
+                    reason = f"tuning found no safe continuation ({exc.reason})"
+            if plan is None:
+                try:
+                    path = astar(space, tuple(start), uav.goal, planning.epsilon, planning.heuristic, uav_id=uav_id, search=planning.search)
+                except NoPathError as exc:
+                    out[uav_id] = exc
+                    continue
+                if planning.shortcut:
+                    path = shortcut(space, path)
+                plan = UavPlan(uav_id, np.vstack([prefix, path.waypoints]), 0.0, "astar", fresh_reason=reason)
+            out[uav_id] = dataclasses.replace(plan, length=polyline_length(plan.waypoints))
+        return out
 
     def insert(
         self, scenario: Scenario, wind: np.ndarray, uavs: list[UavPlan], seconds: float,

@@ -47,6 +47,17 @@ class WindParams:
     stay_probability: float = 0.85
     follow_probability: float = 0.7
     pull: float = 0.9
+    update_period_s: float = 0.0  # simulated seconds between steps of eq. (1) during a flight; 0: a static field
+    forecast_lead_s: float | None = None  # how long before it takes effect a snapshot is announced (None: one period)
+    forecast_error: float = 0.0  # standard deviation (m/s) of the noise on announced speeds
+
+    @property
+    def dynamic(self) -> bool:
+        return self.update_period_s > 0
+
+    @property
+    def lead(self) -> float:
+        return self.update_period_s if self.forecast_lead_s is None else self.forecast_lead_s
 
     @property
     def statuses(self) -> int:
@@ -210,6 +221,43 @@ def scenarios(params: WindParams, grid: RegionGrid, count: int, seed: int | None
         out[t] = params.speeds_of(status)
         status = model.step(status, rng)
     return out
+
+
+class WindTimeline:
+    """The wind truth of a flight whose field changes (eq. 1 in time): snapshot 0 is the scenario's
+    current wind (the first snapshot for the seed), and each later one is one step of the
+    influence model from the one before.
+
+    The steps draw from their own generator, seeded from the scenario's seed but apart from the
+    offline database's sequence (``scenarios``), so a flight meets fields the database has not
+    stored; the announced copies (``forecast``) add seeded noise of ``forecast_error`` m/s.
+    """
+
+    def __init__(self, params: WindParams, grid: RegionGrid, seed: int | None = None) -> None:
+        base = params.seed if seed is None else seed
+        self.params = params
+        self.status = initial_status(params, grid, np.random.default_rng(base))
+        self.model = InfluenceModel.default(params, grid, self.status)
+        self._steps = np.random.default_rng([base, 1])
+        self._noise = np.random.default_rng([base, 2])
+        self.index = 0
+
+    @property
+    def speeds(self) -> np.ndarray:
+        return self.params.speeds_of(self.status)
+
+    def advance(self) -> np.ndarray:
+        """The next snapshot (one step of eq. 1)."""
+        self.status = self.model.step(self.status, self._steps)
+        self.index += 1
+        return self.speeds
+
+    def forecast(self, speeds: np.ndarray) -> np.ndarray:
+        """Speeds as announced: the truth with the forecast error, never below w_min."""
+        if self.params.forecast_error <= 0:
+            return np.asarray(speeds, dtype=float).copy()
+        noisy = speeds + self._noise.normal(0.0, self.params.forecast_error, len(speeds))
+        return np.maximum(noisy, self.params.w_min)
 
 
 def current_wind(params: WindParams, grid: RegionGrid, seed: int | None = None) -> np.ndarray:

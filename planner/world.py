@@ -459,6 +459,24 @@ class FreeSpace:
         """True when every cell the segment a-b crosses (corners counted) is free."""
         return bool(_segment_clear(*self._args(), float(a[0]), float(a[1]), float(b[0]), float(b[1])))
 
+    def nearest_free(self, x: float, y: float) -> tuple[float, float] | None:
+        """The centre of the free cell nearest to (x, y), or None when no cell is free."""
+        free = ~self.blocked
+        if not free.any():
+            return None
+        xs, ys = self.grid.centroid_axes()
+        row, col = self.grid.cell_of(x, y)
+        for reach in (8, 32, 128, max(free.shape)):  # look close first: the answer is usually a few cells away
+            r0, c0 = max(row - reach, 0), max(col - reach, 0)
+            window = free[r0:row + reach + 1, c0:col + reach + 1]
+            if window.any():
+                rows, cols = np.nonzero(window)
+                gaps = np.hypot(xs[cols + c0] - x, ys[rows + r0] - y)
+                k = int(np.argmin(gaps))
+                if gaps[k] <= reach * self.grid.beta or reach >= max(free.shape):
+                    return float(xs[cols[k] + c0]), float(ys[rows[k] + r0])
+        return None
+
     def path_is_free(self, waypoints: np.ndarray) -> bool:
         points = [tuple(p) for p in np.asarray(waypoints, dtype=float)]
         if not all(self.point_is_free(*p) for p in points):

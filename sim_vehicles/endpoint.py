@@ -17,6 +17,8 @@ import math
 import struct
 from typing import Any
 
+import numpy as np
+
 from pymavlink.dialects.v20 import common as mavlink
 
 from planner.geodesy import compass_degrees, ned_yaw
@@ -167,6 +169,11 @@ class Endpoint:
         elif c == mavlink.MAV_CMD_MISSION_START:
             ok = v.start_mission(int(p[0]))
             result = mavlink.MAV_RESULT_ACCEPTED if ok else mavlink.MAV_RESULT_DENIED
+        elif c == mavlink.MAV_CMD_DO_REPOSITION:
+            target = self._reposition_target(msg)
+            result = mavlink.MAV_RESULT_DENIED if target is None else (
+                mavlink.MAV_RESULT_ACCEPTED if v.reposition(target) else mavlink.MAV_RESULT_TEMPORARILY_REJECTED)
+            after.append(self._heartbeat())
         elif c == mavlink.MAV_CMD_DO_SET_MISSION_CURRENT:
             result = mavlink.MAV_RESULT_ACCEPTED if v.set_current(int(p[0])) else mavlink.MAV_RESULT_DENIED
             after.append(self._mission_current())
@@ -188,6 +195,19 @@ class Endpoint:
         link.send(self.mav.command_ack_encode(c, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
         for reply in after:
             link.send(reply)
+
+    def _reposition_target(self, msg: Any) -> np.ndarray | None:
+        """DO_REPOSITION's position in local metres (COMMAND_INT: x, y in degE7; COMMAND_LONG: params 5, 6 in
+        degrees), or None when it is not a finite point inside the world."""
+        if msg.get_type() == "COMMAND_INT":
+            lat, lon = msg.x / 1e7, msg.y / 1e7
+        else:
+            lat, lon = msg.param5, msg.param6
+        if not (math.isfinite(lat) and math.isfinite(lon) and -90 <= lat <= 90 and -180 <= lon <= 180):
+            return None
+        x, y, _ = self.vehicle.frame.to_local(lat, lon)
+        x_min, x_max, y_min, y_max = self.vehicle.scenario.bounds
+        return np.array([x, y]) if x_min <= x <= x_max and y_min <= y <= y_max else None
 
     def _set_interval(self, msg_id: int, interval_us: float) -> int:
         if msg_id not in DEFAULT_RATES_HZ:

@@ -4,7 +4,14 @@ One loop steps everything at the scenario's control rate in simulated time. Betw
 serves the vehicles' MAVLink links; at every step it drains the states heard on the zenoh bus
 into the vehicles' tracks and the movers, steps them, and publishes their new states. Vehicles
 in one process still hear each other only over zenoh. The fleet also provides the world side
-of the bus: the wind forecast queryable, answering with the scenario's current wind.
+of the bus: the wind.
+
+With ``[wind] update_period_s`` set, the wind truth changes during the flight: every period of
+simulated time one step of the influence model (eq. 1, ``planner.wind.WindTimeline``) takes
+effect, and each snapshot is announced on ``utm/wind/forecast`` ``forecast_lead_s`` before (with
+``forecast_error`` noise on the announced speeds). The crash rule and the strong-wind boundaries
+the avoiders see always use the field in force. The queryable answers with the field in force
+and the announced one.
 """
 
 from __future__ import annotations
@@ -18,6 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from planner.scenario import Scenario
+from planner.wind import WindTimeline
 from sim_vehicles.clock import SimClock
 from sim_vehicles.dynamics import Status
 from sim_vehicles.endpoint import Endpoint
@@ -57,7 +65,11 @@ class FleetStats:
 class Fleet:
     def __init__(self, scenario: Scenario, options: FleetOptions = FleetOptions()) -> None:
         self.scenario, self.options = scenario, options
-        self.wind = scenario.current_wind(options.wind_seed)
+        self.timeline = WindTimeline(scenario.wind, scenario.regions, options.wind_seed)
+        self.wind = self.timeline.speeds  # the truth in force
+        self.in_force = self._forecast(0, 0.0, self.timeline.forecast(self.wind))
+        self.announced: tuple[Forecast, np.ndarray] | None = None  # (as announced, the truth it will be)
+        self.next_update = scenario.wind.update_period_s
         self.clock = SimClock(options.speedup, options.epoch if options.epoch is not None else time.time())
         self.dt = 1.0 / scenario.vehicles.control_rate_hz
         chosen = [(i, u) for i, u in enumerate(scenario.uavs) if options.only is None or u.id in options.only]
@@ -82,9 +94,32 @@ class Fleet:
         self._published_mission: dict[int, int] = {}
         self._sockets = [link.sock for e in self.endpoints for link in e.links]
 
-    def forecast(self) -> Forecast:
+    def _forecast(self, seq: int, t_effective: float, speeds: np.ndarray) -> Forecast:
         w = self.scenario.wind
-        return Forecast(self.scenario.name, self.scenario.bounds, w.rows, w.cols, w.zeta, self.wind)
+        return Forecast(self.scenario.name, self.scenario.bounds, w.rows, w.cols, w.zeta, speeds, seq, t_effective)
+
+    def forecast(self) -> list[Forecast]:
+        """What the utm/wind/forecast queryable answers: the field in force, then the announced one."""
+        announced = self.announced
+        return [self.in_force] + ([announced[0]] if announced else [])
+
+    def _advance_wind(self, t: float) -> None:
+        """Announce the next snapshot `forecast_lead_s` before it is due, and put it in force when it is."""
+        params = self.scenario.wind
+        if not params.dynamic:
+            return
+        for _ in range(2):  # a lead of one period announces the next snapshot in the step the last takes effect
+            if self.announced is None and t >= self.next_update - params.lead - 1e-9:
+                truth = self.timeline.advance()
+                self.announced = (self._forecast(self.timeline.index, self.next_update, self.timeline.forecast(truth)), truth)
+                if self.options.serve_forecast:
+                    self.bus.publish_forecast(self.announced[0])
+            if self.announced is not None and t >= self.announced[0].t_effective - 1e-9:
+                self.in_force, self.wind = self.announced
+                self.announced = None
+                self.next_update += params.update_period_s
+                for v in self.vehicles:
+                    v.set_wind(self.wind)
 
     def close(self) -> None:
         for e in self.endpoints:
@@ -113,6 +148,7 @@ class Fleet:
             timeout = min(remaining, 0.05)
 
     def step(self, t: float) -> None:
+        self._advance_wind(t)
         while self._missions:  # before the states: a mission is accepted before its vehicle flies it
             mission = self._missions.popleft()
             for m in self.movers:

@@ -63,6 +63,7 @@ class Vehicle:
         self.altitude = scenario.vehicles.altitude
         self.tracks = TrackTable("vehicle", uav.id, scenario.vehicles.sensing_range)
         self.mode = modes.LOITER
+        self.hold_target: np.ndarray | None = None  # where AUTO.LOITER holds after a DO_REPOSITION
         self.items: list[MissionItem] = []
         self.mission_version = 0  # bumped whenever a new mission is accepted
         self._targets: dict[tuple[int, int], np.ndarray] = {}
@@ -74,6 +75,11 @@ class Vehicle:
         self.separation_losses = 0
         self._in_conflict: set[tuple[str, int]] = set()
         self.t = 0.0
+
+    def set_wind(self, speeds: np.ndarray) -> None:
+        """A new wind field in force: the crash rule and the strong-wind boundaries follow it."""
+        self.wind = np.asarray(speeds, dtype=float)
+        self._shapes = None
 
     def use_avoider(self, name: str) -> None:
         """Swap the avoider in flight (UTM_AVOIDER), built from this vehicle's settings."""
@@ -149,10 +155,17 @@ class Vehicle:
         return self._targets[key]
 
     def set_mission(self, items: list[MissionItem]) -> None:
+        """A new mission accepted. In flight in AUTO.MISSION it is flown on at once, as PX4 does: the
+        current item becomes 0 and the vehicle keeps flying towards it (the station then sets the
+        current item, MISSION_SET_CURRENT); an empty mission, or one replacing a finished one, holds."""
         self.items = list(items)
         self.mission_version += 1
         self.current = 0
-        if self.body.status in (Status.FLYING, Status.DONE):
+        self._leg = None
+        flying_on = self.body.status == Status.FLYING and self.in_mission_mode and self.items
+        if flying_on:
+            self._origin = self.body.position.copy()
+        elif self.body.status in (Status.FLYING, Status.DONE):
             self.body.status = Status.ARMED
             self.body.hold()
 
@@ -181,6 +194,7 @@ class Vehicle:
     def set_mode(self, main: int, sub: int) -> bool:
         if main == modes.MAIN_AUTO and sub in (modes.AUTO_MISSION, modes.AUTO_LOITER) or main == modes.MAIN_POSCTL:
             self.mode = modes.custom_mode(main, sub if main == modes.MAIN_AUTO else 0)
+            self.hold_target = None  # AUTO.LOITER by mode: hold where it is
             if self.in_mission_mode:
                 self._maybe_start()
             elif self.body.status == Status.FLYING:
@@ -188,6 +202,16 @@ class Vehicle:
                 self.body.hold()
             return True
         return False
+
+    def reposition(self, target: np.ndarray) -> bool:
+        """MAV_CMD_DO_REPOSITION (PX4): fly to `target` and hold there in AUTO.LOITER."""
+        if not self.armed:
+            return False
+        self.mode = modes.LOITER
+        self.hold_target = np.asarray(target, dtype=float)
+        if self.body.status in (Status.FLYING, Status.DONE):
+            self.body.status = Status.ARMED
+        return True
 
     def start_mission(self, first: int = 0) -> bool:
         if not self.items:
@@ -202,6 +226,7 @@ class Vehicle:
     def _maybe_start(self) -> None:
         if self.in_mission_mode and self.items and self.body.status == Status.ARMED and self.current < len(self.items):
             self.body.status = Status.FLYING
+            self.hold_target = None
             self._origin = self.body.position.copy()
             self._leg = None
 
@@ -291,6 +316,8 @@ class Vehicle:
         tracked = [(key, n) for key, n in zip(self.tracks.tracks, self.tracks.neighbours(t))]
         if b.status == Status.FLYING:
             self._fly(dt, [n for _, n in tracked] + self.static_neighbours())
+        elif self.hold_target is not None and math.dist(b.position, self.hold_target) > self.acceptance_radius:
+            self._steer(self.hold_target, True, dt, [n for _, n in tracked] + self.static_neighbours())
         else:
             b.hold()
         self._check_world()
@@ -314,15 +341,19 @@ class Vehicle:
         if math.dist(b.position, target) <= acceptance:
             self._reached(item)
             return
-        final = self.current == len(self.items) - 1
+        self._steer(target, self.current == len(self.items) - 1, dt, neighbours, self.leg_start())
+        if math.dist(b.position, target) <= acceptance:
+            self._reached(item)
+
+    def _steer(self, target: np.ndarray, final: bool, dt: float, neighbours: list[Neighbour], leg_start: np.ndarray | None = None) -> None:
+        """One step towards `target` with the avoider's command (eq. 2)."""
+        b = self.body
         observation = Observation(
             b.position, np.array([b.vx, b.vy]), b.radius, self.cruise_speed, b.heading, target, final, dt, tuple(neighbours),
-            self.blocked_rects(), self.leg_start(),
+            self.blocked_rects(), leg_start,
         )
         command = self.avoider.decide(observation)
         b.step(command.speed, command.heading, dt)
-        if math.dist(b.position, target) <= acceptance:
-            self._reached(item)
 
     def _reached(self, item: MissionItem) -> None:
         self.events.reached.append(item.seq)

@@ -102,9 +102,14 @@ class Bus:
     def declare_alive(self, kind: str, ident: int) -> None:
         self._keep.append(self.session.liveliness().declare_token(keys.alive_key(kind, ident)))
 
-    def serve_wind_forecast(self, forecast: Callable[[], Forecast]) -> None:
+    def publish_forecast(self, f: Forecast) -> None:
+        self.put(keys.WIND_FORECAST, encode_forecast(f))
+
+    def serve_wind_forecast(self, forecasts: Callable[[], list[Forecast]]) -> None:
+        """Answer utm/wind/forecast queries with `forecasts()`: the field in force, then the announced one if any."""
         def handler(query: Any) -> None:
-            query.reply(keys.WIND_FORECAST, encode_forecast(forecast()))
+            for f in forecasts():
+                query.reply(keys.WIND_FORECAST, encode_forecast(f))
 
         self._keep.append(self.session.declare_queryable(keys.WIND_FORECAST, handler))
 
@@ -115,6 +120,10 @@ class Bus:
 
     def on_missions(self, callback: Callable[[Mission], None]) -> None:
         self._subscribe(keys.MISSION_SUBSCRIPTION, "mission", decode_mission, callback)
+
+    def on_forecasts(self, callback: Callable[[Forecast], None]) -> None:
+        """Every forecast put on utm/wind/forecast as it is announced."""
+        self._subscribe(keys.WIND_FORECAST, "forecast", decode_forecast, callback)
 
     def on_liveliness(self, callback: Callable[[str, int, bool], None]) -> None:
         """callback(kind, id, alive) as tokens appear (alive) and vanish (a process gone, its session closed)."""
@@ -127,13 +136,21 @@ class Bus:
 
         self._keep.append(self.session.liveliness().declare_subscriber(keys.ALIVE_SUBSCRIPTION, handler, history=True))
 
-    def get_wind_forecast(self, timeout: float = 3.0) -> Forecast | None:
-        """The first valid answer of the utm/wind/forecast queryable, or None when none comes."""
+    def get_wind(self, timeout: float = 3.0) -> list[Forecast]:
+        """The valid answers of the utm/wind/forecast queryable in sequence order (the field in force
+        first, then the announced one); empty when none comes."""
+        answers = []
         for reply in self.session.get(keys.WIND_FORECAST, timeout=timeout):
             try:
-                return decode_forecast(reply.ok.payload.to_bytes())
+                answers.append(decode_forecast(reply.ok.payload.to_bytes()))
             except MessageError as exc:
                 self._reject("forecast", str(exc))
             except AttributeError:  # an error reply
                 self._reject("forecast", "error reply")
-        return None
+        unique = {f.seq: f for f in answers}  # several fleet processes answer alike
+        return [unique[k] for k in sorted(unique)]
+
+    def get_wind_forecast(self, timeout: float = 3.0) -> Forecast | None:
+        """The field in force, as the queryable answers, or None when nothing answers."""
+        answers = self.get_wind(timeout)
+        return answers[0] if answers else None

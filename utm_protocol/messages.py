@@ -6,7 +6,11 @@ Every payload is a JSON object carrying the schema version ``"v": 1``:
              "vel": [vx, vy] (m/s), "r" (m), "status", "tracked": [[kind, id], ...]}
   mission:  {"v", "id", "waypoints": [[x, y], ...]}
   forecast: {"v", "scenario", "bounds": [x_min, x_max, y_min, y_max], "rows", "cols", "zeta",
+             "seq" (0 for the first field, +1 per update), "t_effective" (simulated s it takes effect),
              "speeds": [rows * cols region speeds, row-major from the south-west]}
+
+A forecast is put on ``utm/wind/forecast`` when it is announced (ahead of taking effect), and the
+queryable of that key answers with the field in force and, when one is announced, the next.
 
 Whatever comes from the network is untrusted. A decoder accepts a payload only when it is a
 JSON object of the known version whose fields all have the right type and shape and every number
@@ -81,6 +85,8 @@ class Forecast:
     cols: int
     zeta: float
     speeds: np.ndarray  # (rows * cols,)
+    seq: int = 0  # 0 for the first field, one more per update
+    t_effective: float = 0.0  # simulated seconds at which it takes effect
 
 
 # -- field checks ------------------------------------------------------------------------------
@@ -194,7 +200,8 @@ def decode_mission(payload: bytes) -> Mission:
 def encode_forecast(f: Forecast) -> bytes:
     return _dumps({
         "v": SCHEMA_VERSION, "scenario": f.scenario, "bounds": [float(b) for b in f.bounds], "rows": int(f.rows),
-        "cols": int(f.cols), "zeta": float(f.zeta), "speeds": np.asarray(f.speeds, dtype=float).round(6).tolist(),
+        "cols": int(f.cols), "zeta": float(f.zeta), "seq": int(f.seq), "t_effective": round(float(f.t_effective), 4),
+        "speeds": np.asarray(f.speeds, dtype=float).round(6).tolist(),
     })
 
 
@@ -212,4 +219,5 @@ def decode_forecast(payload: bytes) -> Forecast:
     bounds = tuple(_vector(_field(d, "bounds"), "bounds", 4).tolist())
     if not (bounds[0] < bounds[1] and bounds[2] < bounds[3]):
         raise MessageError("field 'bounds' must be [x_min, x_max, y_min, y_max] with min < max")
-    return Forecast(name, bounds, rows, cols, _number(_field(d, "zeta"), "zeta", 0.0), speeds)
+    return Forecast(name, bounds, rows, cols, _number(_field(d, "zeta"), "zeta", 0.0), speeds,
+                    _integer(_field(d, "seq"), "seq"), _number(_field(d, "t_effective"), "t_effective", 0.0))
