@@ -53,7 +53,7 @@ def fly(scenario: Scenario, args: argparse.Namespace, say=print) -> int:
 
     fleet = None
     options = StationOptions(db=args.db, out=Path(args.out), speedup=args.speedup, live=not args.quiet,
-                             heartbeat_timeout=args.connect_timeout)
+                             heartbeat_timeout=args.connect_timeout, replan=not args.no_replan)
     if args.spawn_sitl:
         fleet = SpawnedFleet(scenario.path, args.speedup, count=len(scenario.uavs), avoider=args.avoider).start()
         options.gcs_port, options.zenoh_connect = fleet.gcs_port, [fleet.zenoh]
@@ -126,6 +126,8 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--connect-timeout", type=_positive_float, default=20.0, help="seconds to wait for the vehicles (default 20)")
         p.add_argument("--time-limit", type=_positive_float, default=None, metavar="S",
                        help="simulated seconds the flight may take (default 3x the longest mission at top speed, plus 10)")
+        p.add_argument("--no-replan", action="store_true",
+                       help="fly the first plan whatever the wind forecasts say (the baseline of the dynamic-wind experiment)")
         p.add_argument("--direct", action="store_true",
                        help="no path planning: each mission is the goal alone, the avoider steers straight at it (paper IV.D)")
 

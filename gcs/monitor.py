@@ -51,6 +51,10 @@ class UavRecord:
     cross_track_count: int = 0
     entered_strong_wind: bool = False
     filter_override_pct: float | None = None  # from the vehicle's own report at the end of its mission
+    superseded: list[np.ndarray] = field(default_factory=list)  # plans replaced in flight, oldest first
+    replans: int = 0
+    holding_since: float | None = None  # flight time a hold began, while it lasts
+    hold_seconds: float = 0.0
 
     @property
     def outcome(self) -> str:
@@ -74,6 +78,7 @@ class Monitor:
     def __init__(self, scenario: Scenario, plans: dict[int, np.ndarray], client: MavlinkClient, wind: np.ndarray, lost_after: float = 3.0) -> None:
         self.scenario, self.client, self.wind, self.lost_after = scenario, client, wind, lost_after
         self.uavs = {u.id: UavRecord(u.id, u.radius, np.asarray(plans[u.id])) for u in scenario.uavs if u.id in plans}
+        self.winds: list[tuple[float, np.ndarray]] = [(0.0, np.asarray(wind, dtype=float))]  # (simulated t it takes effect, speeds)
         self.obstacles: dict[int, list[tuple[float, float, float]]] = {}
         self._latest: dict[tuple[str, int], State] = {}
         self._lock = threading.Lock()
@@ -81,6 +86,41 @@ class Monitor:
         self.sim_time = 0.0  # the latest simulated time heard
         self.began: float | None = None  # simulated time of the first state of the flight
         self.interrupted = False
+
+    def add_wind(self, t_effective: float, speeds: np.ndarray) -> None:
+        """A forecast field, from the simulated time it takes effect (strong-wind checks follow it)."""
+        with self._lock:
+            self.winds.append((t_effective, np.asarray(speeds, dtype=float)))
+            self.winds.sort(key=lambda pair: pair[0])
+
+    def wind_at(self, t: float) -> np.ndarray:
+        """The field in force at simulated time t, as the station knows it."""
+        return next((speeds for since, speeds in reversed(self.winds) if since <= t), self.winds[0][1])
+
+    def position(self, uav_id: int) -> np.ndarray | None:
+        s = self._latest.get(("vehicle", uav_id))
+        return None if s is None else np.asarray(s.position, dtype=float)
+
+    def replace_plan(self, uav_id: int, waypoints: np.ndarray) -> None:
+        """A replan accepted by the vehicle: the old plan is kept as superseded."""
+        with self._lock:
+            record = self.uavs[uav_id]
+            record.superseded.append(record.planned)
+            record.planned = np.asarray(waypoints, dtype=float)
+            record.replans += 1
+
+    def set_holding(self, uav_id: int, holding: bool) -> None:
+        with self._lock:
+            record, now = self.uavs[uav_id], self.flight_time()
+            if holding and record.holding_since is None:
+                record.holding_since = now
+            elif not holding and record.holding_since is not None:
+                record.hold_seconds += now - record.holding_since
+                record.holding_since = None
+
+    def hold_seconds(self, uav_id: int) -> float:
+        record = self.uavs[uav_id]
+        return record.hold_seconds + (self.flight_time() - record.holding_since if record.holding_since is not None else 0.0)
 
     def flight_time(self) -> float:
         """Simulated seconds since the flight began (0 before any state)."""
@@ -130,10 +170,11 @@ class Monitor:
     def _clearances(self, record: UavRecord, s: State) -> None:
         x, y = float(s.position[0]), float(s.position[1])
         world = self.scenario.world
-        if self.wind[self.scenario.regions.region_index(x, y)] > self.scenario.wind.zeta:
+        wind = self.wind_at(s.t)
+        if wind[self.scenario.regions.region_index(x, y)] > self.scenario.wind.zeta:
             record.entered_strong_wind = True
         record.min_clearance_static = min(record.min_clearance_static, world.obstacle_distance(x, y) - record.radius)
-        record.min_clearance_strong_wind = min(record.min_clearance_strong_wind, world.strong_wind_distance(x, y, self.wind) - record.radius)
+        record.min_clearance_strong_wind = min(record.min_clearance_strong_wind, world.strong_wind_distance(x, y, wind) - record.radius)
 
     def _separations(self, s: State) -> None:
         for key, other in self._latest.items():
@@ -141,8 +182,8 @@ class Monitor:
                 continue
             gap = float(np.hypot(*(np.asarray(s.position) - other.position))) - s.radius - other.radius
             for a, b in ((s, other), (other, s)):
-                if a.kind != "vehicle" or a.id not in self.uavs:
-                    continue
+                if a.kind != "vehicle" or a.id not in self.uavs or a.status in ("crashed", "idle"):
+                    continue  # a wreck on the ground keeps no separation
                 record = self.uavs[a.id]
                 if b.kind == "vehicle":
                     record.min_separation_uav = min(record.min_separation_uav, gap)
@@ -181,5 +222,6 @@ class Monitor:
             progress = f"{state.mission_seq + 1}/{state.mission_total}" if state and state.mission_total else "-"
             where = f"({r.trajectory[-1][1]:6.1f},{r.trajectory[-1][2]:6.1f})" if r.trajectory else "(  -  )"
             sep = f"{r.min_separation_uav:5.1f}" if math.isfinite(r.min_separation_uav) else "  inf"
-            parts.append(f"UAV{uav_id} {r.outcome if r.outcome != 'unfinished' else r.status:<9} wp {progress:>5} {where} sep {sep} m")
+            doing = "holding" if r.holding_since is not None else r.status
+            parts.append(f"UAV{uav_id} {r.outcome if r.outcome != 'unfinished' else doing:<9} wp {progress:>5} {where} sep {sep} m")
         return " | ".join(parts)

@@ -60,6 +60,8 @@ def report(monitor: Monitor, scenario: Scenario, planning: dict) -> dict:
             "mean_cross_track_m": round(r.cross_track_sum / r.cross_track_count, 3) if r.cross_track_count else None,
             "entered_strong_wind": r.entered_strong_wind,
             "avoider_filter_override_pct": _finite(r.filter_override_pct, 1),
+            "replans": r.replans,
+            "hold_time_s": round(monitor.hold_seconds(uav_id), 2),
         })
     times = [u["flight_time_s"] for u in uavs]
     return {
@@ -95,17 +97,23 @@ def trajectory_figure(out: Path, monitor: Monitor, scenario: Scenario, wind: np.
                            label=f"obstacle {ident} start")
         handles += ax.plot(*points[-1], "X", color=OBSTACLE_COLOUR, markeredgecolor="white", markersize=8, zorder=8,
                            label=f"obstacle {ident} end")
+    superseded = False
     for i, uav in enumerate(scenario.uavs):
         record = monitor.uavs.get(uav.id)
         if record is None:
             continue
         colour = uav_colour(i)
+        for old in record.superseded:
+            ax.plot(old[:, 0], old[:, 1], ":", color=colour, linewidth=1.0, alpha=0.6, zorder=5)
+            superseded = True
         ax.plot(record.planned[:, 0], record.planned[:, 1], "--", color=colour, linewidth=1.0, alpha=0.8, zorder=5)
         if record.trajectory:
             points = np.asarray(record.trajectory)[:, 1:]
             handles += ax.plot(points[:, 0], points[:, 1], "-", color=colour, linewidth=1.6, zorder=6,
                                label=f"UAV {uav.id} ({record.outcome})")
-    handles += ax.plot([], [], "--", color="grey", linewidth=1.0, label="planned path")
+    handles += ax.plot([], [], "--", color="grey", linewidth=1.0, label="planned path" + (" (last)" if superseded else ""))
+    if superseded:
+        handles += ax.plot([], [], ":", color="grey", linewidth=1.0, label="superseded plan (replanned in flight)")
     handles += ax.plot([], [], "o", color="grey", markeredgecolor="black", label="UAV start")
     handles += ax.plot([], [], "*", color="grey", markeredgecolor="black", markersize=10, label="UAV goal")
     handles.append(strong_wind_handle(scenario))

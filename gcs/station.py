@@ -25,6 +25,7 @@ import numpy as np
 from gcs.link import LinkError, MavlinkClient
 from gcs.mission import mission_items, same_mission, write_plans
 from gcs.monitor import Monitor
+from gcs.replanning import Replanner
 from gcs.report import report, trajectory_figure, write_report
 from planner import exits
 from planner.database import open_store
@@ -48,6 +49,7 @@ class StationOptions:
     heartbeat_timeout: float = 20.0
     live: bool = True
     speedup: float = 1.0
+    replan: bool = True  # answer forecasts of new wind in flight (False: `--no-replan`, fly the first plan regardless)
 
 
 class StationError(CliError):
@@ -99,6 +101,9 @@ class GroundStation:
         self.bus: Bus | None = None
         self.monitor: Monitor | None = None
         self._pending: list = []
+        self._forecasts: list[Forecast] = []  # heard before the flight; the replanner takes them at the start
+        self.replanner: Replanner | None = None
+        self.planned_seq = 0  # the sequence number of the forecast the plan was made for
         self._tlogs: dict[int, Any] = {}
         self._lock = threading.Lock()
 
@@ -112,6 +117,7 @@ class GroundStation:
         self.bus = Bus(make_config([], self.options.zenoh_connect))
         self.bus.on_states(self._on_state)
         self.bus.on_liveliness(self._on_liveliness)
+        self.bus.on_forecasts(self._on_forecast)
         ids = [u.id for u in self.scenario.uavs]
         self.say(f"waiting up to {self.options.heartbeat_timeout:g} s for the heartbeats of vehicle(s) {ids} on UDP {self.client.port}")
         try:
@@ -157,6 +163,14 @@ class GroundStation:
                 return
         self.monitor.on_state(s)
 
+    def _on_forecast(self, forecast: Forecast) -> None:
+        """A forecast announced on the bus (zenoh's thread): to the replanner, or kept until it exists."""
+        with self._lock:
+            if self.replanner is None:
+                self._forecasts.append(forecast)
+                return
+        self.replanner.hear(forecast)
+
     def _on_liveliness(self, kind: str, ident: int, alive: bool) -> None:
         """A vehicle's liveliness token appeared or vanished (zenoh's thread): noted as an event during the flight."""
         monitor = self.monitor
@@ -177,9 +191,12 @@ class GroundStation:
     def current_wind(self) -> tuple[np.ndarray, str]:
         source = self.options.wind_source
         if source in ("auto", "forecast") and self.bus is not None:
-            forecast = self.bus.get_wind_forecast(timeout=3.0)
-            if forecast is not None and not scenario_mismatch(self.scenario, forecast):
-                return forecast.speeds, "zenoh forecast (utm/wind/forecast)"
+            answers = self.bus.get_wind(timeout=3.0)
+            if answers and not scenario_mismatch(self.scenario, answers[0]):
+                self.planned_seq = answers[0].seq
+                with self._lock:
+                    self._forecasts.extend(answers[1:])  # an announced field: checked as soon as the UAVs fly
+                return answers[0].speeds, f"zenoh forecast (utm/wind/forecast, seq {answers[0].seq})"
             if source == "forecast":
                 raise StationError("no wind forecast answered on utm/wind/forecast")
         return self.scenario.current_wind(), f"scenario file (seed {self.scenario.wind.seed})"
@@ -250,24 +267,36 @@ class GroundStation:
             planning = planning_record(result, source)
         self.upload(paths)
         limit = time_limit if time_limit is not None else flight_time_limit(self.scenario, paths)
-        monitor = self.fly(paths, wind, limit, on_tick)
-        return self.outputs(monitor, wind, paths, planning, direct)
+        monitor = self.fly(paths, wind, limit, on_tick, replan=self.options.replan and not direct)
+        return self.outputs(monitor, monitor.wind_at(monitor.sim_time), paths, planning, direct)
 
     # -- flight --------------------------------------------------------------------------
     def fly(self, paths: dict[int, np.ndarray], wind: np.ndarray, time_limit: float,
-            on_tick: Callable[[Monitor], None] | None = None) -> Monitor:
+            on_tick: Callable[[Monitor], None] | None = None, replan: bool = False) -> Monitor:
         """Start the missions and monitor them until all have finished or `time_limit` simulated
-        seconds have passed (or, should the vehicles' clock stall, that long in wall time plus 20 s)."""
+        seconds have passed (or, should the vehicles' clock stall, that long in wall time plus 20 s).
+        Forecasts of new wind are answered in flight (``replanning``); with `replan` False they are
+        still checked and reported, and nothing is replanned."""
+        store = open_store(self.options.db) if self.scenario.wind.dynamic else None
         with self._lock:
             self.monitor = Monitor(self.scenario, paths, self.client, wind, self.options.lost_after)
             self._pending = []  # states from before the flight are not part of it
-        self.start()
+            if store is not None:
+                self.replanner = Replanner(self.scenario, self.client, self.monitor, PlanningService(store), self.planned_seq,
+                                           self.say, enabled=replan)
+                for forecast in self._forecasts:
+                    self.replanner.hear(forecast)
+                self._forecasts = []
         try:
+            self.start()
             self._watch(time_limit, on_tick)
             time.sleep(0.3)  # the last states
         except KeyboardInterrupt:  # Ctrl-C: what has been flown is still reported
             self.monitor.interrupted = True
             self.monitor.note("interrupted (Ctrl-C): the flight was not finished; the report is partial")
+        finally:
+            if store is not None:
+                store.close()
         self.monitor.check_links()
         for event in self.monitor.events:
             self.say(f"  event at {event['flight_time_s'] if event['flight_time_s'] is not None else '-'} s: {event['text']}")
@@ -281,6 +310,8 @@ class GroundStation:
         next_line = 0.0
         while time.time() < deadline:
             monitor.check_links()
+            if self.replanner is not None:
+                self.replanner.poll(self.options.speedup)
             if on_tick is not None:
                 on_tick(monitor)
             if monitor.finished():
@@ -297,6 +328,8 @@ class GroundStation:
         out = self.options.out
         data = report(monitor, self.scenario, planning)
         data["bus_rejected"] = self.bus.rejected_total if self.bus is not None else 0
+        if self.replanner is not None:
+            data["replanning"] = self.replanner.report()
         for f in self._tlogs.values():
             f.flush()
         title = "flown trajectories, no path planning (direct)" if direct else "flown trajectories (planned dashed)"

@@ -165,9 +165,21 @@ class Vehicle:
         flying_on = self.body.status == Status.FLYING and self.in_mission_mode and self.items
         if flying_on:
             self._origin = self.body.position.copy()
+            self._skip_passed_first_item()
         elif self.body.status in (Status.FLYING, Status.DONE):
             self.body.status = Status.ARMED
             self.body.hold()
+
+    def _skip_passed_first_item(self) -> None:
+        """A mission replaced in flight usually starts where the vehicle was when it was sent; the
+        vehicle has flown on since, so an item 0 it is already past (its foot on the first leg lies
+        beyond item 0) is skipped rather than flown back to."""
+        targets = [self.target_of(item) for item in self.items[:2]]
+        if len(targets) < 2 or targets[0] is None or targets[1] is None:
+            return
+        leg = targets[1] - targets[0]
+        if float(np.dot(self.body.position - targets[0], leg)) > 0:
+            self.current = 1
 
     def set_current(self, seq: int) -> bool:
         if not 0 <= seq < max(len(self.items), 1):

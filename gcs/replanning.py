@@ -1,0 +1,268 @@
+"""Replanning in flight for wind that changes: conformance to each forecast, and new missions.
+
+For every forecast the vehicles announce (``utm/wind/forecast``, ahead of the field taking
+effect), the station checks each flying or holding UAV's remaining path, from where the UAV is
+now through the rest of its mission, against the announced field's C_free (the UAV's radius and
+clearance). An affected UAV is replanned from its position to its goal by the planning service:
+the stored plan of its mission whose wind is nearest to the forecast (eq. 5), taken from its
+point nearest the UAV and tuned (Algorithm 2), else A* from the position. The new mission goes up
+over MAVLink while the UAV stays in AUTO.MISSION: upload, read back, then set the current item
+(1: item 0 is where the UAV was), so it flies on without stopping or turning back. The plans as
+flown (the mission so far, then the new rest) are stored in the database for that wind.
+
+Where no path exists (boxed in, or the goal under strong wind) the UAV holds: PX4's AUTO.LOITER
+where it is, or at the nearest point of C_free (MAV_CMD_DO_REPOSITION) when where it is will be
+under strong wind; a later forecast that opens a way resumes it. A forecast on another grid, with
+a sequence number that does not follow, or taking effect in the past is rejected with its
+reason; an upload the vehicle refuses or does not answer is retried once, then reported, and the
+UAV keeps its old mission, held if that one is unsafe. No forecast for three update periods is
+reported as a lost forecast.
+"""
+
+from __future__ import annotations
+
+import collections
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from gcs.link import LinkError, MavlinkClient
+from gcs.mission import frame_of, mission_items, same_mission
+from gcs.monitor import Monitor
+from planner.astar import NoPathError
+from planner.geometry import polyline_length
+from planner.scenario import Scenario
+from planner.service import PlanningService, UavPlan
+from utm_protocol.messages import Forecast
+
+PAST_TOLERANCE_S = 1.0  # a forecast may arrive this late (simulated s) and still be planned on
+UPLOAD_TRIES = 2
+
+
+class ForecastGate:
+    """Accepts the forecasts the station can plan on, and says why it refuses the others."""
+
+    def __init__(self, scenario: Scenario, last_seq: int = -1) -> None:
+        self.scenario, self.last_seq = scenario, last_seq
+
+    def refusal(self, forecast: Forecast, now: float) -> str | None:
+        """Why `forecast` cannot be used at simulated time `now`, or None (and it becomes the latest)."""
+        w = self.scenario.wind
+        if (forecast.rows, forecast.cols) != (w.rows, w.cols):
+            return f"forecast {forecast.seq}: a {forecast.rows} x {forecast.cols} grid, not the scenario's {w.rows} x {w.cols}"
+        if forecast.seq <= self.last_seq:
+            return f"forecast {forecast.seq}: its sequence number does not follow {self.last_seq}"
+        if forecast.t_effective < now - PAST_TOLERANCE_S:
+            return f"forecast {forecast.seq}: takes effect at t = {forecast.t_effective:.1f} s, in the past (now {now:.1f} s)"
+        self.last_seq = forecast.seq
+        return None
+
+
+@dataclass
+class ReplanRecord:
+    """One UAV's answer to one forecast, as the report lists it."""
+
+    uav: int
+    forecast_seq: int
+    flight_time_s: float
+    cause: str  # which regions changed, and why this UAV was affected
+    source: str  # "database + tuning", "A*", "hold", "resume", "failed"
+    latency_s: float | None  # forecast arrival to the new mission accepted (or the hold commanded)
+    length_m: float | None = None
+    detail: str = ""
+
+
+def changed_regions(old: np.ndarray, new: np.ndarray, zeta: float) -> tuple[list[int], list[int], list[int]]:
+    """(regions whose speed changed, regions turning strong, regions calming below zeta)."""
+    changed = np.flatnonzero(np.abs(new - old) > 1e-9)
+    strong = np.flatnonzero((new > zeta) & (old <= zeta))
+    calm = np.flatnonzero((new <= zeta) & (old > zeta))
+    return changed.tolist(), strong.tolist(), calm.tolist()
+
+
+class Replanner:
+    """Takes forecasts from zenoh's thread and answers them in the station's loop (``poll``)."""
+
+    def __init__(self, scenario: Scenario, client: MavlinkClient, monitor: Monitor, service: PlanningService, planned_seq: int,
+                 say: Callable[[str], None], enabled: bool = True) -> None:
+        self.scenario, self.client, self.monitor, self.service, self.say = scenario, client, monitor, service, say
+        self.enabled = enabled
+        self.gate = ForecastGate(scenario, planned_seq)
+        self.field = np.asarray(monitor.wind, dtype=float)
+        self.records: list[ReplanRecord] = []
+        self.rejected: list[str] = []
+        self._inbox: collections.deque[tuple[Forecast, float]] = collections.deque()
+        self._last_forecast_at = time.time()
+        self._lost_reported = False
+        self._lock = threading.Lock()
+        # each UAV's way so far before its current mission: with the current mission, the plan as flown
+        self._before: dict[int, np.ndarray] = {uav_id: np.zeros((0, 2)) for uav_id in monitor.uavs}
+
+    def hear(self, forecast: Forecast) -> None:
+        """A forecast from the bus (zenoh's thread): queued with its arrival time."""
+        self._inbox.append((forecast, time.perf_counter()))
+
+    # -- the station's loop --------------------------------------------------------------
+    def poll(self, speedup: float) -> None:
+        while self._inbox:
+            forecast, arrived = self._inbox.popleft()
+            reason = self.gate.refusal(forecast, self.monitor.sim_time)
+            if reason is not None:
+                if not reason.endswith(f"does not follow {forecast.seq}"):  # the same forecast again (several fleet processes)
+                    self.rejected.append(reason)
+                    self.monitor.note(f"rejected {reason}")
+                continue
+            self._last_forecast_at = time.time()
+            self._lost_reported = False
+            self.answer(forecast, arrived)
+        period = self.scenario.wind.update_period_s
+        if period > 0 and not self._lost_reported and time.time() - self._last_forecast_at > 3 * period / speedup:
+            self._lost_reported = True
+            self.monitor.note(f"forecast lost: no wind forecast for three update periods ({3 * period:g} s)")
+
+    def answer(self, forecast: Forecast, arrived: float) -> None:
+        """Conformance of every UAV in the air to `forecast`, then replans, holds and resumes."""
+        zeta = self.scenario.wind.zeta
+        changed, strong, calm = changed_regions(self.field, forecast.speeds, zeta)
+        self.field = np.asarray(forecast.speeds, dtype=float)
+        self.monitor.add_wind(forecast.t_effective, forecast.speeds)
+        space_for = self.scenario.world.free_spaces(forecast.speeds)
+        affected: dict[int, np.ndarray] = {}
+        for uav_id, record in self.monitor.uavs.items():
+            position = self.monitor.position(uav_id)
+            if record.outcome != "unfinished" or record.started is None or position is None:
+                continue
+            holding = record.holding_since is not None
+            if holding or not space_for(record.radius).path_is_free(self.remaining(uav_id, position)):
+                affected[uav_id] = position
+        cause = (f"forecast {forecast.seq} (effective t = {forecast.t_effective:.1f} s): {len(changed)} regions changed, "
+                 f"{strong or 'none'} turning strong, {calm or 'none'} calming")
+        if not affected:
+            self.monitor.note(f"{cause}; no UAV affected")
+            return
+        self.monitor.note(f"{cause}; UAV(s) {sorted(affected)} affected")
+        if not self.enabled:
+            for uav_id in affected:
+                self._record(ReplanRecord(uav_id, forecast.seq, self.monitor.flight_time(), cause, "not replanned (--no-replan)", None))
+            return
+        plans = self.service.replan(self.scenario, forecast.speeds, {k: tuple(v) for k, v in affected.items()})
+        with ThreadPoolExecutor(max_workers=len(plans)) as pool:
+            jobs = {uav_id: pool.submit(self._apply, uav_id, plan, forecast, cause, arrived, space_for) for uav_id, plan in plans.items()}
+            done = {uav_id: job.result() for uav_id, job in jobs.items()}
+        self._store(forecast, {k: p for k, p in plans.items() if isinstance(p, UavPlan) and done[k]})
+
+    def remaining(self, uav_id: int, position: np.ndarray) -> np.ndarray:
+        """Where the UAV will still fly: from its position through its mission's items from the current one."""
+        planned = self.monitor.uavs[uav_id].planned
+        state = self.client.vehicles.get(uav_id)
+        current = min(max(state.mission_seq if state else 0, 0), len(planned) - 1)
+        return np.vstack([position, planned[current:]])
+
+    # -- one UAV ------------------------------------------------------------------------
+    def _apply(self, uav_id: int, plan: UavPlan | NoPathError, forecast: Forecast, cause: str, arrived: float, space_for) -> bool:
+        holding = self.monitor.uavs[uav_id].holding_since is not None
+        if isinstance(plan, NoPathError):
+            self._hold(uav_id, forecast, cause, arrived, space_for, f"no path: {plan.reason}")
+            return False
+        passed = self._passed(uav_id)
+        error = self._upload(uav_id, plan.waypoints, resume=holding)
+        latency = time.perf_counter() - arrived
+        if error is not None:
+            self.monitor.note(f"UAV {uav_id}: replan for forecast {forecast.seq} not accepted ({error}); it keeps its mission")
+            self._record(ReplanRecord(uav_id, forecast.seq, self.monitor.flight_time(), cause, "failed", latency, detail=error))
+            position = self.monitor.position(uav_id)
+            if position is not None and not space_for(self.monitor.uavs[uav_id].radius).path_is_free(self.remaining(uav_id, position)):
+                self._hold(uav_id, forecast, cause, arrived, space_for, "its old mission is unsafe")
+            return False
+        self._before[uav_id] = passed
+        self.monitor.replace_plan(uav_id, plan.waypoints)
+        if holding:
+            self.monitor.set_holding(uav_id, False)
+        source = "database + tuning" if plan.method == "tuned" else "A*"
+        self._record(ReplanRecord(uav_id, forecast.seq, self.monitor.flight_time(), cause, "resume" if holding else source, latency,
+                                  round(plan.length, 1), plan.fresh_reason or (f"tuned from plan {plan.retrieved_plan}, {plan.repaired} repaired"
+                                                                               if plan.method == "tuned" else "")))
+        return True
+
+    def _passed(self, uav_id: int) -> np.ndarray:
+        """The way a UAV has come: before its current mission, then that mission's items it has passed."""
+        planned = self.monitor.uavs[uav_id].planned
+        state = self.client.vehicles.get(uav_id)
+        current = min(max(state.mission_seq if state else 0, 0), len(planned))
+        return np.vstack([self._before[uav_id], planned[:current]])
+
+    def as_flown(self, uav_id: int) -> np.ndarray:
+        """The UAV's plan as flown: its way so far, then its current mission."""
+        return np.vstack([self._before[uav_id], self.monitor.uavs[uav_id].planned])
+
+    def _upload(self, uav_id: int, waypoints: np.ndarray, resume: bool) -> str | None:
+        """Upload, read back, set the current item (and mission mode after a hold); the error, or None."""
+        error = None
+        for _ in range(UPLOAD_TRIES):
+            try:
+                items = mission_items(self.client.encoder, uav_id, waypoints, self.scenario)
+                self.client.upload_mission(uav_id, items)
+                if not same_mission(items, self.client.download_mission(uav_id)):
+                    raise LinkError(f"vehicle {uav_id}: the mission read back differs from the one uploaded")
+                self.client.set_current_item(uav_id, 1)
+                if resume:
+                    self.client.set_mission_mode(uav_id)
+                return None
+            except LinkError as exc:
+                error = str(exc)
+        return error
+
+    def _hold(self, uav_id: int, forecast: Forecast, cause: str, arrived: float, space_for, why: str) -> None:
+        """AUTO.LOITER where the UAV is, or at the nearest point of C_free when where it is will be unsafe."""
+        record = self.monitor.uavs[uav_id]
+        position = self.monitor.position(uav_id)
+        space = space_for(record.radius)
+        try:
+            if position is not None and not space.point_is_free(*position):
+                spot = space.nearest_free(*position)
+                if spot is None:
+                    raise LinkError("no free point to hold at")
+                lat, lon, _ = frame_of(self.scenario).to_geodetic(*spot)
+                self.client.reposition(uav_id, lat, lon)
+                where = f"at ({spot[0]:.0f}, {spot[1]:.0f})"
+            else:
+                self.client.hold(uav_id)
+                where = "where it is"
+        except LinkError as exc:
+            self.monitor.note(f"UAV {uav_id}: hold for forecast {forecast.seq} failed ({exc})")
+            self._record(ReplanRecord(uav_id, forecast.seq, self.monitor.flight_time(), cause, "failed", None, detail=str(exc)))
+            return
+        if record.holding_since is None:
+            self.monitor.note(f"UAV {uav_id} holds {where} (AUTO.LOITER): {why}")
+        self.monitor.set_holding(uav_id, True)
+        self._record(ReplanRecord(uav_id, forecast.seq, self.monitor.flight_time(), cause, "hold", time.perf_counter() - arrived, detail=why))
+
+    def _record(self, record: ReplanRecord) -> None:
+        with self._lock:
+            self.records.append(record)
+        latency = "-" if record.latency_s is None else f"{record.latency_s * 1e3:.0f} ms"
+        self.say(f"  replan: UAV {record.uav} for forecast {record.forecast_seq}: {record.source}, {latency}"
+                 + (f", {record.length_m} m" if record.length_m else "") + (f" ({record.detail})" if record.detail else ""))
+
+    def _store(self, forecast: Forecast, accepted: dict[int, UavPlan]) -> None:
+        """The plans as flown for this wind: each UAV's mission so far, then what it flies now."""
+        if not accepted:
+            return
+        plans = []
+        for uav in self.scenario.uavs:
+            if uav.id not in self.monitor.uavs:
+                continue
+            path = self.as_flown(uav.id)
+            method = accepted[uav.id].method if uav.id in accepted else "tuned"
+            plans.append(UavPlan(uav.id, path, polyline_length(path), method))
+        try:
+            self.service.insert(self.scenario, forecast.speeds, plans, 0.0)
+        except Exception as exc:  # the store went away: the flight goes on, the plan is not kept
+            self.monitor.note(f"the replans for forecast {forecast.seq} were not stored ({exc.__class__.__name__}: {exc})")
+
+    def report(self) -> dict:
+        return {"replans": [asdict(r) for r in self.records], "rejected_forecasts": list(self.rejected), "enabled": self.enabled}
