@@ -1,0 +1,76 @@
+"""The dynamic-wind experiment (scenarios/paper-dynamic.toml): the wind changes every 30 s in flight.
+
+With replanning the station answers each forecast; without it (the baseline, `--no-replan`) a
+UAV meets a region that turned strong under its plan. The fleet's truth and the station's
+forecasts are different processes that talk only over zenoh.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.fleet
+
+DYNAMIC = Path(__file__).resolve().parents[2] / "scenarios" / "paper-dynamic.toml"
+
+
+def test_with_replanning_every_uav_arrives_clear_of_strong_wind(sitl_fleet, tmp_path):
+    flight = sitl_fleet(DYNAMIC, speedup=50, db=str(tmp_path / "history.sqlite"))
+    report = flight.fly()
+    assert report["all_reached"], report["events"]
+    for uav in report["uavs"]:
+        assert not uav["entered_strong_wind"] and uav["separation_violations"] == 0
+        assert uav["min_clearance_to_strong_wind_m"] > 0
+    replans = report["replanning"]["replans"]
+    accepted = [r for r in replans if r["source"] in ("database + tuning", "A*")]
+    assert accepted and report["uavs"][0]["replans"] >= 1  # UAV 1's path was crossed by strong wind
+    assert any(r["source"] == "database + tuning" for r in accepted)  # the database is reused in flight
+    assert all(r["latency_s"] < 2.0 and "turning strong" in r["cause"] for r in accepted)
+    assert len(flight.station.monitor.uavs[1].superseded) == report["uavs"][0]["replans"]
+
+
+def test_without_replanning_a_uav_meets_the_strong_wind(sitl_fleet, tmp_path):
+    flight = sitl_fleet(DYNAMIC, speedup=50, db=str(tmp_path / "history.sqlite"))
+    flight.station.options.replan = False
+    report = flight.fly()
+    assert not report["all_reached"]
+    failed = [u for u in report["uavs"] if u["outcome"] != "completed"]
+    assert any(u["outcome"] == "crashed" and "exceeds zeta" in u["crash_reason"] or u["min_clearance_to_strong_wind_m"] < 1.0
+               for u in failed), failed
+    assert all(r["source"] == "not replanned (--no-replan)" for r in report["replanning"]["replans"])
+    assert all(u["replans"] == 0 for u in report["uavs"])
+
+
+def test_mavsdk_attached_to_a_vehicle_sees_the_mission_replaced_in_flight(sitl_fleet, tmp_path):
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
+
+    flight = sitl_fleet(DYNAMIC, speedup=25, db=str(tmp_path / "history.sqlite"))
+    outcome: dict = {}
+    flying = threading.Thread(target=lambda: outcome.setdefault("report", flight.fly()))
+
+    async def watch() -> list:
+        async with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as sdk:
+            await sdk.add_any_connection(f"udpin://127.0.0.1:{flight.fleet.ports.api_port(0)}")  # vehicle 1's API port
+            system = await sdk.first_autopilot(timeout_s=20.0)
+            mission = MissionRawAsync(system)
+            flying.start()
+            while not flight.station.monitor or not flight.station.monitor.uavs[1].superseded:
+                await asyncio.sleep(0.1)
+            return await mission.download_mission()
+
+    items = asyncio.run(asyncio.wait_for(watch(), timeout=200))
+    flying.join(timeout=200)
+    record = flight.station.monitor.uavs[1]
+    replanned = (record.superseded + [record.planned])[1]  # the first plan made in flight
+    from gcs.mission import frame_of
+
+    frame = frame_of(flight.scenario)
+    downloaded = [frame.from_int(i.x, i.y) for i in items]
+    assert len(downloaded) == len(replanned)
+    assert max(abs(a - b) for p, q in zip(downloaded, replanned) for a, b in zip(p, q)) < 0.05  # the new mission, in WGS84
+    assert outcome["report"]["all_reached"]

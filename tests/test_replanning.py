@@ -1,0 +1,195 @@
+"""Wind that changes in flight, piece by piece: the timeline, the forecast gate, the replanner's
+faults (a refused upload, a lost forecast, bad forecasts) and the vehicle's side of a mission
+replaced in flight."""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+
+import numpy as np
+import pytest
+
+from gcs.link import LinkError, VehicleState
+from gcs.monitor import Monitor
+from gcs.replanning import ForecastGate, Replanner
+from planner.database import open_store
+from planner.scenario import ScenarioError, load_scenario
+from planner.service import PlanningService
+from planner.wind import WindTimeline, scenarios
+from tests.helpers.paths import MINIMAL, SCENARIOS
+from utm_protocol.messages import Forecast
+
+DYNAMIC = SCENARIOS / "paper-dynamic.toml"
+
+
+def forecast_of(scenario, speeds, seq, t_effective, rows=None, cols=None):
+    w = scenario.wind
+    return Forecast(scenario.name, scenario.bounds, rows or w.rows, cols or w.cols, w.zeta, np.asarray(speeds, float), seq, t_effective)
+
+
+def test_the_timeline_starts_at_the_planned_wind_and_steps_apart_from_the_database():
+    scenario = load_scenario(DYNAMIC)
+    timeline, again = WindTimeline(scenario.wind, scenario.regions), WindTimeline(scenario.wind, scenario.regions)
+    np.testing.assert_array_equal(timeline.speeds, scenario.current_wind())
+    steps = [timeline.advance() for _ in range(5)]
+    np.testing.assert_array_equal(steps, [again.advance() for _ in range(5)])  # seeded: a run reproduces
+    offline = scenarios(scenario.wind, scenario.regions, 6)
+    assert all(not np.array_equal(a, b) for a, b in zip(steps, offline[1:]))  # flights meet fields the database lacks
+    noisy = WindTimeline(dataclasses.replace(scenario.wind, forecast_error=0.5), scenario.regions)
+    announced = noisy.forecast(noisy.speeds)
+    assert 0.2 < np.std(announced - noisy.speeds) < 0.8 and announced.min() >= scenario.wind.w_min
+
+
+@pytest.mark.parametrize("extra, says", [
+    ("update_period_s = -1.0", "update_period_s"),
+    ("update_period_s = 10.0\nforecast_lead_s = 20.0", "must be at most update_period_s"),
+    ("update_period_s = 10.0\nforecast_error = -0.5", "forecast_error"),
+])
+def test_dynamic_wind_fields_are_validated(write_scenario, extra, says):
+    text = MINIMAL.replace("speeds = [[1.0, 2.0], [3.0, 4.0]]", f"speeds = [[1.0, 2.0], [3.0, 4.0]]\n{extra}")
+    with pytest.raises(ScenarioError, match=says):
+        load_scenario(write_scenario(text))
+
+
+def test_the_gate_refuses_another_grid_a_backwards_sequence_and_the_past():
+    scenario = load_scenario(DYNAMIC)
+    gate = ForecastGate(scenario, last_seq=3)
+    wind = scenario.current_wind()
+    assert "a 5 x 20 grid" in gate.refusal(forecast_of(scenario, wind, 4, 120.0, rows=5, cols=20), now=100.0)
+    assert "does not follow 3" in gate.refusal(forecast_of(scenario, wind, 2, 120.0), now=100.0)
+    assert "in the past" in gate.refusal(forecast_of(scenario, wind, 4, 50.0), now=100.0)
+    assert gate.refusal(forecast_of(scenario, wind, 4, 120.0), now=100.0) is None and gate.last_seq == 4
+
+
+class FakeClient:
+    """The station's MAVLink client, as far as the replanner uses it; uploads can be refused."""
+
+    def __init__(self, refuse: bool) -> None:
+        self.refuse, self.uploads, self.holds, self.repositions = refuse, 0, [], []
+        self.vehicles = {i: VehicleState(i, mission_seq=1) for i in (1, 2, 3)}
+        self.encoder = types.SimpleNamespace(mission_item_int_encode=lambda *a: types.SimpleNamespace(
+            seq=a[2], command=a[4], frame=a[3], x=a[11], y=a[12], z=a[13]))
+
+    def upload_mission(self, system_id, items):
+        self.uploads += 1
+        if self.refuse:
+            raise LinkError(f"vehicle {system_id}: mission refused (MAV_MISSION_DENIED)")
+
+    def hold(self, system_id):
+        self.holds.append(system_id)
+
+    def reposition(self, system_id, lat, lon):
+        self.repositions.append(system_id)
+
+
+def flying_monitor(scenario, client, wind):
+    from utm_protocol.messages import State
+
+    paths = {u.id: np.array([u.start, u.goal], float) for u in scenario.uavs}
+    monitor = Monitor(scenario, paths, client, wind)
+    for t in (0.0, 1.0):  # every UAV 1 m along the straight line to its goal
+        for u in scenario.uavs:
+            direction = np.subtract(u.goal, u.start) / np.hypot(*np.subtract(u.goal, u.start))
+            monitor.on_state(State("vehicle", u.id, t, np.asarray(u.start) + direction * t, np.zeros(2), u.radius, "flying"))
+    return monitor
+
+
+def test_a_refused_replan_is_retried_then_reported_and_the_uav_held(tmp_path):
+    scenario = load_scenario(DYNAMIC)
+    wind = np.full(100, 1.0)
+    client = FakeClient(refuse=True)
+    monitor = flying_monitor(scenario, client, wind)
+    with open_store(tmp_path / "h.sqlite") as store:
+        replanner = Replanner(scenario, client, monitor, PlanningService(store), 0, say=lambda _: None)
+        blocked = wind.copy()
+        blocked[scenario.regions.region_index(500.0, 500.0)] = 9.0  # across UAV 1's straight line (0,0) -> (980,940)
+        replanner.hear(forecast_of(scenario, blocked, 1, 30.0))
+        replanner.poll(speedup=50.0)
+    assert client.uploads == 2  # tried twice
+    failed = [r for r in replanner.records if r.source == "failed"]
+    assert [r.uav for r in failed] == [1] and "MAV_MISSION_DENIED" in failed[0].detail
+    assert client.holds == [1]  # its old mission crosses the strong region: held where it is (that is free)
+    texts = [e["text"] for e in monitor.events]
+    assert any("not accepted" in t and "keeps its mission" in t for t in texts)
+    assert any(t.startswith("UAV 1 holds where it is") for t in texts)
+    assert monitor.uavs[1].holding_since is not None and monitor.uavs[1].replans == 0
+
+
+def test_bad_forecasts_replan_nothing_and_a_silent_forecast_is_reported(tmp_path):
+    scenario = load_scenario(DYNAMIC)
+    wind = np.full(100, 1.0)
+    client = FakeClient(refuse=False)
+    monitor = flying_monitor(scenario, client, wind)
+    with open_store(tmp_path / "h.sqlite") as store:
+        replanner = Replanner(scenario, client, monitor, PlanningService(store), 2, say=lambda _: None)
+        strong = np.full(100, 9.0)
+        replanner.hear(forecast_of(scenario, strong[:50], 3, 30.0, rows=5, cols=10))
+        replanner.hear(forecast_of(scenario, strong, 1, 30.0))  # an old sequence number
+        replanner.hear(forecast_of(scenario, strong, 3, -10.0))  # in the past (the monitor is at t = 1 s)
+        replanner._last_forecast_at -= 10.0  # ten wall seconds of silence: at 50x, 500 simulated s, past 3 periods
+        replanner.poll(speedup=50.0)
+    assert client.uploads == 0 and not replanner.records and not client.holds
+    assert len(replanner.rejected) == 3
+    texts = [e["text"] for e in monitor.events]
+    assert sum(t.startswith("rejected forecast") for t in texts) == 3
+    assert any(t.startswith("forecast lost") for t in texts)
+
+
+def test_a_vehicle_flies_on_when_its_mission_is_replaced_in_flight_and_repositions_to_hold():
+    from gcs.mission import mission_items
+    from pymavlink.dialects.v20 import common as mavlink
+    from sim_vehicles.mission import MissionItem
+    from sim_vehicles.vehicle import Vehicle
+    from utm_protocol import modes
+
+    scenario = load_scenario(SCENARIOS / "small.toml")
+    uav = scenario.uavs[0]
+    vehicle = Vehicle(scenario, uav, scenario.current_wind(), "straight")
+    encoder = mavlink.MAVLink(None)
+
+    def mission(points):
+        return [MissionItem.from_message(m) for m in mission_items(encoder, uav.id, np.asarray(points, float), scenario)]
+
+    start = np.asarray(uav.start, float)
+    vehicle.set_mission(mission([start, start + (5.0, 0.0)]))
+    vehicle.arm()
+    vehicle.set_mode(modes.MAIN_AUTO, modes.AUTO_MISSION)
+    for k in range(10):
+        vehicle.step(k * 0.05, 0.05)
+    assert vehicle.body.status.value == "flying"
+    sent_from = vehicle.body.position.copy() - (0.3, 0.0)  # the station planned from where the vehicle was a moment ago
+    vehicle.set_mission(mission([sent_from, sent_from + (0.0, 4.0)]))
+    assert vehicle.body.status.value == "flying" and vehicle.current == 1  # item 0 is behind it: not flown back to
+    vehicle.reposition(start)
+    assert vehicle.mode == modes.LOITER and vehicle.body.status.value == "armed"
+    for k in range(10, 200):
+        vehicle.step(k * 0.05, 0.05)
+    assert np.hypot(*(vehicle.body.position - start)) <= scenario.vehicles.acceptance_radius + 1e-6  # went there and holds
+
+
+@pytest.mark.parametrize("lead", [30.0, 0.0])
+def test_the_fleet_announces_each_snapshot_ahead_and_puts_it_in_force_on_time(lead, write_scenario):
+    from gcs.sitl import free_layout, free_tcp_port
+    from sim_vehicles.fleet import Fleet, FleetOptions
+    from utm_protocol.ports import Ports
+
+    text = DYNAMIC.read_text().replace("forecast_lead_s = 30.0", f"forecast_lead_s = {lead}")
+    scenario = load_scenario(write_scenario(text))
+    fleet = Fleet(scenario, FleetOptions(ports=Ports.from_base(free_layout(3), 3), listen=[f"tcp/127.0.0.1:{free_tcp_port()}"],
+                                         obstacles=False))
+    try:
+        seen = {}
+        for k in range(0, 1300):  # 65 s at 20 Hz
+            t = k * 0.05
+            fleet.step(t)
+            seen[round(t, 2)] = ([f.seq for f in fleet.forecast()], fleet.in_force.seq, fleet.vehicles[0].wind.copy())
+        expect_announced = [0, 1] if lead > 0 else [0]
+        assert seen[0.0][0] == expect_announced
+        assert seen[29.95][1] == 0 and seen[30.0][1] == 1 and seen[60.0][1] == 2  # in force exactly every 30 s
+        assert seen[29.95][0] == ([0, 1] if lead > 0 else [0])
+        assert seen[30.0][0] == ([1, 2] if lead > 0 else [1])
+        np.testing.assert_array_equal(seen[30.0][2], WindTimeline(scenario.wind, scenario.regions).advance())  # snapshot 1
+        assert not np.array_equal(seen[29.95][2], seen[30.0][2])  # the vehicles fly the field in force
+    finally:
+        fleet.close()
