@@ -91,6 +91,9 @@ class Replanner:
                  say: Callable[[str], None], enabled: bool = True) -> None:
         self.scenario, self.client, self.monitor, self.service, self.say = scenario, client, monitor, service, say
         self.enabled = enabled
+        self.retrieve = True  # plan through the database (False: fresh A* only, the benchmark's peer)
+        self.last_planning_s = 0.0  # the planning service's share of the last answer
+        self.last_accepted_at = 0.0  # perf_counter() when the last answer's missions were all accepted
         self.gate = ForecastGate(scenario, planned_seq)
         self.field = np.asarray(monitor.wind, dtype=float)
         self.records: list[ReplanRecord] = []
@@ -124,13 +127,9 @@ class Replanner:
             self._lost_reported = True
             self.monitor.note(f"forecast lost: no wind forecast for three update periods ({3 * period:g} s)")
 
-    def answer(self, forecast: Forecast, arrived: float) -> None:
-        """Conformance of every UAV in the air to `forecast`, then replans, holds and resumes."""
-        zeta = self.scenario.wind.zeta
-        changed, strong, calm = changed_regions(self.field, forecast.speeds, zeta)
-        self.field = np.asarray(forecast.speeds, dtype=float)
-        self.monitor.add_wind(forecast.t_effective, forecast.speeds)
-        space_for = self.scenario.world.free_spaces(forecast.speeds)
+    def affected_by(self, speeds: np.ndarray) -> dict[int, np.ndarray]:
+        """The UAVs in the air whose remaining path leaves the C_free of `speeds` (and those holding), with their positions."""
+        space_for = self.scenario.world.free_spaces(speeds)
         affected: dict[int, np.ndarray] = {}
         for uav_id, record in self.monitor.uavs.items():
             position = self.monitor.position(uav_id)
@@ -139,6 +138,16 @@ class Replanner:
             holding = record.holding_since is not None
             if holding or not space_for(record.radius).path_is_free(self.remaining(uav_id, position)):
                 affected[uav_id] = position
+        return affected
+
+    def answer(self, forecast: Forecast, arrived: float, affected: dict[int, np.ndarray] | None = None) -> None:
+        """Conformance of every UAV in the air to `forecast`, then replans, holds and resumes."""
+        zeta = self.scenario.wind.zeta
+        changed, strong, calm = changed_regions(self.field, forecast.speeds, zeta)
+        self.field = np.asarray(forecast.speeds, dtype=float)
+        self.monitor.add_wind(forecast.t_effective, forecast.speeds)
+        space_for = self.scenario.world.free_spaces(forecast.speeds)
+        affected = self.affected_by(forecast.speeds) if affected is None else affected
         cause = (f"forecast {forecast.seq} (effective t = {forecast.t_effective:.1f} s): {len(changed)} regions changed, "
                  f"{strong or 'none'} turning strong, {calm or 'none'} calming")
         if not affected:
@@ -149,11 +158,15 @@ class Replanner:
             for uav_id in affected:
                 self._record(ReplanRecord(uav_id, forecast.seq, self.monitor.flight_time(), cause, "not replanned (--no-replan)", None))
             return
-        plans = self.service.replan(self.scenario, forecast.speeds, {k: tuple(v) for k, v in affected.items()})
-        with ThreadPoolExecutor(max_workers=len(plans)) as pool:
+        began = time.perf_counter()
+        plans = self.service.replan(self.scenario, forecast.speeds, {k: tuple(v) for k, v in affected.items()}, self.retrieve)
+        self.last_planning_s = time.perf_counter() - began
+        with ThreadPoolExecutor(max_workers=min(len(plans), 32)) as pool:
             jobs = {uav_id: pool.submit(self._apply, uav_id, plan, forecast, cause, arrived, space_for) for uav_id, plan in plans.items()}
             done = {uav_id: job.result() for uav_id, job in jobs.items()}
-        self._store(forecast, {k: p for k, p in plans.items() if isinstance(p, UavPlan) and done[k]})
+        self.last_accepted_at = time.perf_counter()  # every affected UAV's new mission accepted (or its hold commanded)
+        if self.retrieve:
+            self._store(forecast, {k: p for k, p in plans.items() if isinstance(p, UavPlan) and done[k]})
 
     def remaining(self, uav_id: int, position: np.ndarray) -> np.ndarray:
         """Where the UAV will still fly: from its position through its mission's items from the current one."""
@@ -221,6 +234,10 @@ class Replanner:
         record = self.monitor.uavs[uav_id]
         position = self.monitor.position(uav_id)
         space = space_for(record.radius)
+        if record.holding_since is not None and position is not None and space.point_is_free(*position):
+            self._record(ReplanRecord(uav_id, forecast.seq, self.monitor.flight_time(), cause, "hold", time.perf_counter() - arrived,
+                                      detail=f"still holding: {why}"))
+            return  # already held at a point that stays free: nothing to command
         try:
             if position is not None and not space.point_is_free(*position):
                 spot = space.nearest_free(*position)

@@ -194,16 +194,18 @@ class PlanningService:
         retrieved_paths = {} if record is None else {u: p.waypoints for u, p in record.paths.items()}
         return PlanResult(uavs, match, None if record is None else record.speeds, retrieved_paths, plan_id, timings)
 
-    def replan(self, scenario: Scenario, wind: np.ndarray, positions: dict[int, tuple[float, float]]) -> dict[int, UavPlan | NoPathError]:
+    def replan(self, scenario: Scenario, wind: np.ndarray, positions: dict[int, tuple[float, float]],
+               retrieve: bool = True) -> dict[int, UavPlan | NoPathError]:
         """Mid-flight plans from where UAVs are to their goals under new wind (the online phase in flight).
 
         One query (eq. 5) finds the stored plan of this mission whose wind is nearest; each UAV's
         stored path is taken from its point nearest the UAV and tuned (Algorithm 2) from the UAV's
         position, else planned fresh with A* from there. A UAV whose position has left C_free first
         flies to the nearest free point. A UAV with no way on gets its ``NoPathError`` back.
+        ``retrieve=False`` plans every UAV fresh with A* (what the database saves, measured).
         """
         wind = np.asarray(wind, dtype=float)
-        _, match = self.query(scenario, wind)
+        _, match = self.query(scenario, wind) if retrieve else (None, None)
         record = self.load_plan(match.id) if match else None
         space_for = scenario.world.free_spaces(wind)
         planning = scenario.planning

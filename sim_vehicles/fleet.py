@@ -36,6 +36,9 @@ from utm_protocol.messages import Forecast, Mission, State
 from utm_protocol.ports import Ports
 
 
+TICK_S = 0.01  # telemetry is sent at most 50 Hz (SET_MESSAGE_INTERVAL's cap): sending checked every 10 ms
+
+
 @dataclass
 class FleetOptions:
     speedup: float = 1.0
@@ -93,6 +96,8 @@ class Fleet:
         self._next_mission_publish = 0.0
         self._published_mission: dict[int, int] = {}
         self._sockets = [link.sock for e in self.endpoints for link in e.links]
+        self._endpoint_of = {link.sock.fileno(): e for e in self.endpoints for link in e.links}
+        self._next_tick = 0.0
 
     def _forecast(self, seq: int, t_effective: float, speeds: np.ndarray) -> Forecast:
         w = self.scenario.wind
@@ -131,21 +136,24 @@ class Fleet:
         return all(v.body.status in (Status.DONE, Status.CRASHED) for v in self.vehicles)
 
     def _serve(self, until_wall: float) -> None:
-        """Answer MAVLink traffic until the wall-clock instant of the next step."""
+        """Answer MAVLink traffic until the wall-clock instant of the next step: a request is answered
+        as soon as it arrives; telemetry, heartbeats and re-requests go out every ``TICK_S``."""
         timeout = 0.0
         while True:
-            ready = set(select.select(self._sockets, [], [], timeout)[0]) if self._sockets else set()
+            ready = select.select(self._sockets, [], [], timeout)[0] if self._sockets else []
             wall = time.time()
-            for e in self.endpoints:
-                if ready and any(link.sock in ready for link in e.links):
-                    e.poll(wall)
-                e.tick(wall)
+            for endpoint in {self._endpoint_of[sock.fileno()] for sock in ready}:
+                endpoint.poll(wall)
+            if wall >= self._next_tick:
+                self._next_tick = wall + TICK_S
+                for e in self.endpoints:
+                    e.tick(wall)
             remaining = until_wall - time.time()
             if remaining <= 0:
                 return
+            timeout = max(min(remaining, self._next_tick - time.time()), 0.0)
             if not self._sockets:
-                time.sleep(min(remaining, 0.05))
-            timeout = min(remaining, 0.05)
+                time.sleep(timeout)
 
     def step(self, t: float) -> None:
         self._advance_wind(t)
