@@ -111,6 +111,9 @@ def trajectory_figure(out: Path, monitor: Monitor, scenario: Scenario, wind: np.
             points = np.asarray(record.trajectory)[:, 1:]
             handles += ax.plot(points[:, 0], points[:, 1], "-", color=colour, linewidth=1.6, zorder=6,
                                label=f"UAV {uav.id} ({record.outcome})")
+            if record.outcome == "crashed":
+                handles += ax.plot(*points[-1], "X", color=colour, markeredgecolor="black", markersize=11, zorder=9,
+                                   label=f"UAV {uav.id} crashed: {record.crash_reason}"[:60])
     handles += ax.plot([], [], "--", color="grey", linewidth=1.0, label="planned path" + (" (last)" if superseded else ""))
     if superseded:
         handles += ax.plot([], [], ":", color="grey", linewidth=1.0, label="superseded plan (replanned in flight)")

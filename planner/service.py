@@ -31,6 +31,9 @@ from planner.tuning import tune_path
 from planner.world import Raster
 
 
+DETOUR_LIMIT = 1.25  # a mid-flight tuned path longer than this many straight lines is checked against A*
+
+
 @dataclass(frozen=True)
 class UavPlan:
     uav_id: int
@@ -232,15 +235,19 @@ class PlanningService:
                     plan = UavPlan(uav_id, np.vstack([prefix, tuned.path.waypoints]), 0.0, "tuned", tuned.repaired, record.id, match.distance)
                 except NoPathError as exc:
                     reason = f"tuning found no safe continuation ({exc.reason})"
-            if plan is None:
+            straight = float(np.hypot(*(np.asarray(uav.goal) - start)))
+            if plan is not None and polyline_length(plan.waypoints[len(prefix):]) > DETOUR_LIMIT * straight:
+                reason = f"the tuned path was over {DETOUR_LIMIT:g}x the straight line: A* as well, the shorter kept"
+            if plan is None or reason:
                 try:
                     path = astar(space, tuple(start), uav.goal, planning.epsilon, planning.heuristic, uav_id=uav_id, search=planning.search)
                 except NoPathError as exc:
-                    out[uav_id] = exc
+                    out[uav_id] = plan if plan is not None else exc
                     continue
                 if planning.shortcut:
                     path = shortcut(space, path)
-                plan = UavPlan(uav_id, np.vstack([prefix, path.waypoints]), 0.0, "astar", fresh_reason=reason)
+                if plan is None or path.length < polyline_length(plan.waypoints[len(prefix):]):
+                    plan = UavPlan(uav_id, np.vstack([prefix, path.waypoints]), 0.0, "astar", fresh_reason=reason)
             out[uav_id] = dataclasses.replace(plan, length=polyline_length(plan.waypoints))
         return out
 
