@@ -29,25 +29,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import machine, median_seconds  # noqa: E402
 
 from planner.astar import NoPathError  # noqa: E402
-from planner.offline import plan_scenario  # noqa: E402
+from planner.offline import build_database, plan_scenario  # noqa: E402
 from planner.database import open_store  # noqa: E402
 from planner.scenario import load_scenario  # noqa: E402
-from planner.service import PlanningService, UavPlan  # noqa: E402
+from planner.service import PlanningService  # noqa: E402
 from planner.wind import scenarios  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def build_database(service: PlanningService, scenario, count: int) -> np.ndarray:
-    stored = []
-    for wind in scenarios(scenario.wind, scenario.regions, count):
-        try:
-            plans = plan_scenario(scenario, wind)
-        except NoPathError:
-            continue
-        service.insert(scenario, wind, [UavPlan(p.uav_id, p.path.waypoints, p.path.length, "astar") for p in plans], 0.0)
-        stored.append(wind)
-    return np.asarray(stored)
 
 
 def similar_to(wind: np.ndarray, zeta: float, rng: np.random.Generator) -> np.ndarray:
@@ -112,7 +100,8 @@ def main() -> None:
     print(f"machine: {machine()}")
     with tempfile.TemporaryDirectory() as tmp, open_store(Path(tmp) / "history.sqlite") as store:
         service = PlanningService(store)
-        stored = build_database(service, scenario, args.count)
+        built = build_database(scenario, store, args.count)
+        stored = scenarios(scenario.wind, scenario.regions, args.count)[sorted(built.stored_indices)]
         print(f"database: {len(stored)} of {args.count} snapshots of {scenario.path.name} with A* paths for {len(scenario.uavs)} UAVs "
               f"(beta = {scenario.planning.beta:g} m, {scenario.world.grid.nx * scenario.world.grid.ny} cells)")
         plan_scenario(scenario, stored[0])  # load every compiled kernel before timing

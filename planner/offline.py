@@ -38,6 +38,7 @@ class BuildReport:
 
     generated: int = 0
     stored: int = 0
+    stored_indices: list[int] = field(default_factory=list)  # which snapshots of the sequence were stored
     already_stored: int = 0  # snapshots the store held for this mission already (skipped unless forced)
     infeasible: list[str] = field(default_factory=list)  # "scenario k: why", one per snapshot without a path for some UAV
     workers: int = 1
@@ -94,6 +95,7 @@ def build_database(scenario: Scenario, store: Store, count: int = 100, wind_seed
                 continue
             service.insert(scenario, speeds[index], outcome, seconds)
             report.stored += 1
+            report.stored_indices.append(index)
     finally:
         if pool:
             pool.terminate()
