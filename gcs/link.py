@@ -210,34 +210,32 @@ class MavlinkClient:
         )
         return ack.result
 
-    def arm(self, system_id: int) -> None:
-        result = self.command(system_id, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    def command_accepted(self, system_id: int, what: str, command: int, *params: float) -> None:
+        """Send a command and raise LinkError naming `what` unless the vehicle accepts it."""
+        result = self.command(system_id, command, *params)
         if result != mavlink.MAV_RESULT_ACCEPTED:
-            raise LinkError(f"vehicle {system_id}: arming refused (MAV_RESULT {result})")
+            raise LinkError(f"vehicle {system_id}: {what} refused (MAV_RESULT {result})")
+
+    def arm(self, system_id: int) -> None:
+        self.command_accepted(system_id, "arming", mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
 
     def set_current_item(self, system_id: int, seq: int) -> None:
         """MAV_CMD_DO_SET_MISSION_CURRENT: fly on from item `seq`."""
-        result = self.command(system_id, mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, seq)
-        if result != mavlink.MAV_RESULT_ACCEPTED:
-            raise LinkError(f"vehicle {system_id}: current item {seq} refused (MAV_RESULT {result})")
+        self.command_accepted(system_id, f"current item {seq}", mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, seq)
 
     def hold(self, system_id: int) -> None:
         """PX4's AUTO.LOITER: hold where it is."""
-        result = self.command(system_id, mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, modes.MAIN_AUTO, modes.AUTO_LOITER)
-        if result != mavlink.MAV_RESULT_ACCEPTED:
-            raise LinkError(f"vehicle {system_id}: hold (AUTO.LOITER) refused (MAV_RESULT {result})")
+        self.command_accepted(system_id, "hold (AUTO.LOITER)", mavlink.MAV_CMD_DO_SET_MODE,
+                              mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, modes.MAIN_AUTO, modes.AUTO_LOITER)
 
     def reposition(self, system_id: int, lat: float, lon: float) -> None:
         """MAV_CMD_DO_REPOSITION: fly to (lat, lon) and hold there (AUTO.LOITER)."""
-        result = self.command(system_id, mavlink.MAV_CMD_DO_REPOSITION, -1, mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0,
+        self.command_accepted(system_id, "reposition", mavlink.MAV_CMD_DO_REPOSITION, -1, mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0,
                               float("nan"), lat, lon, float("nan"))
-        if result != mavlink.MAV_RESULT_ACCEPTED:
-            raise LinkError(f"vehicle {system_id}: reposition refused (MAV_RESULT {result})")
 
     def set_mission_mode(self, system_id: int) -> None:
-        result = self.command(system_id, mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, modes.MAIN_AUTO, modes.AUTO_MISSION)
-        if result != mavlink.MAV_RESULT_ACCEPTED:
-            raise LinkError(f"vehicle {system_id}: mission mode refused (MAV_RESULT {result})")
+        self.command_accepted(system_id, "mission mode", mavlink.MAV_CMD_DO_SET_MODE,
+                              mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, modes.MAIN_AUTO, modes.AUTO_MISSION)
 
     # -- missions ------------------------------------------------------------------------
     def upload_mission(self, system_id: int, items: list[Any], mission_type: int = 0, timeout: float = TIMEOUT, retries: int = RETRIES) -> None:
