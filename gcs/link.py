@@ -11,6 +11,7 @@ served from several threads at once.
 
 from __future__ import annotations
 
+import collections
 import os
 import queue
 import socket
@@ -26,6 +27,8 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from utm_protocol import modes  # noqa: E402
 
+MAX_TEXTS = 200  # STATUSTEXTs kept per vehicle
+MAX_SOURCES = 512  # senders with a parser of their own (the oldest forgotten first)
 TIMEOUT = 1.0  # seconds per try (mavlink.io suggests 1.5 s for missions; loopback links are faster)
 RETRIES = 6
 
@@ -52,7 +55,7 @@ class VehicleState:
     mission_total: int = 0
     mission_state: int = 0
     reached: list[int] = field(default_factory=list)
-    texts: list[tuple[int, str]] = field(default_factory=list)
+    texts: collections.deque = field(default_factory=lambda: collections.deque(maxlen=MAX_TEXTS))  # (severity, text), the latest
 
     @property
     def in_mission_mode(self) -> bool:
@@ -67,14 +70,13 @@ class _Waiter:
 
 class MavlinkClient:
     def __init__(self, port: int = 14550, host: str = "127.0.0.1", system_id: int = 255, component_id: int = 190) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # no SO_REUSEADDR: another process cannot share the port
         self.sock.bind((host, port))
         self.sock.settimeout(0.1)
         self.port = self.sock.getsockname()[1]
         self.system_id, self.component_id = system_id, component_id
         self.encoder = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
-        self._parsers: dict[tuple[str, int], Any] = {}
+        self._parsers: collections.OrderedDict[tuple[str, int], Any] = collections.OrderedDict()  # per sender, the latest MAX_SOURCES
         self.vehicles: dict[int, VehicleState] = {}
         self._waiters: list[_Waiter] = []
         self._lock = threading.Lock()
@@ -83,10 +85,14 @@ class MavlinkClient:
         self._running = True
         self._thread = threading.Thread(target=self._receive_loop, name="mavlink-rx", daemon=True)
         self._thread.start()
+        self.heartbeating = True  # a ground station's 1 Hz HEARTBEAT to every vehicle it knows (their datalink check)
+        self._beat = threading.Thread(target=self._heartbeat_loop, name="mavlink-hb", daemon=True)
+        self._beat.start()
 
     def close(self) -> None:
         self._running = False
         self._thread.join(timeout=2)
+        self._beat.join(timeout=2)
         self.sock.close()
 
     def __enter__(self) -> "MavlinkClient":
@@ -112,6 +118,10 @@ class MavlinkClient:
             if parser is None:
                 parser = self._parsers[address] = mavlink.MAVLink(None)
                 parser.robust_parsing = True
+                if len(self._parsers) > MAX_SOURCES:
+                    self._parsers.popitem(last=False)
+            else:
+                self._parsers.move_to_end(address)
             try:
                 messages = parser.parse_buffer(data) or []
             except Exception:
@@ -156,6 +166,20 @@ class MavlinkClient:
             w.inbox.put(msg)
         for listener in self._listeners:
             listener(sysid, msg)
+
+    def _heartbeat_loop(self) -> None:
+        beat = self.encoder.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE)
+        while self._running:
+            if self.heartbeating:
+                for system_id in list(self.vehicles):
+                    try:
+                        self.send(system_id, beat)
+                    except (LinkError, OSError):
+                        pass
+            for _ in range(10):
+                if not self._running:
+                    return
+                time.sleep(0.1)
 
     # -- sending -------------------------------------------------------------------------
     def send(self, system_id: int, msg: Any) -> None:

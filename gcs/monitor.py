@@ -200,7 +200,7 @@ class Monitor:
                 state = self.client.vehicles.get(uav_id)
                 if state is None:
                     continue
-                for _, text in state.texts:
+                for _, text in tuple(state.texts):  # a copy: the receiver thread appends meanwhile
                     if (report := statustext.parse_filter_report(text)) is not None and report[0] == uav_id:
                         record.filter_override_pct = report[1]
                     crash = statustext.parse_crash(text)

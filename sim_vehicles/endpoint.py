@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import struct
+import time
 from typing import Any
 
 import numpy as np
@@ -26,8 +27,9 @@ from sim_vehicles.clock import SimClock
 from sim_vehicles.dynamics import Status
 from sim_vehicles.link import UdpLink
 from sim_vehicles.mission import MissionServer
-from sim_vehicles.params import ParamTable, vehicle_params
+from sim_vehicles.params import DLL_CONTINUE, DLL_HOLD, ParamTable, vehicle_params
 from sim_vehicles.vehicle import Vehicle
+from utm_protocol import modes
 from utm_protocol.avoiders import avoider_of_code
 from utm_protocol.ports import Ports
 
@@ -58,6 +60,9 @@ CAPABILITIES = (
     | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
 )
 GEODETIC_MESSAGES = {mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink.MAVLINK_MSG_ID_GPS_RAW_INT}
+FORCE_DISARM = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2 that disarms in the air (PX4, ArduPilot)
+MAX_STREAM_HZ = 50.0  # no stream faster than this, whatever SET_MESSAGE_INTERVAL or REQUEST_DATA_STREAM asks
+REPLY_BUDGET = (400.0, 200.0)  # replies per link: a burst of 400, then 200 a second (telemetry is not counted)
 FTP_NAK = 129
 FTP_ERR_FILE_NOT_FOUND = 10
 FTP_ERR_UNKNOWN_COMMAND = 9
@@ -81,6 +86,11 @@ class Endpoint:
         self.next_heartbeat = 0.0
         self.mission_changed = True
         self.handled = 0
+        self.refused = 0  # messages refused as malformed (non-finite or out-of-range fields)
+        self.station_heard: float | None = None  # simulated time of the station's last heartbeat
+        self.datalink_lost = False
+        self.replies_dropped = 0  # replies beyond the reply budget
+        self._budget = {link.name: [REPLY_BUDGET[0], 0.0] for link in self.links}  # tokens, last refill (wall)
         self._geo_key: tuple[float, float, float] | None = None
         self._geo = (0.0, 0.0, 0.0, 0.0)
 
@@ -109,18 +119,40 @@ class Endpoint:
     # -- incoming ------------------------------------------------------------------------
     def poll(self, wall: float) -> None:
         for link in self.links:
+            replies = _Budgeted(link, self)
             for msg in link.receive():
-                self._dispatch(msg, link, wall)
+                try:
+                    self._dispatch(msg, replies, wall)
+                except (ValueError, OverflowError, TypeError, AttributeError, IndexError, KeyError, struct.error):
+                    # a field the checks below did not foresee: refused, never raised into the fleet's loop
+                    self.refused += 1
+
+    def spend_reply(self, link: UdpLink) -> bool:
+        """Whether `link` may send one more reply now (a token bucket per link)."""
+        bucket = self._budget[link.name]
+        burst, rate = REPLY_BUDGET
+        now = time.monotonic()
+        bucket[0] = min(burst, bucket[0] + max(now - bucket[1], 0.0) * rate)
+        bucket[1] = now
+        if bucket[0] < 1.0:
+            self.replies_dropped += 1
+            return False
+        bucket[0] -= 1.0
+        return True
 
     def _for_me(self, msg: Any) -> bool:
         target = getattr(msg, "target_system", 0)
         return target in (0, self.system_id) and msg.get_srcSystem() != self.system_id
 
-    def _dispatch(self, msg: Any, link: UdpLink, wall: float) -> None:
+    def _dispatch(self, msg: Any, link: Any, wall: float) -> None:
         if not self._for_me(msg):
             return
         kind = msg.get_type()
         self.handled += 1
+        if kind == "HEARTBEAT":
+            if msg.type == mavlink.MAV_TYPE_GCS:
+                self._station_heartbeat()
+            return
         if kind.startswith("MISSION_") and kind != "MISSION_ACK":
             if kind == "MISSION_SET_CURRENT":
                 self.vehicle.set_current(msg.seq)
@@ -147,27 +179,41 @@ class Endpoint:
         elif kind == "REQUEST_DATA_STREAM":
             if msg.start_stop and msg.req_message_rate > 0:
                 for msg_id in self.rates:
-                    self.rates[msg_id] = float(msg.req_message_rate)
+                    self.rates[msg_id] = min(float(msg.req_message_rate), MAX_STREAM_HZ)
 
     # -- commands ------------------------------------------------------------------------
-    def _command(self, msg: Any, link: UdpLink) -> None:
+    def _command(self, msg: Any, link: Any) -> None:
         c = msg.command
         p = [msg.param1, msg.param2, msg.param3, msg.param4]
-        result = mavlink.MAV_RESULT_UNSUPPORTED
         after: list[Any] = []
+        if not all(math.isfinite(x) for x in p[:3]):  # param4 is often NaN on purpose (yaw: keep); the others never
+            link.send(self.mav.command_ack_encode(c, mavlink.MAV_RESULT_DENIED, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
+            self.refused += 1
+            return
+        result = self._run_command(c, p, msg, after)
+        link.send(self.mav.command_ack_encode(c, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
+        for reply in after:
+            link.send(reply)
+
+    def _run_command(self, c: int, p: list[float], msg: Any, after: list[Any]) -> int:
+        """One command's result (MAV_RESULT); replies to send after its COMMAND_ACK go to `after`."""
+        result = mavlink.MAV_RESULT_UNSUPPORTED
         v = self.vehicle
         if c == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             if p[0] >= 0.5:
                 result = mavlink.MAV_RESULT_ACCEPTED if v.arm() else mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+            elif v.body.status in (Status.FLYING, Status.DONE) and int(p[1]) != FORCE_DISARM:
+                result = mavlink.MAV_RESULT_DENIED  # in the air: only with PX4's force value
             else:
                 v.disarm()
                 result = mavlink.MAV_RESULT_ACCEPTED
         elif c == mavlink.MAV_CMD_DO_SET_MODE:
-            ok = int(p[0]) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and v.set_mode(int(p[1]), int(p[2]))
+            ok = (0 <= p[1] <= 255 and 0 <= p[2] <= 255 and int(p[0]) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+                  and v.set_mode(int(p[1]), int(p[2])))
             result = mavlink.MAV_RESULT_ACCEPTED if ok else mavlink.MAV_RESULT_DENIED
             after.append(self._heartbeat())
         elif c == mavlink.MAV_CMD_MISSION_START:
-            ok = v.start_mission(int(p[0]))
+            ok = 0 <= p[0] <= 65535 and v.start_mission(int(p[0]))
             result = mavlink.MAV_RESULT_ACCEPTED if ok else mavlink.MAV_RESULT_DENIED
         elif c == mavlink.MAV_CMD_DO_REPOSITION:
             target = self._reposition_target(msg)
@@ -175,26 +221,24 @@ class Endpoint:
                 mavlink.MAV_RESULT_ACCEPTED if v.reposition(target) else mavlink.MAV_RESULT_TEMPORARILY_REJECTED)
             after.append(self._heartbeat())
         elif c == mavlink.MAV_CMD_DO_SET_MISSION_CURRENT:
-            result = mavlink.MAV_RESULT_ACCEPTED if v.set_current(int(p[0])) else mavlink.MAV_RESULT_DENIED
+            result = mavlink.MAV_RESULT_ACCEPTED if 0 <= p[0] <= 65535 and v.set_current(int(p[0])) else mavlink.MAV_RESULT_DENIED
             after.append(self._mission_current())
         elif c == mavlink.MAV_CMD_REQUEST_MESSAGE:
-            reply = self._message(int(p[0]))
+            reply = self._message(int(p[0])) if 0 <= p[0] <= 65535 else None
             result = mavlink.MAV_RESULT_ACCEPTED if reply is not None else mavlink.MAV_RESULT_UNSUPPORTED
             after += [reply] if reply is not None else []
         elif c == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             result = mavlink.MAV_RESULT_ACCEPTED
             after.append(self._autopilot_version())
         elif c == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-            result = self._set_interval(int(p[0]), p[1])
+            result = self._set_interval(int(p[0]), p[1]) if 0 <= p[0] <= 65535 else mavlink.MAV_RESULT_DENIED
         elif c == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
-            msg_id = int(p[0])
+            msg_id = int(p[0]) if 0 <= p[0] <= 65535 else -1
             if msg_id in self.rates:
                 result = mavlink.MAV_RESULT_ACCEPTED
                 rate = self.rates[msg_id]
                 after.append(self.mav.message_interval_encode(msg_id, int(1e6 / rate) if rate > 0 else -1))
-        link.send(self.mav.command_ack_encode(c, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
-        for reply in after:
-            link.send(reply)
+        return result
 
     def _reposition_target(self, msg: Any) -> np.ndarray | None:
         """DO_REPOSITION's position in local metres (COMMAND_INT: x, y in degE7; COMMAND_LONG: params 5, 6 in
@@ -217,7 +261,7 @@ class Endpoint:
         elif interval_us < 0:
             self.rates[msg_id] = 0.0
         else:
-            self.rates[msg_id] = min(1e6 / interval_us, 50.0)
+            self.rates[msg_id] = min(1e6 / interval_us, MAX_STREAM_HZ)
         self.next_due.pop(msg_id, None)
         return mavlink.MAV_RESULT_ACCEPTED
 
@@ -245,6 +289,7 @@ class Endpoint:
         """
         for peer, msg in self.missions.poll(wall):
             peer.send(msg)
+        self._check_datalink()
         events = self.vehicle.events.take()
         for seq in events.reached:
             self.broadcast(self.mav.mission_item_reached_encode(seq))
@@ -264,6 +309,29 @@ class Endpoint:
             msg = self._message(msg_id)
             if msg is not None:
                 self.broadcast(msg)
+
+    def _station_heartbeat(self) -> None:
+        self.station_heard = self.clock.now()
+        if self.datalink_lost:
+            self.datalink_lost = False
+            self.vehicle.events.messages.append((mavlink.MAV_SEVERITY_INFO, f"UAV {self.system_id} datalink regained"))
+
+    def _check_datalink(self) -> None:
+        """PX4's datalink-loss failsafe: no station heartbeat for COM_DL_LOSS_T (simulated s) in the air -> NAV_DLL_ACT."""
+        action = int(self.params["NAV_DLL_ACT"])
+        v = self.vehicle
+        if action == DLL_CONTINUE or self.station_heard is None or self.datalink_lost or v.body.status != Status.FLYING:
+            return
+        if self.clock.now() - self.station_heard <= float(self.params["COM_DL_LOSS_T"]):
+            return
+        self.datalink_lost = True
+        if action == DLL_HOLD:
+            v.set_mode(modes.MAIN_AUTO, modes.AUTO_LOITER)
+            what = "holding"
+        else:
+            v.reposition(v.home)
+            what = "returning home"
+        v.events.messages.append((mavlink.MAV_SEVERITY_CRITICAL, f"UAV {self.system_id} datalink lost: {what}"))
 
     def _heartbeat(self) -> Any:
         v = self.vehicle
@@ -346,3 +414,15 @@ class Endpoint:
         if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return self._autopilot_version()
         return None
+
+
+class _Budgeted:
+    """A link as the handlers see it: replies beyond the endpoint's reply budget are dropped."""
+
+    def __init__(self, link: UdpLink, endpoint: Endpoint) -> None:
+        self.link, self.endpoint = link, endpoint
+        self.name = link.name
+
+    def send(self, msg: Any) -> None:
+        if self.endpoint.spend_reply(self.link):
+            self.link.send(msg)

@@ -1,6 +1,6 @@
 """UDP MAVLink 2 links of one vehicle, in PX4 SITL's multi-vehicle layout (``utm_protocol.ports``).
 
-Each link answers whoever last spoke to it, so a tool may sit on any port. Every
+Each link answers whoever last sent it a packet that parses, so a tool may sit on any port. Every
 datagram is parsed robustly: garbage, truncated packets and bad checksums are counted and
 skipped, never raised.
 """
@@ -19,8 +19,7 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 class UdpLink:
     def __init__(self, name: str, host: str, local_port: int, remote_port: int, system_id: int, component_id: int = 1) -> None:
         self.name = name
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # no SO_REUSEADDR: nobody else may bind the port
         self.sock.bind((host, local_port))
         self.sock.setblocking(False)
         self.remote = (host, remote_port)
@@ -42,7 +41,6 @@ class UdpLink:
                 return out
             except OSError:
                 return out
-            self.remote = address
             try:
                 messages = self.mav.parse_buffer(data) or []
             except Exception:  # pymavlink raises on some malformed input despite robust parsing
@@ -50,11 +48,11 @@ class UdpLink:
                 self.mav.buf = bytearray()
                 self.mav.buf_index = 0
                 continue
-            for msg in messages:
-                if msg.get_type() == "BAD_DATA":
-                    self.bad_packets += 1
-                else:
-                    out.append(msg)
+            good = [msg for msg in messages if msg.get_type() != "BAD_DATA"]
+            self.bad_packets += len(messages) - len(good)
+            if good:
+                self.remote = address  # answers go to the last sender of a packet that parses
+            out += good
 
     def send(self, msg: Any) -> None:
         buf = msg.pack(self.mav)

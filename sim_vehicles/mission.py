@@ -13,6 +13,7 @@ endpoint owns the sockets.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -42,7 +43,10 @@ class MissionItem:
 
     @classmethod
     def from_message(cls, msg: Any) -> "MissionItem":
+        """The item of a MISSION_ITEM(_INT); ValueError for a position that is not a finite number."""
         if msg.get_type() == "MISSION_ITEM":  # the float form: degrees
+            if not (math.isfinite(msg.x) and math.isfinite(msg.y) and abs(msg.x) <= 90 and abs(msg.y) <= 180):
+                raise ValueError(f"item {msg.seq}: latitude/longitude {msg.x}, {msg.y} is not a position")
             x, y = int(round(msg.x * 1e7)), int(round(msg.y * 1e7))
         else:
             x, y = int(msg.x), int(msg.y)
@@ -148,7 +152,11 @@ class MissionServer:
         if msg.seq != len(up.items):
             up.last_request = now
             return [self._request(up)]  # duplicate or out of order: ask again for the one we need
-        item = MissionItem.from_message(msg)
+        try:
+            item = MissionItem.from_message(msg)
+        except ValueError:
+            self.upload = None
+            return [self._ack(system, component, mavlink.MAV_MISSION_INVALID, mission_type)]
         error = self.validate(item)
         if error is not None:
             self.upload = None

@@ -43,6 +43,9 @@ def unpack(kind: int, wire: float) -> float | int:
     return float(wire)
 
 
+DLL_CONTINUE, DLL_HOLD, DLL_RETURN = 0, 1, 2  # NAV_DLL_ACT values (PX4: disabled, hold, return)
+
+
 class ParamTable:
     """Ordered parameters; `on_change(name, value)` lets the vehicle apply a set value."""
 
@@ -91,4 +94,7 @@ def vehicle_params(system_id: int, max_speed: float, acceptance_radius: float, r
         Param("UTM_RADIUS", REAL32, radius, 0.01, 50.0, writable=False, description="UAV radius r_i (m)"),
         Param("UTM_SENS_RANGE", REAL32, sensing_range, 0.0, 1000.0, description="sensing range for neighbours (m)"),
         Param("UTM_AVOIDER", INT32, AVOIDER_CODES.get(avoider, 0), 0, max(AVOIDER_CODES.values()), description="0 straight, 1 drl, 2 safe, 3 drl-raw"),
+        Param("NAV_DLL_ACT", INT32, DLL_CONTINUE, DLL_CONTINUE, DLL_RETURN,
+              description="on losing the station's heartbeat: 0 carry on, 1 hold (AUTO.LOITER), 2 return home and hold"),
+        Param("COM_DL_LOSS_T", REAL32, 10.0, 1.0, 3600.0, description="simulated seconds without the station's heartbeat that count as a lost datalink"),
     ]

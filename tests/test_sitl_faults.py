@@ -88,7 +88,7 @@ def test_a_vehicle_flown_into_strong_wind_reports_a_crash(sitl):
         client.wait_heartbeats([1], timeout=20)
         start_mission(client, 1, frame, [(10.0, 10.0), (30.0, 10.0)])
         wait_for(lambda: client.vehicles[1].system_status == mavlink.MAV_STATE_EMERGENCY, 30, "the crash")
-        texts = [t for _, t in client.vehicles[1].texts]
+        texts = [t for _, t in tuple(client.vehicles[1].texts)]
         assert any("crashed: wind 9 m/s exceeds zeta 7 m/s" in t for t in texts)
         with pytest.raises(LinkError, match="arming refused"):
             client.arm(1)  # a crashed vehicle stays down
@@ -139,7 +139,7 @@ def test_a_vehicle_flown_into_a_building_reports_a_crash(sitl):
         client.wait_heartbeats([1], timeout=20)
         start_mission(client, 1, frame, [(0.0, 0.0), (5.0, 2.5), (10.0, 5.0)])  # through the circular building at (5, 2.5)
         wait_for(lambda: client.vehicles[1].system_status == mavlink.MAV_STATE_EMERGENCY, 30, "the crash")
-        assert any("crashed: flew into a static obstacle" in t for _, t in client.vehicles[1].texts)
+        assert any("crashed: flew into a static obstacle" in t for _, t in tuple(client.vehicles[1].texts))
 
 
 def test_a_spawned_fleet_that_dies_of_an_error_says_why():

@@ -37,7 +37,7 @@ def test_obstacle_flies_uav_1s_mission_backwards_and_the_straight_avoider_loses_
             client.arm(1)
             client.set_mission_mode(1)
             wait_for(lambda: obstacle[-1].status == "moving", 20, "the obstacle to set off")
-            wait_for(lambda: any("lost separation with obstacle 1" in t for _, t in client.vehicles[1].texts), 40,
+            wait_for(lambda: any("lost separation with obstacle 1" in t for _, t in tuple(client.vehicles[1].texts)), 40,
                      "the head-on loss of separation")
             moving = [o for o in obstacle if o.status == "moving"]
             assert any(abs(o.position[1] - 10.0) > 1.0 for o in moving)  # it follows the mission's dog-leg, not a line
@@ -53,7 +53,7 @@ def test_the_safety_filter_dodges_the_head_on_obstacle_and_still_arrives(sitl):
         client.wait_heartbeats([1], timeout=20)
         start_mission(client, 1, frame, [(5.0, 10.0), (35.0, 10.0)])
         wait_for(lambda: client.vehicles[1].mission_state == mavlink.MISSION_STATE_COMPLETE, 60, "the mission to complete")
-        assert not any("lost separation" in t for _, t in client.vehicles[1].texts)
+        assert not any("lost separation" in t for _, t in tuple(client.vehicles[1].texts))
 
 
 def test_ctrl_c_stops_the_fleet_cleanly(sitl):

@@ -1,0 +1,171 @@
+"""Messages a third party can send a vehicle over MAVLink: crafted, fuzzed or just unkind.
+Each is refused with the protocol's own error, none takes a vehicle down, and the vehicle keeps
+flying for its station."""
+
+from __future__ import annotations
+
+import math
+import random
+import socket
+import time
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from gcs.link import LinkError, MavlinkClient
+from tests.helpers.mavlink import frame_of, start_mission, wait_for
+from tests.helpers.paths import SCENARIOS
+from utm_protocol import modes
+
+pytestmark = pytest.mark.fleet
+
+SMALL = SCENARIOS / "small.toml"
+NAN, INF = float("nan"), float("inf")
+
+
+def ack_of(client: MavlinkClient, command: int, *params: float) -> int:
+    return client.command(1, command, *params, retries=2)
+
+
+def test_non_finite_and_out_of_range_commands_are_refused_and_the_vehicle_lives(sitl):
+    fleet = sitl(SMALL, speedup=5.0)
+    with MavlinkClient(fleet.gcs_port) as client:
+        client.wait_heartbeats([1, 2, 3], timeout=20)
+        denied = mavlink.MAV_RESULT_DENIED
+        crafted = [
+            (mavlink.MAV_CMD_REQUEST_MESSAGE, NAN),
+            (mavlink.MAV_CMD_REQUEST_MESSAGE, INF),
+            (mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, NAN, 4),
+            (mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 1e12, 4),
+            (mavlink.MAV_CMD_MISSION_START, INF),
+            (mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, -INF),
+            (mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, NAN, 1000),
+            (mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 33, NAN),
+            (mavlink.MAV_CMD_COMPONENT_ARM_DISARM, NAN),
+        ]
+        for command, *params in crafted:
+            assert ack_of(client, command, *params) == denied, (command, params)
+        # a float MISSION_ITEM whose latitude is NaN ends the upload with MAV_MISSION_INVALID
+        acks = []
+        client.on_message(lambda sysid, msg: acks.append(msg.type) if msg.get_type() == "MISSION_ACK" and sysid == 1 else None)
+        client.send(1, client.encoder.mission_count_encode(1, 1, 1, 0))
+        time.sleep(0.3)
+        client.send(1, client.encoder.mission_item_encode(1, 1, 0, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                                                          mavlink.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, 0, NAN, 8.5, 5.0, 0))
+        wait_for(lambda: mavlink.MAV_MISSION_INVALID in acks, 5, "MISSION_ACK INVALID")
+        beat = client.vehicles[1].last_heartbeat
+        wait_for(lambda: client.vehicles[1].last_heartbeat > beat, 5, "the next heartbeat")
+        start_mission(client, 1, frame_of(SMALL), [(0.0, 0.0), (0.0, 3.0)])  # and it still flies
+        wait_for(lambda: 1 in client.vehicles[1].reached or client.vehicles[1].mission_seq >= 1, 30, "the mission flown")
+    assert fleet.process.poll() is None
+
+
+def test_fuzzed_frames_take_no_vehicle_down(sitl):
+    """Random bytes, truncated and corrupted frames, and valid frames of every message a vehicle
+    handles with random, extreme and non-finite fields."""
+    fleet = sitl(SMALL, speedup=5.0)
+    rng = random.Random(16)
+    encoder = mavlink.MAVLink(None, srcSystem=200, srcComponent=1)
+    extreme = [0.0, -1.0, 1e38, -1e38, NAN, INF, -INF, 65535.0, 0.5]
+    frames = []
+    for _ in range(600):
+        c = rng.choice([mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_MISSION_START,
+                        mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                        mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, mavlink.MAV_CMD_DO_REPOSITION, rng.randrange(65536)])
+        p = [rng.choice(extreme) for _ in range(7)]
+        kind = rng.randrange(6)
+        if kind == 0:
+            msg = encoder.command_long_encode(rng.choice([0, 1]), 1, c, 0, *p)
+        elif kind == 1:
+            msg = encoder.command_int_encode(1, 1, 0, c, 0, 0, *p[:4], rng.randrange(-2**31, 2**31), rng.randrange(-2**31, 2**31), p[6])
+        elif kind == 2:
+            msg = encoder.mission_item_encode(1, 1, rng.randrange(3), rng.randrange(20), rng.randrange(300), 0, 1, *p, rng.randrange(3))
+        elif kind == 3:
+            msg = encoder.mission_count_encode(1, 1, rng.choice([0, 1, 3, 65535]), rng.randrange(3))
+        elif kind == 4:
+            msg = encoder.param_set_encode(1, 1, rng.choice([b"UTM_SENS_RANGE", b"UTM_AVOIDER", b"NAV_ACC_RAD", b"NOPE"]), rng.choice(extreme),
+                                           rng.choice([mavlink.MAV_PARAM_TYPE_REAL32, mavlink.MAV_PARAM_TYPE_INT32]))
+        else:
+            msg = encoder.request_data_stream_encode(1, 1, rng.randrange(256), rng.randrange(65536), 1)
+        frame = bytearray(msg.pack(encoder))
+        mangle = rng.randrange(4)
+        if mangle == 1:
+            frame = frame[:rng.randrange(1, len(frame))]
+        elif mangle == 2:
+            frame[rng.randrange(len(frame))] ^= 0xFF
+        frames.append(bytes(frame))
+    frames += [bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300))) for _ in range(400)]
+    with MavlinkClient(fleet.gcs_port) as client:
+        client.wait_heartbeats([1], timeout=20)
+        vehicle = client.vehicles[1].address
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as attacker:
+            for frame in frames:
+                attacker.sendto(frame, vehicle)
+        time.sleep(1.0)
+        assert fleet.process.poll() is None, fleet.process.communicate()[1][-3000:]
+        beat = client.vehicles[1].last_heartbeat
+        wait_for(lambda: client.vehicles[1].last_heartbeat > beat, 5, "heartbeats after the fuzzing")
+        # missions still work once an upload the fuzzer left half done has timed out (4 s; without signing,
+        # any sender may start an upload)
+        item = client.waypoint_item(1, 0, *frame_of(SMALL).to_geodetic(0.0, 0.0)[:2], 5.0)
+        deadline = time.time() + 10
+        while True:
+            try:
+                client.upload_mission(1, [item])
+                break
+            except LinkError:
+                if time.time() > deadline:
+                    raise
+                time.sleep(0.5)
+
+
+def test_one_stray_datagram_does_not_take_the_telemetry(sitl):
+    fleet = sitl(SMALL, speedup=5.0)
+    with MavlinkClient(fleet.gcs_port) as client:
+        client.wait_heartbeats([1], timeout=20)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as stray:
+            stray.bind(("127.0.0.1", 0))
+            stray.sendto(b"\x00", client.vehicles[1].address)  # once enough to redirect the link to the sender
+            stray.settimeout(0.5)
+            beat = client.vehicles[1].last_heartbeat
+            wait_for(lambda: client.vehicles[1].last_heartbeat > beat + 0.5, 5, "heartbeats still coming to the station")
+            with pytest.raises(TimeoutError):
+                stray.recvfrom(1000)
+
+
+def test_in_air_disarm_needs_the_force_value_and_streams_are_capped(sitl):
+    fleet = sitl(SMALL, speedup=2.0)
+    with MavlinkClient(fleet.gcs_port) as client:
+        client.wait_heartbeats([1], timeout=20)
+        start_mission(client, 1, frame_of(SMALL), [(0.0, 0.0), (0.0, 4.0), (-1.0, 4.0)])
+        wait_for(lambda: client.vehicles[1].armed and client.vehicles[1].mission_state == mavlink.MISSION_STATE_ACTIVE, 20, "flying")
+        assert ack_of(client, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0) == mavlink.MAV_RESULT_DENIED
+        assert client.vehicles[1].armed
+        positions = []
+        client.on_message(lambda sysid, msg: positions.append(time.time()) if sysid == 1 and msg.get_type() == "GLOBAL_POSITION_INT" else None)
+        client.send(1, client.encoder.request_data_stream_encode(1, 1, 0, 1000, 1))  # 1000 Hz asked
+        time.sleep(0.5)
+        positions.clear()
+        time.sleep(2.0)
+        assert len(positions) <= 2 * 50 * 1.2  # at most 50 Hz on the station link
+        assert ack_of(client, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196) == mavlink.MAV_RESULT_ACCEPTED
+
+
+def test_a_vehicle_that_loses_its_station_holds_and_says_so(sitl):
+    fleet = sitl(SMALL, speedup=5.0)
+    with MavlinkClient(fleet.gcs_port) as client:
+        client.wait_heartbeats([1], timeout=20)
+        from utm_protocol.messages import SCHEMA_VERSION  # noqa: F401  (the contract is importable from tests)
+        from sim_vehicles.params import INT32, REAL32, pack
+
+        for name, kind, value in (("NAV_DLL_ACT", INT32, 1), ("COM_DL_LOSS_T", REAL32, 2.0)):
+            client.send(1, client.encoder.param_set_encode(1, 1, name.encode(), pack(kind, value), kind))
+        time.sleep(0.3)
+        start_mission(client, 1, frame_of(SMALL), [(0.0, 0.0), (0.0, 4.0), (-1.0, 4.0), (-1.0, 0.0)])
+        wait_for(lambda: client.vehicles[1].in_mission_mode and client.vehicles[1].armed, 10, "in mission mode")
+        client.heartbeating = False  # the station goes silent
+        wait_for(lambda: client.vehicles[1].custom_mode == modes.LOITER, 10, "AUTO.LOITER after the datalink loss")
+        assert any("datalink lost: holding" in t for _, t in tuple(client.vehicles[1].texts))
+        client.heartbeating = True
+        wait_for(lambda: any("datalink regained" in t for _, t in tuple(client.vehicles[1].texts)), 10, "the datalink regained")
+    assert math.isfinite(fleet.base)
