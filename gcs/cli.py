@@ -52,10 +52,11 @@ def fly(scenario: Scenario, args: argparse.Namespace, say=print) -> int:
     from gcs.station import GroundStation, StationOptions, summary_table
 
     fleet = None
+    key = signing_key_for(args)
     options = StationOptions(db=args.db, out=Path(args.out), speedup=args.speedup, live=not args.quiet,
-                             heartbeat_timeout=args.connect_timeout, replan=not args.no_replan)
+                             heartbeat_timeout=args.connect_timeout, replan=not args.no_replan, signing_key=key)
     if args.spawn_sitl:
-        fleet = SpawnedFleet(scenario.path, args.speedup, count=len(scenario.uavs), avoider=args.avoider).start()
+        fleet = SpawnedFleet(scenario.path, args.speedup, count=len(scenario.uavs), avoider=args.avoider, signing_key=key).start()
         options.gcs_port, options.zenoh_connect = fleet.gcs_port, [fleet.zenoh]
         say(f"spawned sim-vehicles ({len(scenario.uavs)} UAVs, speed-up {args.speedup:g}x) on UDP {fleet.base}+ and {fleet.zenoh}")
     else:
@@ -77,6 +78,45 @@ def fly(scenario: Scenario, args: argparse.Namespace, say=print) -> int:
     if data["interrupted"]:
         return exits.INTERRUPTED
     return exits.OK if data["all_reached"] and not any(u["separation_violations"] for u in data["uavs"]) else exits.MISSION_FAILED
+
+
+def signing_key_for(args: argparse.Namespace) -> Path | None:
+    """The fleet key a flight signs with: --signing-key, else the user's (gcs keys init), else, for vehicles
+    this station spawns, a key of their own for this flight; none with --no-signing."""
+    import tempfile
+
+    from utm_protocol.signing import default_key_path, new_key, read_key
+
+    if args.no_signing:
+        return None
+    if args.signing_key:
+        try:
+            read_key(args.signing_key)
+        except ValueError as exc:
+            raise exits.CliError(f"--signing-key {exc}") from None
+        return Path(args.signing_key)
+    if default_key_path().is_file():
+        return default_key_path()
+    if args.spawn_sitl:
+        key = Path(tempfile.mkdtemp(prefix="utm-fleet-key-")) / "fleet.key"
+        new_key(key)
+        return key
+    return None
+
+
+def cmd_keys(args: argparse.Namespace) -> int:
+    from utm_protocol.signing import default_key_path, new_key
+
+    path = Path(args.key) if args.key else default_key_path()
+    try:
+        new_key(path, force=args.force)
+    except FileExistsError as exc:
+        raise exits.CliError(str(exc)) from None
+    except OSError as exc:
+        raise exits.CliError(f"{path}: cannot write the key ({exc.strerror or exc})") from None
+    print(f"fleet key written to {path} (mode 0600): `gcs fly` and `sim-vehicles fly --signing-key {path}` sign with it; "
+          f"MAVProxy signs with it after `signing key $(cat {path})` at its prompt")
+    return 0
 
 
 def cmd_fly(args: argparse.Namespace) -> int:
@@ -126,6 +166,9 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--connect-timeout", type=_positive_float, default=20.0, help="seconds to wait for the vehicles (default 20)")
         p.add_argument("--time-limit", type=_positive_float, default=None, metavar="S",
                        help="simulated seconds the flight may take (default 3x the longest mission at top speed, plus 10)")
+        p.add_argument("--signing-key", default=None, metavar="FILE",
+                       help="MAVLink 2 signing with this fleet key (default: the one `gcs keys init` wrote, else a new one for spawned vehicles)")
+        p.add_argument("--no-signing", action="store_true", help="talk to the vehicles unsigned")
         p.add_argument("--no-replan", action="store_true",
                        help="fly the first plan whatever the wind forecasts say (the baseline of the dynamic-wind experiment)")
         p.add_argument("--direct", action="store_true",
@@ -143,6 +186,13 @@ def build_parser() -> argparse.ArgumentParser:
     fly_p.add_argument("--zenoh-connect", action="append", default=None, metavar="ENDPOINT", help="the vehicles' zenoh (default tcp/127.0.0.1:7447)")
     fly_p.add_argument("--build-db", type=int, default=0, metavar="N", help="first build the database with N wind scenarios if it has none for this mission")
     fly_p.set_defaults(func=cmd_fly)
+
+    keys = sub.add_parser("keys", help="the fleet's MAVLink signing key")
+    keys_sub = keys.add_subparsers(dest="keys_command", required=True)
+    init = keys_sub.add_parser("init", help="write a new fleet key (default: the user config directory)")
+    init.add_argument("--key", default=None, metavar="FILE", help="where to write it")
+    init.add_argument("--force", action="store_true", help="replace an existing key")
+    init.set_defaults(func=cmd_keys)
 
     plan = sub.add_parser("plan", help="plan a scenario and write its missions as QGroundControl .plan files")
     plan.add_argument("scenario")

@@ -25,7 +25,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from utm_protocol import modes  # noqa: E402
+from utm_protocol import modes, signing  # noqa: E402
 
 MAX_TEXTS = 200  # STATUSTEXTs kept per vehicle
 MAX_SOURCES = 512  # senders with a parser of their own (the oldest forgotten first)
@@ -69,13 +69,18 @@ class _Waiter:
 
 
 class MavlinkClient:
-    def __init__(self, port: int = 14550, host: str = "127.0.0.1", system_id: int = 255, component_id: int = 190) -> None:
+    def __init__(self, port: int = 14550, host: str = "127.0.0.1", system_id: int = 255, component_id: int = 190,
+                 secret: bytes | None = None) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # no SO_REUSEADDR: another process cannot share the port
         self.sock.bind((host, port))
         self.sock.settimeout(0.1)
         self.port = self.sock.getsockname()[1]
         self.system_id, self.component_id = system_id, component_id
         self.encoder = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self.secret = secret  # MAVLink 2 signing: what is sent is signed, and only signed vehicle traffic is believed
+        if secret is not None:
+            signing.sign(self.encoder, secret)
+        self.unsigned_dropped = 0
         self._parsers: collections.OrderedDict[tuple[str, int], Any] = collections.OrderedDict()  # per sender, the latest MAX_SOURCES
         self.vehicles: dict[int, VehicleState] = {}
         self._waiters: list[_Waiter] = []
@@ -118,6 +123,8 @@ class MavlinkClient:
             if parser is None:
                 parser = self._parsers[address] = mavlink.MAVLink(None)
                 parser.robust_parsing = True
+                if self.secret is not None:
+                    signing.sign(parser, self.secret)
                 if len(self._parsers) > MAX_SOURCES:
                     self._parsers.popitem(last=False)
             else:
@@ -134,6 +141,9 @@ class MavlinkClient:
     def _handle(self, msg: Any, address: tuple[str, int]) -> None:
         sysid = msg.get_srcSystem()
         if sysid == self.system_id:
+            return
+        if self.secret is not None and not getattr(msg, "_signed", False):
+            self.unsigned_dropped += 1  # a forged STATUSTEXT or heartbeat from "a vehicle": not believed
             return
         kind = msg.get_type()
         with self._lock:

@@ -189,8 +189,8 @@ class Monitor:
                     record.min_separation_uav = min(record.min_separation_uav, gap)
                 else:
                     record.min_separation_obstacle = min(record.min_separation_obstacle, gap)
-                if gap < 0 and a.status == "flying":
-                    record.separation_violations += 1
+                if gap < 0 and a.status in ("flying", "armed") and record.started is not None:
+                    record.separation_violations += 1  # holding and loitering in the air count as flying
 
     def check_links(self) -> None:
         """Mark silent vehicles lost; note crashes the vehicles reported over MAVLink."""

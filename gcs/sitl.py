@@ -60,6 +60,7 @@ class SpawnedFleet:
     separate: bool = False
     extra: list[str] = field(default_factory=list)
     avoider: str = "drl"
+    signing_key: Path | None = None  # the fleet key the vehicles sign with (None: unsigned)
     processes: dict[int, subprocess.Popen] = field(default_factory=dict)  # UAV id (0: the whole fleet) -> process
     base: int = 0
     zenoh: str = ""
@@ -74,7 +75,8 @@ class SpawnedFleet:
 
     def _spawn(self, *args: str, listen: str) -> subprocess.Popen:
         command = [sys.executable, "-m", "sim_vehicles", "fly", str(self.scenario), "--speedup", str(self.speedup),
-                   "--base-port", str(self.base), "--zenoh-listen", listen, "--avoider", self.avoider, "--quiet", *self.extra, *args]
+                   "--base-port", str(self.base), "--zenoh-listen", listen, "--avoider", self.avoider, "--quiet",
+                   *(["--signing-key", str(self.signing_key)] if self.signing_key else []), *self.extra, *args]
         return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_die_with_parent)
 
     def start(self) -> "SpawnedFleet":

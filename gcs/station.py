@@ -36,6 +36,7 @@ from planner.scenario import Scenario
 from planner.service import PlanningService, PlanResult
 from utm_protocol.bus import DEFAULT_ENDPOINT, Bus, make_config
 from utm_protocol.messages import Forecast, State
+from utm_protocol.signing import read_key
 
 
 @dataclass
@@ -49,6 +50,7 @@ class StationOptions:
     heartbeat_timeout: float = 20.0
     live: bool = True
     speedup: float = 1.0
+    signing_key: Path | None = None  # the fleet key file: MAVLink 2 signing (None: unsigned)
     replan: bool = True  # answer forecasts of new wind in flight (False: `--no-replan`, fly the first plan regardless)
 
 
@@ -110,7 +112,10 @@ class GroundStation:
     # -- connections ---------------------------------------------------------------------
     def connect(self) -> None:
         try:
-            self.client = MavlinkClient(self.options.gcs_port)
+            secret = read_key(self.options.signing_key) if self.options.signing_key is not None else None
+            self.client = MavlinkClient(self.options.gcs_port, secret=secret)
+        except ValueError as exc:  # the key file
+            raise CliError(f"--signing-key {exc}") from None
         except OSError as exc:
             raise StationError(f"cannot listen for vehicles on UDP port {self.options.gcs_port}: {exc}") from None
         self.client.on_message(self._log_tlog)

@@ -26,15 +26,19 @@ from gcs.monitor import Monitor
 from gcs.sitl import SpawnedFleet
 from gcs.station import GroundStation, StationOptions
 from planner.scenario import load_scenario
+from utm_protocol.signing import new_key
 
 
 class Flight:
     def __init__(self, scenario_path: str | Path, speedup: float, out: Path, separate: bool, db: str | None, avoider: str = "drl") -> None:
         self.scenario = load_scenario(scenario_path)
+        out.mkdir(parents=True, exist_ok=True)
+        key = out / "fleet.key"  # signed, as `gcs fly --spawn-sitl` flies
+        new_key(key, force=True)
         self.fleet = SpawnedFleet(self.scenario.path, speedup, len(self.scenario.uavs), [u.id for u in self.scenario.uavs], separate,
-                                  avoider=avoider).start()
+                                  avoider=avoider, signing_key=key).start()
         options = StationOptions(db=db or str(out / "history.sqlite"), gcs_port=self.fleet.gcs_port,
-                                 zenoh_connect=[self.fleet.zenoh], out=out, live=False, speedup=speedup)
+                                 zenoh_connect=[self.fleet.zenoh], out=out, live=False, speedup=speedup, signing_key=key)
         self.messages: list[str] = []
         self.station = GroundStation(self.scenario, options, self.messages.append)
         self.station.connect()

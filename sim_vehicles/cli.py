@@ -51,6 +51,8 @@ def add_fleet_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
     p.add_argument("--until-done", action="store_true", help="stop once every vehicle has finished its mission or crashed")
     p.add_argument("--quiet", action="store_true", help="no live status line")
+    p.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="MAVLink 2 signing with this fleet key (gcs keys init): only signed commands, missions and parameter writes")
     p.add_argument("--stats", action="store_true", help="print the fleet's counters at the end (MAVLink traffic, rejected bus messages, separation losses)")
     p.set_defaults(func=run_fleet)
 
@@ -70,6 +72,7 @@ def run_fleet(args: argparse.Namespace) -> int:
         listen=args.zenoh_listen if args.zenoh_listen is not None else [DEFAULT_ENDPOINT],
         connect=args.zenoh_connect, wind_seed=args.wind_seed, only=args.only,
         obstacles=not args.no_obstacles, epoch=args.epoch,
+        signing_secret=_secret(args.signing_key),
     )
     try:
         fleet = Fleet(scenario, options)
@@ -104,6 +107,17 @@ def run_fleet(args: argparse.Namespace) -> int:
         print(f"warning: the vehicles' links did not close within {CLOSE_TIMEOUT:g} s; exiting anyway", file=sys.stderr, flush=True)
         os._exit(0)  # a native thread stuck in the zenoh session would hold the interpreter's exit too
     return 0
+
+
+def _secret(path: str | None) -> bytes | None:
+    from utm_protocol.signing import read_key
+
+    if path is None:
+        return None
+    try:
+        return read_key(path)
+    except ValueError as exc:
+        raise CliError(f"--signing-key {exc}") from None
 
 
 def _close_within(fleet, seconds: float) -> bool:

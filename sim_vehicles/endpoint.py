@@ -29,7 +29,7 @@ from sim_vehicles.link import UdpLink
 from sim_vehicles.mission import MissionServer
 from sim_vehicles.params import DLL_CONTINUE, DLL_HOLD, ParamTable, vehicle_params
 from sim_vehicles.vehicle import Vehicle
-from utm_protocol import modes
+from utm_protocol import modes, signing
 from utm_protocol.avoiders import avoider_of_code
 from utm_protocol.ports import Ports
 
@@ -69,11 +69,15 @@ FTP_ERR_UNKNOWN_COMMAND = 9
 
 
 class Endpoint:
-    def __init__(self, vehicle: Vehicle, instance: int, clock: SimClock, ports: Ports = Ports()) -> None:
+    def __init__(self, vehicle: Vehicle, instance: int, clock: SimClock, ports: Ports = Ports(), secret: bytes | None = None) -> None:
         self.vehicle = vehicle
         self.clock = clock
         self.system_id = vehicle.id
-        self.links = [UdpLink(name, ports.host, local, remote, self.system_id) for name, local, remote in ports.for_instance(instance)]
+        self.links = [UdpLink(name, ports.host, local, remote, self.system_id, secret=secret, link_id=k)
+                      for k, (name, local, remote) in enumerate(ports.for_instance(instance))]
+        self.signed = secret is not None
+        self.unsigned_refused = 0  # commands, missions and parameter writes refused for want of a good signature
+        self._unsigned_sources: set[tuple[int, int]] = set()
         self.mav = self.links[0].mav  # message encoder (sequence numbers are per link)
         self.missions = MissionServer(self.mav, vehicle.validate, self._on_plan_replaced)
         self.params = ParamTable(
@@ -149,6 +153,9 @@ class Endpoint:
             return
         kind = msg.get_type()
         self.handled += 1
+        if self.signed and not getattr(msg, "_signed", False) and not signing.read_only(msg):
+            self._refuse_unsigned(msg)
+            return
         if kind == "HEARTBEAT":
             if msg.type == mavlink.MAV_TYPE_GCS:
                 self._station_heartbeat()
@@ -186,11 +193,11 @@ class Endpoint:
         c = msg.command
         p = [msg.param1, msg.param2, msg.param3, msg.param4]
         after: list[Any] = []
-        if not all(math.isfinite(x) for x in p[:3]):  # param4 is often NaN on purpose (yaw: keep); the others never
-            link.send(self.mav.command_ack_encode(c, mavlink.MAV_RESULT_DENIED, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
+        try:
+            result = self._run_command(c, p, msg, after)
+        except (ValueError, OverflowError):  # a parameter it uses is not a number it can take (NaN, inf, huge)
+            result, after = mavlink.MAV_RESULT_DENIED, []
             self.refused += 1
-            return
-        result = self._run_command(c, p, msg, after)
         link.send(self.mav.command_ack_encode(c, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
         for reply in after:
             link.send(reply)
@@ -200,9 +207,11 @@ class Endpoint:
         result = mavlink.MAV_RESULT_UNSUPPORTED
         v = self.vehicle
         if c == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            if not math.isfinite(p[0]):
+                raise ValueError("arm/disarm needs param1 0 or 1")
             if p[0] >= 0.5:
                 result = mavlink.MAV_RESULT_ACCEPTED if v.arm() else mavlink.MAV_RESULT_TEMPORARILY_REJECTED
-            elif v.body.status in (Status.FLYING, Status.DONE) and int(p[1]) != FORCE_DISARM:
+            elif v.body.status in (Status.FLYING, Status.DONE) and not (math.isfinite(p[1]) and int(p[1]) == FORCE_DISARM):
                 result = mavlink.MAV_RESULT_DENIED  # in the air: only with PX4's force value
             else:
                 v.disarm()
@@ -224,7 +233,9 @@ class Endpoint:
             result = mavlink.MAV_RESULT_ACCEPTED if 0 <= p[0] <= 65535 and v.set_current(int(p[0])) else mavlink.MAV_RESULT_DENIED
             after.append(self._mission_current())
         elif c == mavlink.MAV_CMD_REQUEST_MESSAGE:
-            reply = self._message(int(p[0])) if 0 <= p[0] <= 65535 else None
+            if not 0 <= p[0] <= 65535:
+                raise ValueError("REQUEST_MESSAGE needs a message id")
+            reply = self._message(int(p[0]))
             result = mavlink.MAV_RESULT_ACCEPTED if reply is not None else mavlink.MAV_RESULT_UNSUPPORTED
             after += [reply] if reply is not None else []
         elif c == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
@@ -254,6 +265,8 @@ class Endpoint:
         return np.array([x, y]) if x_min <= x <= x_max and y_min <= y <= y_max else None
 
     def _set_interval(self, msg_id: int, interval_us: float) -> int:
+        if not math.isfinite(interval_us):
+            raise ValueError("SET_MESSAGE_INTERVAL needs an interval")
         if msg_id not in DEFAULT_RATES_HZ:
             return mavlink.MAV_RESULT_UNSUPPORTED
         if interval_us == 0:
@@ -309,6 +322,15 @@ class Endpoint:
             msg = self._message(msg_id)
             if msg is not None:
                 self.broadcast(msg)
+
+    def _refuse_unsigned(self, msg: Any) -> None:
+        """Drop a message that would change something and is not signed with the fleet key; say so once per source."""
+        self.unsigned_refused += 1
+        source = (msg.get_srcSystem(), msg.get_srcComponent())
+        if source not in self._unsigned_sources and len(self._unsigned_sources) < 64:
+            self._unsigned_sources.add(source)
+            self.vehicle.events.messages.append(
+                (mavlink.MAV_SEVERITY_WARNING, f"UAV {self.system_id}: unsigned {msg.get_type()[:14]} from {source[0]}/{source[1]}"))
 
     def _station_heartbeat(self) -> None:
         self.station_heard = self.clock.now()

@@ -51,6 +51,7 @@ class FleetOptions:
     obstacles: bool = True
     epoch: float | None = None
     serve_forecast: bool = True
+    signing_secret: bytes | None = None  # MAVLink 2 signing with the fleet key (None: unsigned)
 
 
 @dataclass
@@ -79,7 +80,7 @@ class Fleet:
         options.ports.check(max((i for i, _ in chosen), default=0) + 1)
         self.bus = Bus(make_config(options.listen, options.connect))
         self.vehicles = [Vehicle(scenario, uav, self.wind, options.avoider) for _, uav in chosen]
-        self.endpoints = [Endpoint(v, i, self.clock, options.ports) for (i, _), v in zip(chosen, self.vehicles)]
+        self.endpoints = [Endpoint(v, i, self.clock, options.ports, options.signing_secret) for (i, _), v in zip(chosen, self.vehicles)]
         self.movers = [Mover(spec, scenario) for spec in scenario.dynamic_obstacles] if options.obstacles else []
         self._heard: collections.deque[State] = collections.deque()
         self._missions: collections.deque[Mission] = collections.deque()
@@ -234,7 +235,8 @@ def counters_line(fleet: Fleet) -> str:
     rejected = f"rejected on the bus: {fleet.bus.rejected_total}" + (f" ({'; '.join(f'{n} x {r}' for r, n in reasons)})" if reasons else "")
     return (f"stats: MAVLink {sum(e.handled for e in fleet.endpoints)} messages handled, {sum(link.sent for link in links)} sent, "
             f"{sum(link.bad_packets for link in links)} bad datagrams skipped; zenoh {rejected}; "
-            f"separation lost {sum(v.separation_losses for v in fleet.vehicles)} times")
+            f"separation lost {sum(v.separation_losses for v in fleet.vehicles)} times; "
+            f"refused {sum(e.refused for e in fleet.endpoints)} malformed and {sum(e.unsigned_refused for e in fleet.endpoints)} unsigned")
 
 
 def status_line(fleet: Fleet) -> str:

@@ -15,9 +15,12 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
+from utm_protocol import signing  # noqa: E402
+
 
 class UdpLink:
-    def __init__(self, name: str, host: str, local_port: int, remote_port: int, system_id: int, component_id: int = 1) -> None:
+    def __init__(self, name: str, host: str, local_port: int, remote_port: int, system_id: int, component_id: int = 1,
+                 secret: bytes | None = None, link_id: int = 0) -> None:
         self.name = name
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # no SO_REUSEADDR: nobody else may bind the port
         self.sock.bind((host, local_port))
@@ -25,6 +28,9 @@ class UdpLink:
         self.remote = (host, remote_port)
         self.mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self.mav.robust_parsing = True
+        self.signed = secret is not None  # MAVLink 2 signing with the fleet key: sends signed, learns peers only from signed packets
+        if secret is not None:
+            signing.sign(self.mav, secret, link_id)
         self.bad_packets = 0
         self.sent = 0
 
@@ -50,8 +56,8 @@ class UdpLink:
                 continue
             good = [msg for msg in messages if msg.get_type() != "BAD_DATA"]
             self.bad_packets += len(messages) - len(good)
-            if good:
-                self.remote = address  # answers go to the last sender of a packet that parses
+            if any(getattr(msg, "_signed", False) for msg in good) if self.signed else good:
+                self.remote = address  # answers go to the last sender of a packet that parses (and is signed, with a key)
             out += good
 
     def send(self, msg: Any) -> None:

@@ -130,3 +130,29 @@ def test_mavproxy_loads_arms_starts_and_follows_a_mission_to_its_end(sitl, mavpr
         assert math.dist(read_back[:2], (px, py)) < 0.05, "the vehicle must hand back the waypoints MAVProxy loaded"
     assert math.dist((x, y), POINTS[-1]) < 0.5, f"the vehicle ended at ({x:.2f}, {y:.2f}), not at its last waypoint"
     assert not any("fence breach" in line for line in prompt.seen), "a vehicle with no fence must not look breached"
+
+
+def test_mavproxy_with_the_fleet_key_flies_a_signed_vehicle(sitl, mavproxy, tmp_path):
+    """With signing on, MAVProxy flies the mission once its `signing` module has the fleet key."""
+    from utm_protocol.signing import new_key
+
+    scenario = load_scenario(SMALL)
+    frame = LocalFrame(scenario.origin.lat, scenario.origin.lon, scenario.origin.alt)
+    key = tmp_path / "fleet.key"
+    passphrase = new_key(key)
+    fleet = sitl(SMALL, "--no-obstacles", "--only", "1", "--signing-key", str(key), speedup=10.0)
+    waypoints = write_waypoints(tmp_path / "mission.txt", frame, POINTS)
+    prompt = mavproxy(fleet.api_port(0))
+    prompt.expect(r"Detected vehicle 1:1")
+    prompt.type("arm throttle")
+    with pytest.raises(AssertionError):  # unsigned: the vehicle does not even answer
+        prompt.expect(r"COMPONENT_ARM_DISARM: ACCEPTED", timeout=4.0)
+    prompt.type(f"signing key {passphrase}")
+    time.sleep(1.0)
+    prompt.type(f"wp load {waypoints}")
+    prompt.expect(r"Got MISSION_ACK: TYPE_MISSION: ACCEPTED")
+    prompt.type("arm throttle")
+    prompt.expect(r"COMPONENT_ARM_DISARM: ACCEPTED")
+    prompt.type("long MISSION_START")
+    prompt.expect(r"MISSION_START: ACCEPTED")
+    prompt.expect(r"UAV 1 mission complete", timeout=60)
