@@ -63,10 +63,11 @@ def free_base(count: int) -> int:
     return 20000 + (os.getpid() % 50) * 400 + count  # a wide layout well away from PX4's default ports
 
 
-def run_ours(count: int, seconds: float, speedup: float, measure_latency: bool) -> tuple[float, list[float]]:
+def run_ours(count: int, seconds: float, speedup: float, measure_latency: bool,
+             signing_secret: bytes | None = None) -> tuple[float, list[float]]:
     endpoint = f"tcp/127.0.0.1:{30000 + os.getpid() % 1000 + count}"
     options = FleetOptions(speedup=speedup, ports=Ports.from_base(free_base(count), count), listen=[endpoint], obstacles=False,
-                           avoider="straight")
+                           avoider="straight", signing_secret=signing_secret)
     fleet = Fleet(scenario_for(count), options)
     start_missions(fleet)
     ages: list[float] = []
