@@ -19,12 +19,15 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.link import MavlinkClient
 from planner.geometry import distance_to_polyline, polyline_length
 from planner.scenario import Scenario
 from utm_protocol import statustext
-from utm_protocol.messages import State
+from utm_protocol.messages import State, implausible
+
+MAX_AHEAD_S = 2.0  # simulated seconds a state may lead the vehicles' clock as the station reckons it (plus one wall second)
 
 BUS_CRASH = "crashed (reported on the bus)"  # until the vehicle's own STATUSTEXT says why
 
@@ -39,6 +42,7 @@ class UavRecord:
     started: float | None = None
     finished: float | None = None
     crash_reason: str = ""
+    crash_confirmed: bool = False  # by the vehicle's own MAVLink (its crash STATUSTEXT or an emergency heartbeat)
     lost: bool = False
     lost_at: float | None = None  # wall time it was marked lost
     min_separation_uav: float = math.inf  # centre distance minus both radii
@@ -58,7 +62,7 @@ class UavRecord:
 
     @property
     def outcome(self) -> str:
-        if self.crash_reason:
+        if self.crash_confirmed:
             return "crashed"
         if self.lost:
             return "lost"
@@ -75,7 +79,8 @@ class UavRecord:
 
 
 class Monitor:
-    def __init__(self, scenario: Scenario, plans: dict[int, np.ndarray], client: MavlinkClient, wind: np.ndarray, lost_after: float = 3.0) -> None:
+    def __init__(self, scenario: Scenario, plans: dict[int, np.ndarray], client: MavlinkClient, wind: np.ndarray, lost_after: float = 3.0,
+                 speedup: float = 1.0) -> None:
         self.scenario, self.client, self.wind, self.lost_after = scenario, client, wind, lost_after
         self.uavs = {u.id: UavRecord(u.id, u.radius, np.asarray(plans[u.id])) for u in scenario.uavs if u.id in plans}
         self.winds: list[tuple[float, np.ndarray]] = [(0.0, np.asarray(wind, dtype=float))]  # (simulated t it takes effect, speeds)
@@ -86,6 +91,9 @@ class Monitor:
         self.sim_time = 0.0  # the latest simulated time heard
         self.began: float | None = None  # simulated time of the first state of the flight
         self.interrupted = False
+        self.speedup = speedup
+        self._clock: tuple[float, float] | None = None  # (simulated t, wall time) of the latest state believed
+        self.disbelieved = 0  # states claiming a time ahead of the vehicles' clock, or an impossible speed
 
     def add_wind(self, t_effective: float, speeds: np.ndarray) -> None:
         """A forecast field, from the simulated time it takes effect (strong-wind checks follow it)."""
@@ -131,6 +139,13 @@ class Monitor:
         at = self.sim_time if t is None else t
         self.events.append({"flight_time_s": None if self.began is None else round(at - self.began, 2), "text": text})
 
+    def vehicles_time(self) -> float | None:
+        """The vehicles' simulated time now, as the states heard so far and the wall clock since tell it."""
+        if self._clock is None:
+            return None
+        t, wall = self._clock
+        return t + (time.time() - wall) * self.speedup
+
     def on_state(self, s: State) -> None:
         """Called for every state heard on the bus (from zenoh's thread)."""
         with self._lock:
@@ -138,6 +153,11 @@ class Monitor:
             previous = self._latest.get(key)
             if previous is not None and s.t <= previous.t:
                 return
+            now = self.vehicles_time()
+            if implausible(s, now if now is not None else s.t, MAX_AHEAD_S + self.speedup) is not None:
+                self.disbelieved += 1  # e.g. a forged state stamped far in the future, which would end the flight
+                return
+            self._clock = (max(s.t, self._clock[0]) if self._clock else s.t, time.time())
             self._latest[key] = s
             self.sim_time = max(self.sim_time, s.t)
             if self.began is None:
@@ -163,7 +183,7 @@ class Monitor:
                 record.finished = s.t
                 self.note(f"UAV {s.id} reached its target", s.t)
             if s.status == "crashed" and not record.crash_reason:
-                record.crash_reason = BUS_CRASH
+                record.crash_reason = BUS_CRASH  # not an outcome until the vehicle's own MAVLink confirms it
             record.status = s.status
             self._separations(s)
 
@@ -204,9 +224,12 @@ class Monitor:
                     if (report := statustext.parse_filter_report(text)) is not None and report[0] == uav_id:
                         record.filter_override_pct = report[1]
                     crash = statustext.parse_crash(text)
-                    if crash is not None and crash[0] == uav_id and record.crash_reason in ("", BUS_CRASH):
-                        record.crash_reason = crash[1]
+                    if crash is not None and crash[0] == uav_id and not record.crash_confirmed:
+                        record.crash_reason, record.crash_confirmed = crash[1], True
                         self.note(text)
+                if not record.crash_confirmed and state.system_status == mavlink.MAV_STATE_EMERGENCY and state.last_heartbeat > 0:
+                    record.crash_confirmed = True  # its heartbeat says so (the STATUSTEXT with the reason may follow)
+                    record.crash_reason = record.crash_reason if record.crash_reason != BUS_CRASH else "crashed (heartbeat: emergency)"
                 if not record.lost and record.finished is None and now - state.last_heartbeat > self.lost_after:
                     record.lost = True
                     record.lost_at = now

@@ -284,7 +284,7 @@ class GroundStation:
         still checked and reported, and nothing is replanned."""
         store = open_store(self.options.db) if self.scenario.wind.dynamic else None
         with self._lock:
-            self.monitor = Monitor(self.scenario, paths, self.client, wind, self.options.lost_after)
+            self.monitor = Monitor(self.scenario, paths, self.client, wind, self.options.lost_after, self.options.speedup)
             self._pending = []  # states from before the flight are not part of it
             if store is not None:
                 self.replanner = Replanner(self.scenario, self.client, self.monitor, PlanningService(store), self.planned_seq,

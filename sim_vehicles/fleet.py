@@ -168,7 +168,7 @@ class Fleet:
         for s in heard:
             for m in self.movers:
                 m.hear_state(s)
-        self._deliver(heard)
+        self._deliver(heard, t)
         for v in self.vehicles:
             v.step(t, self.dt)
         for m in self.movers:
@@ -186,7 +186,7 @@ class Fleet:
         if periodic:
             self._next_mission_publish = wall + 1.0
 
-    def _deliver(self, heard: list[State]) -> None:
+    def _deliver(self, heard: list[State], t: float) -> None:
         """Hand each vehicle the sightings it can sense or already tracks (the rest it would drop)."""
         if not heard or not self.vehicles:
             return
@@ -198,7 +198,7 @@ class Fleet:
             chosen = set(np.flatnonzero(gap <= v.tracks.sensing_range + reach).tolist())
             chosen.update(index[key] for key in v.tracks.tracks if key in index)
             for i in sorted(chosen):
-                v.observe(heard[i])
+                v.observe(heard[i], t)
 
     def run(self, duration: float | None = None, until_finished: bool = False, on_second=None) -> FleetStats:
         """Run until `duration` simulated seconds, everything finished, or stop_event."""
@@ -236,7 +236,8 @@ def counters_line(fleet: Fleet) -> str:
     return (f"stats: MAVLink {sum(e.handled for e in fleet.endpoints)} messages handled, {sum(link.sent for link in links)} sent, "
             f"{sum(link.bad_packets for link in links)} bad datagrams skipped; zenoh {rejected}; "
             f"separation lost {sum(v.separation_losses for v in fleet.vehicles)} times; "
-            f"refused {sum(e.refused for e in fleet.endpoints)} malformed and {sum(e.unsigned_refused for e in fleet.endpoints)} unsigned")
+            f"refused {sum(e.refused for e in fleet.endpoints)} malformed and {sum(e.unsigned_refused for e in fleet.endpoints)} unsigned; "
+            f"disbelieved {sum(v.tracks.disbelieved for v in fleet.vehicles)} states (ahead of the clock or too fast)")
 
 
 def status_line(fleet: Fleet) -> str:

@@ -3,7 +3,9 @@
 One constant-velocity Kalman filter (filterpy) per object within sensing range, fed with the
 positions the object publishes on the zenoh bus. It estimates the velocity, and predicts the
 position over message latency and over lost messages; a track that hears nothing for
-``max_age`` simulated seconds, or whose object leaves the sensing range, is dropped.
+``max_age`` simulated seconds, or whose object leaves the sensing range, is dropped. Age is
+counted from when the vehicle heard the object, not from the time the object claims, and a state
+claiming a time ahead of the vehicle's own clock or an impossible speed is not believed.
 """
 
 from __future__ import annotations
@@ -12,7 +14,9 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 
 from sim_vehicles.avoider.base import Neighbour
-from utm_protocol.messages import State
+from utm_protocol.messages import State, implausible
+
+MAX_AHEAD_S = 1.0  # a state may claim a time this far ahead of the receiving vehicle's clock (clock skew, jitter)
 
 
 def _filter(s: State, position_sigma: float) -> KalmanFilter:
@@ -31,6 +35,7 @@ class Track:
         self.accel_sigma = accel_sigma
         self.kf = _filter(state, position_sigma)
         self.t = state.t
+        self.heard = state.t  # the receiver's time when last heard (set by the table)
 
     def _advance(self, dt: float) -> None:
         if dt <= 0:
@@ -64,22 +69,29 @@ class TrackTable:
         self.sensing_range = sensing_range
         self.max_age = max_age
         self.tracks: dict[tuple[str, int], Track] = {}
+        self.disbelieved = 0
 
-    def ingest(self, s: State, own_position: np.ndarray) -> None:
+    def ingest(self, s: State, own_position: np.ndarray, now: float) -> None:
+        """A state heard at the vehicle's time `now`."""
         key = (s.kind, s.id)
         if key == self.own:
+            return
+        if implausible(s, now, MAX_AHEAD_S) is not None:
+            self.disbelieved += 1
             return
         near = float(np.hypot(*(np.asarray(s.position) - own_position))) <= self.sensing_range + s.radius
         if key in self.tracks:
             if near:
                 self.tracks[key].update(s)
+                self.tracks[key].heard = now
             else:
                 del self.tracks[key]
         elif near:
             self.tracks[key] = Track(s)
+            self.tracks[key].heard = now
 
     def expire(self, t: float) -> list[tuple[str, int]]:
-        stale = [k for k, tr in self.tracks.items() if t - tr.t > self.max_age]
+        stale = [k for k, tr in self.tracks.items() if t - tr.heard > self.max_age]
         for k in stale:
             del self.tracks[k]
         return stale

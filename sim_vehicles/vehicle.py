@@ -290,8 +290,9 @@ class Vehicle:
                 points.append(q)
         return [Neighbour(np.asarray(q, dtype=float), np.zeros(2), 0.0, "static") for q in points]
 
-    def observe(self, s: State) -> None:
-        self.tracks.ingest(s, self.body.position)
+    def observe(self, s: State, now: float | None = None) -> None:
+        """A state heard on the bus at simulated time `now` (default: the vehicle's last step)."""
+        self.tracks.ingest(s, self.body.position, self.t if now is None else now)
 
     def _check_world(self) -> None:
         b = self.body

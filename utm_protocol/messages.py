@@ -89,6 +89,19 @@ class Forecast:
     t_effective: float = 0.0  # simulated seconds at which it takes effect
 
 
+MAX_SPEED_MPS = 100.0  # no vehicle or obstacle of this system flies faster: a state claiming more is implausible
+
+
+def implausible(s: State, now: float, ahead: float) -> str | None:
+    """Why a well-formed state cannot be believed by a consumer whose clock reads `now` (simulated s),
+    or None: a time more than `ahead` seconds in its future, or a speed no vehicle has."""
+    if s.t > now + ahead:
+        return f"t = {s.t:.1f} s is ahead of the receiver's {now:.1f} s"
+    if float(np.hypot(*s.velocity)) > MAX_SPEED_MPS:
+        return f"speed {float(np.hypot(*s.velocity)):.0f} m/s"
+    return None
+
+
 # -- field checks ------------------------------------------------------------------------------
 def _reject_constant(name: str) -> float:
     raise MessageError(f"non-finite number {name}")
