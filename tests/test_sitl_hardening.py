@@ -60,10 +60,17 @@ def test_non_finite_and_out_of_range_commands_are_refused_and_the_vehicle_lives(
     assert fleet.process.poll() is None
 
 
-def test_fuzzed_frames_take_no_vehicle_down(sitl):
+@pytest.mark.parametrize("signed", [False, True], ids=["unsigned", "signed"])
+def test_fuzzed_frames_take_no_vehicle_down(sitl, tmp_path, signed):
     """Random bytes, truncated and corrupted frames, and valid frames of every message a vehicle
-    handles with random, extreme and non-finite fields."""
-    fleet = sitl(SMALL, speedup=5.0)
+    handles with random, extreme and non-finite fields. Unsigned, the handlers themselves meet
+    them (and the link follows its last sender until the station's next heartbeat wins it back);
+    signed, the fleet refuses what would change anything, and the station keeps the link."""
+    from utm_protocol.signing import new_key, read_key
+
+    key = tmp_path / "fleet.key"
+    new_key(key)
+    fleet = sitl(SMALL, *(["--signing-key", str(key)] if signed else []), speedup=5.0)
     rng = random.Random(16)
     encoder = mavlink.MAVLink(None, srcSystem=200, srcComponent=1)
     extreme = [0.0, -1.0, 1e38, -1e38, NAN, INF, -INF, 65535.0, 0.5]
@@ -95,7 +102,7 @@ def test_fuzzed_frames_take_no_vehicle_down(sitl):
             frame[rng.randrange(len(frame))] ^= 0xFF
         frames.append(bytes(frame))
     frames += [bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300))) for _ in range(400)]
-    with MavlinkClient(fleet.gcs_port) as client:
+    with MavlinkClient(fleet.gcs_port, secret=read_key(key) if signed else None) as client:
         client.wait_heartbeats([1], timeout=20)
         vehicle = client.vehicles[1].address
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as attacker:
@@ -104,7 +111,7 @@ def test_fuzzed_frames_take_no_vehicle_down(sitl):
         time.sleep(1.0)
         assert fleet.process.poll() is None, fleet.process.communicate()[1][-3000:]
         beat = client.vehicles[1].last_heartbeat
-        wait_for(lambda: client.vehicles[1].last_heartbeat > beat, 5, "heartbeats after the fuzzing")
+        wait_for(lambda: client.vehicles[1].last_heartbeat > beat, 15, "heartbeats after the fuzzing")
         # missions still work once an upload the fuzzer left half done has timed out (4 s; without signing,
         # any sender may start an upload)
         item = client.waypoint_item(1, 0, *frame_of(SMALL).to_geodetic(0.0, 0.0)[:2], 5.0)
