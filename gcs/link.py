@@ -55,6 +55,8 @@ class VehicleState:
     mission_total: int = 0
     mission_state: int = 0
     reached: list[int] = field(default_factory=list)
+    foreign_modes: collections.deque = field(default_factory=lambda: collections.deque(maxlen=MAX_TEXTS))  # modes this station did not ask for
+    param_values: collections.deque = field(default_factory=lambda: collections.deque(maxlen=MAX_TEXTS))  # (name, value) announced
     texts: collections.deque = field(default_factory=lambda: collections.deque(maxlen=MAX_TEXTS))  # (severity, text), the latest
 
     @property
@@ -81,6 +83,7 @@ class MavlinkClient:
         if secret is not None:
             signing.sign(self.encoder, secret)
         self.unsigned_dropped = 0
+        self.commanded_mode: dict[int, int] = {}  # the custom mode this station last asked each vehicle for
         self._parsers: collections.OrderedDict[tuple[str, int], Any] = collections.OrderedDict()  # per sender, the latest MAX_SOURCES
         self.vehicles: dict[int, VehicleState] = {}
         self._waiters: list[_Waiter] = []
@@ -156,6 +159,9 @@ class MavlinkClient:
             now = time.time()
             if kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
                 state.last_heartbeat = now
+                asked = self.commanded_mode.get(sysid)
+                if msg.custom_mode != state.custom_mode and asked is not None and msg.custom_mode != asked:
+                    state.foreign_modes.append(msg.custom_mode)  # judged as it arrives: a brief switch is not missed
                 state.custom_mode = msg.custom_mode
                 state.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
                 state.system_status = msg.system_status
@@ -171,6 +177,8 @@ class MavlinkClient:
                     state.reached.append(msg.seq)
             elif kind == "STATUSTEXT":
                 state.texts.append((msg.severity, msg.text))
+            elif kind == "PARAM_VALUE":
+                state.param_values.append((str(msg.param_id).rstrip("\x00"), msg.param_value))
             waiters = [w for w in self._waiters if w.system_id == sysid and w.match(msg)]
         for w in waiters:
             w.inbox.put(msg)
@@ -259,15 +267,18 @@ class MavlinkClient:
 
     def hold(self, system_id: int) -> None:
         """PX4's AUTO.LOITER: hold where it is."""
+        self.commanded_mode[system_id] = modes.LOITER
         self.command_accepted(system_id, "hold (AUTO.LOITER)", mavlink.MAV_CMD_DO_SET_MODE,
                               mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, modes.MAIN_AUTO, modes.AUTO_LOITER)
 
     def reposition(self, system_id: int, lat: float, lon: float) -> None:
         """MAV_CMD_DO_REPOSITION: fly to (lat, lon) and hold there (AUTO.LOITER)."""
+        self.commanded_mode[system_id] = modes.LOITER
         self.command_accepted(system_id, "reposition", mavlink.MAV_CMD_DO_REPOSITION, -1, mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0,
                               float("nan"), lat, lon, float("nan"))
 
     def set_mission_mode(self, system_id: int) -> None:
+        self.commanded_mode[system_id] = modes.MISSION
         self.command_accepted(system_id, "mission mode", mavlink.MAV_CMD_DO_SET_MODE,
                               mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, modes.MAIN_AUTO, modes.AUTO_MISSION)
 

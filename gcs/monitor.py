@@ -24,7 +24,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from gcs.link import MavlinkClient
 from planner.geometry import distance_to_polyline, polyline_length
 from planner.scenario import Scenario
-from utm_protocol import statustext
+from utm_protocol import modes, statustext
 from utm_protocol.messages import State, implausible
 
 MAX_AHEAD_S = 2.0  # simulated seconds a state may lead the vehicles' clock as the station reckons it (plus one wall second)
@@ -58,6 +58,8 @@ class UavRecord:
     superseded: list[np.ndarray] = field(default_factory=list)  # plans replaced in flight, oldest first
     replans: int = 0
     holding_since: float | None = None  # flight time a hold began, while it lasts
+    expected: np.ndarray | None = None  # a mission being uploaded by this station (a replan), not yet its plan
+    foreign: set = field(default_factory=set)  # what others changed that was reported already
     hold_seconds: float = 0.0
 
     @property
@@ -116,6 +118,37 @@ class Monitor:
             record.superseded.append(record.planned)
             record.planned = np.asarray(waypoints, dtype=float)
             record.replans += 1
+
+    def expect_mission(self, uav_id: int, waypoints: np.ndarray | None) -> None:
+        """This station is about to upload `waypoints` to the UAV (a replan): that mission is not someone else's."""
+        self.uavs[uav_id].expected = None if waypoints is None else np.asarray(waypoints, dtype=float)
+
+    def on_mission(self, uav_id: int, waypoints: np.ndarray) -> None:
+        """The mission a vehicle says it accepted (zenoh's thread): one this station did not upload is reported."""
+        record = self.uavs.get(uav_id)
+        if record is None or record.started is None:
+            return
+        ours = [p for p in (record.planned, record.expected) if p is not None]
+        if any(p.shape == waypoints.shape and np.allclose(p, waypoints, atol=0.05) for p in ours):
+            return
+        key = ("mission", waypoints.shape[0], round(float(np.abs(waypoints).sum()), 1))
+        if key not in record.foreign:
+            record.foreign.add(key)
+            self.note(f"UAV {uav_id} flies a mission this station did not upload ({len(waypoints)} waypoints)")
+
+    def _foreign_changes(self, uav_id: int, record: UavRecord, state) -> None:
+        """Mode and parameter changes the station did not make, reported once each."""
+        for mode in tuple(getattr(state, "foreign_modes", ())):
+            key = ("mode", mode)
+            if key not in record.foreign:
+                record.foreign.add(key)
+                main, sub = modes.split_custom_mode(mode)
+                self.note(f"UAV {uav_id} switched to PX4 mode {main}.{sub}, which this station did not ask for")
+        for name, value in tuple(getattr(state, "param_values", ())):
+            key = ("param", name, value)
+            if key not in record.foreign:
+                record.foreign.add(key)
+                self.note(f"UAV {uav_id}: parameter {name} was set to {value:g} (not by this station)")
 
     def set_holding(self, uav_id: int, holding: bool) -> None:
         with self._lock:
@@ -230,6 +263,7 @@ class Monitor:
                 if not record.crash_confirmed and state.system_status == mavlink.MAV_STATE_EMERGENCY and state.last_heartbeat > 0:
                     record.crash_confirmed = True  # its heartbeat says so (the STATUSTEXT with the reason may follow)
                     record.crash_reason = record.crash_reason if record.crash_reason != BUS_CRASH else "crashed (heartbeat: emergency)"
+                self._foreign_changes(uav_id, record, state)
                 if not record.lost and record.finished is None and now - state.last_heartbeat > self.lost_after:
                     record.lost = True
                     record.lost_at = now

@@ -182,9 +182,11 @@ class Replanner:
             self._hold(uav_id, forecast, cause, arrived, space_for, f"no path: {plan.reason}")
             return False
         passed = self._passed(uav_id)
+        self.monitor.expect_mission(uav_id, plan.waypoints)
         error = self._upload(uav_id, plan.waypoints, resume=holding)
         latency = time.perf_counter() - arrived
         if error is not None:
+            self.monitor.expect_mission(uav_id, None)
             self.monitor.note(f"UAV {uav_id}: replan for forecast {forecast.seq} not accepted ({error}); it keeps its mission")
             self._record(ReplanRecord(uav_id, forecast.seq, self.monitor.flight_time(), cause, "failed", latency, detail=error))
             position = self.monitor.position(uav_id)
@@ -193,6 +195,7 @@ class Replanner:
             return False
         self._before[uav_id] = passed
         self.monitor.replace_plan(uav_id, plan.waypoints)
+        self.monitor.expect_mission(uav_id, None)
         if holding:
             self.monitor.set_holding(uav_id, False)
         source = "database + tuning" if plan.method == "tuned" else "A*"

@@ -35,7 +35,7 @@ from planner.geometry import polyline_length
 from planner.scenario import Scenario
 from planner.service import PlanningService, PlanResult
 from utm_protocol.bus import DEFAULT_ENDPOINT, Bus, make_config
-from utm_protocol.messages import Forecast, State
+from utm_protocol.messages import Forecast, Mission, State
 from utm_protocol.signing import read_key
 
 
@@ -123,6 +123,7 @@ class GroundStation:
         self.bus.on_states(self._on_state)
         self.bus.on_liveliness(self._on_liveliness)
         self.bus.on_forecasts(self._on_forecast)
+        self.bus.on_missions(self._on_mission)
         ids = [u.id for u in self.scenario.uavs]
         self.say(f"waiting up to {self.options.heartbeat_timeout:g} s for the heartbeats of vehicle(s) {ids} on UDP {self.client.port}")
         try:
@@ -167,6 +168,11 @@ class GroundStation:
                 self._pending.append(s)
                 return
         self.monitor.on_state(s)
+
+    def _on_mission(self, mission: Mission) -> None:
+        monitor = self.monitor
+        if monitor is not None:
+            monitor.on_mission(mission.id, mission.waypoints)
 
     def _on_forecast(self, forecast: Forecast) -> None:
         """A forecast announced on the bus (zenoh's thread): to the replanner, or kept until it exists."""

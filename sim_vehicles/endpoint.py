@@ -178,8 +178,12 @@ class Endpoint:
                 link.send(self.params.encode(self.mav, *found))
         elif kind == "PARAM_SET":
             name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else msg.param_id
+            before = self.params.lookup(name, -1)
+            value = before[1].value if before else None
             found = self.params.set(name, msg.param_value, msg.param_type)
-            if found:
+            if found and found[1].value != value:
+                self.broadcast(self.params.encode(self.mav, *found))  # a change is announced on every link, as PX4 does
+            elif found:
                 link.send(self.params.encode(self.mav, *found))
         elif kind == "FILE_TRANSFER_PROTOCOL":
             link.send(self._ftp_nak(msg))
@@ -220,7 +224,10 @@ class Endpoint:
             ok = (0 <= p[1] <= 255 and 0 <= p[2] <= 255 and int(p[0]) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
                   and v.set_mode(int(p[1]), int(p[2])))
             result = mavlink.MAV_RESULT_ACCEPTED if ok else mavlink.MAV_RESULT_DENIED
-            after.append(self._heartbeat())
+            if ok:
+                self.broadcast(self._heartbeat())  # every link sees the new mode at once, not at the next second
+            else:
+                after.append(self._heartbeat())
         elif c == mavlink.MAV_CMD_MISSION_START:
             ok = 0 <= p[0] <= 65535 and v.start_mission(int(p[0]))
             result = mavlink.MAV_RESULT_ACCEPTED if ok else mavlink.MAV_RESULT_DENIED

@@ -11,6 +11,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.link import LinkError, MavlinkClient
 from tests.helpers.mavlink import frame_of, items_for, start_mission, wait_for
+from planner.scenario import load_scenario
 from tests.helpers.paths import SCENARIOS
 from utm_protocol import modes
 from utm_protocol.signing import new_key, read_key
@@ -93,3 +94,31 @@ def test_read_only_traffic_stays_open_for_tools_that_cannot_sign(keyed):
     start_mission(station, 1, frame_of(SMALL), [(0.0, 0.0), (0.0, 4.0)])
     assert len(attacker.download_mission(1)) == 2  # mission reads
     assert attacker.command(1, mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == mavlink.MAV_RESULT_ACCEPTED
+
+
+def test_the_station_reports_mode_mission_and_parameter_changes_it_did_not_make(sitl_fleet):
+    """Another holder of the key (a second ground station) meddles during a flight: each change is an event."""
+    flight = sitl_fleet(SMALL, speedup=5, avoider="safe")
+    other = MavlinkClient(flight.fleet.ports.api_port(0), system_id=201, secret=read_key(flight.fleet.signing_key))
+    done = {}
+
+    def meddle(monitor):
+        if done or monitor.flight_time() < 1.0:
+            return
+        done["at"] = True
+        other.wait_heartbeats([1], timeout=5)
+        other.command(1, mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, modes.MAIN_AUTO, modes.AUTO_LOITER)
+        other.send(1, other.encoder.param_set_encode(1, 1, b"NAV_ACC_RAD", 0.8, mavlink.MAV_PARAM_TYPE_REAL32))
+        goal = load_scenario(SMALL).uav(1).goal
+        other.upload_mission(1, items_for(other, 1, frame_of(SMALL), [monitor.position(1), goal]))
+        other.command(1, mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, modes.MAIN_AUTO, modes.AUTO_MISSION)
+
+    try:
+        report = flight.fly(on_tick=meddle)
+    finally:
+        other.close()
+    texts = [e["text"] for e in report["events"]]
+    assert any("UAV 1 switched to PX4 mode 4.3, which this station did not ask for" in t for t in texts), texts
+    assert any("UAV 1: parameter NAV_ACC_RAD was set to 0.8" in t for t in texts), texts
+    assert any("UAV 1 flies a mission this station did not upload (2 waypoints)" in t for t in texts), texts
+    assert not any("UAV 2" in t and "not" in t and "station" in t for t in texts)  # nothing false about the others
