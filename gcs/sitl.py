@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import fcntl
+import os
 import random
 import socket
+import tempfile
 import subprocess
 import sys
 import time
@@ -28,13 +31,50 @@ def free_tcp_port() -> int:
         return s.getsockname()[1]
 
 
-def free_layout(count: int) -> int:
-    """A base port whose whole vehicle layout (``Ports.from_base``) is free."""
+REGISTRY = Path(tempfile.gettempdir()) / "utm-groundstation-fleets"  # one locked file per live fleet layout on this host
+_HELD: list = []  # reservations this process keeps until it exits
+
+
+def _live_layouts() -> dict[Path, set[int]]:
+    """The ports of every fleet layout reserved by a process still alive (its file's lock is held)."""
+    layouts = {}
+    for path in REGISTRY.glob("*.ports"):
+        try:
+            with open(path) as f:
+                try:
+                    fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                except OSError:
+                    layouts[path] = {int(p) for p in f.read().split()}  # held: a live fleet
+                    continue
+                path.unlink(missing_ok=True)  # nobody holds it: its fleet is gone
+        except (OSError, ValueError):
+            continue
+    return layouts
+
+
+def free_layout(count: int, keep=_HELD.append) -> int:
+    """A base port whose whole vehicle layout (``Ports.from_base``) is free: no port of it bound by anyone, and
+    none among the ports of another live fleet's layout (a port a fleet only sends to is not bound, so
+    binding alone cannot tell). The reservation is a locked file in ``REGISTRY``, held by this process
+    (`keep` receives it; by default until the process exits)."""
+    REGISTRY.mkdir(exist_ok=True)
     rng = random.Random()
     for _ in range(500):
         base = rng.randrange(20000, 45000, 10)
-        if all(_udp_free(p) for p in Ports.from_base(base, count).all_ports(count)):
-            return base
+        ports = Ports.from_base(base, count).all_ports(count)
+        if any(ports & taken for taken in _live_layouts().values()) or not all(_udp_free(p) for p in ports):
+            continue
+        mine = REGISTRY / f"{base}-{os.getpid()}-{rng.randrange(10**9)}.ports"
+        handle = open(mine, "w")
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        handle.write(" ".join(map(str, sorted(ports))))
+        handle.flush()
+        if any(ports & taken for path, taken in _live_layouts().items() if path != mine):  # reserved meanwhile by another
+            handle.close()
+            mine.unlink(missing_ok=True)
+            continue
+        keep(handle)
+        return base
     raise RuntimeError("no free range of UDP ports on 127.0.0.1")
 
 

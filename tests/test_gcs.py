@@ -204,3 +204,22 @@ def test_the_time_limit_counts_from_the_vehicles_time_at_the_start_not_from_thei
     monitor = station.fly(direct_paths(scenario), scenario.current_wind(), time_limit=10.0, on_tick=tick)
     assert time.time() - began < 15.0  # ended by the limit, not by the wall-time deadline
     assert monitor.sim_time == 40.5 + 10.0  # the whole 10 s after the first state heard (at 40.5 s)
+
+
+def test_spawned_fleets_reserve_their_whole_port_layout_on_the_host():
+    """A fleet's layout includes ports it only sends to (nobody binds them): binding cannot tell
+    that they are taken, the host-wide reservation does."""
+    from gcs.sitl import _live_layouts, free_layout
+    from utm_protocol.ports import Ports
+
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from gcs.sitl import free_layout; "
+                               "print(free_layout(3), flush=True); time.sleep(30)"], stdout=subprocess.PIPE, text=True, cwd=ROOT)
+    try:
+        theirs = Ports.from_base(int(holder.stdout.readline()), 3).all_ports(3)
+        assert theirs in list(_live_layouts().values())
+        for _ in range(20):
+            assert not Ports.from_base(free_layout(3), 3).all_ports(3) & theirs
+    finally:
+        holder.kill()
+        holder.wait()
+    assert theirs not in list(_live_layouts().values())  # gone with its process
