@@ -45,18 +45,14 @@ def test_fly_with_spawned_sitl_writes_report_picture_logs_and_plans(tmp_path):
 
 @pytest.mark.fleet
 def test_mavsdk_attached_while_the_gcs_flies_sees_the_same_mission_and_progress(sitl_fleet):
-    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
-    from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
+    from tests.helpers.mavlink import mavsdk_mission
 
     flight = sitl_fleet(SMALL, speedup=5)
     outcome: dict = {}
     flying = threading.Thread(target=lambda: outcome.setdefault("report", flight.fly()))
 
     async def watch() -> dict:
-        async with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as sdk:
-            await sdk.add_any_connection(f"udpin://127.0.0.1:{flight.fleet.base + 1}")  # vehicle 2's API port
-            system = await sdk.first_autopilot(timeout_s=20.0)
-            mission = MissionRawAsync(system)
+        async with mavsdk_mission(flight.fleet.ports.api_port(1)) as mission:  # vehicle 2's API port
             flying.start()
             items = []
             for _ in range(200):

@@ -95,17 +95,30 @@ def flying_monitor(scenario, client, wind):
     return monitor
 
 
-def test_a_refused_replan_is_retried_then_reported_and_the_uav_held(tmp_path):
-    scenario = load_scenario(DYNAMIC)
+@pytest.fixture
+def replanner_over(tmp_path):
+    """replanner_over(refuse, planned_seq): a replanner on a calm field, every UAV 1 s into its straight flight."""
+    stores = []
+
+    def make(refuse: bool, planned_seq: int):
+        scenario = load_scenario(DYNAMIC)
+        client = FakeClient(refuse)
+        monitor = flying_monitor(scenario, client, np.full(100, 1.0))
+        stores.append(open_store(tmp_path / "h.sqlite"))
+        return scenario, client, monitor, Replanner(scenario, client, monitor, PlanningService(stores[-1]), planned_seq, say=lambda _: None)
+
+    yield make
+    for store in stores:
+        store.close()
+
+
+def test_a_refused_replan_is_retried_then_reported_and_the_uav_held(replanner_over):
+    scenario, client, monitor, replanner = replanner_over(refuse=True, planned_seq=0)
     wind = np.full(100, 1.0)
-    client = FakeClient(refuse=True)
-    monitor = flying_monitor(scenario, client, wind)
-    with open_store(tmp_path / "h.sqlite") as store:
-        replanner = Replanner(scenario, client, monitor, PlanningService(store), 0, say=lambda _: None)
-        blocked = wind.copy()
-        blocked[scenario.regions.region_index(500.0, 500.0)] = 9.0  # across UAV 1's straight line (0,0) -> (980,940)
-        replanner.hear(forecast_of(scenario, blocked, 1, 30.0))
-        replanner.poll(speedup=50.0)
+    blocked = wind.copy()
+    blocked[scenario.regions.region_index(500.0, 500.0)] = 9.0  # across UAV 1's straight line (0,0) -> (980,940)
+    replanner.hear(forecast_of(scenario, blocked, 1, 30.0))
+    replanner.poll(speedup=50.0)
     assert client.uploads == 2  # tried twice
     failed = [r for r in replanner.records if r.source == "failed"]
     assert [r.uav for r in failed] == [1] and "MAV_MISSION_DENIED" in failed[0].detail
@@ -116,19 +129,14 @@ def test_a_refused_replan_is_retried_then_reported_and_the_uav_held(tmp_path):
     assert monitor.uavs[1].holding_since is not None and monitor.uavs[1].replans == 0
 
 
-def test_bad_forecasts_replan_nothing_and_a_silent_forecast_is_reported(tmp_path):
-    scenario = load_scenario(DYNAMIC)
-    wind = np.full(100, 1.0)
-    client = FakeClient(refuse=False)
-    monitor = flying_monitor(scenario, client, wind)
-    with open_store(tmp_path / "h.sqlite") as store:
-        replanner = Replanner(scenario, client, monitor, PlanningService(store), 2, say=lambda _: None)
-        strong = np.full(100, 9.0)
-        replanner.hear(forecast_of(scenario, strong[:50], 3, 30.0, rows=5, cols=10))
-        replanner.hear(forecast_of(scenario, strong, 1, 30.0))  # an old sequence number
-        replanner.hear(forecast_of(scenario, strong, 3, -10.0))  # in the past (the monitor is at t = 1 s)
-        replanner._last_forecast_at -= 10.0  # ten wall seconds of silence: at 50x, 500 simulated s, past 3 periods
-        replanner.poll(speedup=50.0)
+def test_bad_forecasts_replan_nothing_and_a_silent_forecast_is_reported(replanner_over):
+    scenario, client, monitor, replanner = replanner_over(refuse=False, planned_seq=2)
+    strong = np.full(100, 9.0)
+    replanner.hear(forecast_of(scenario, strong[:50], 3, 30.0, rows=5, cols=10))
+    replanner.hear(forecast_of(scenario, strong, 1, 30.0))  # an old sequence number
+    replanner.hear(forecast_of(scenario, strong, 3, -10.0))  # in the past (the monitor is at t = 1 s)
+    replanner._last_forecast_at -= 10.0  # ten wall seconds of silence: at 50x, 500 simulated s, past 3 periods
+    replanner.poll(speedup=50.0)
     assert client.uploads == 0 and not replanner.records and not client.holds
     assert len(replanner.rejected) == 3
     texts = [e["text"] for e in monitor.events]

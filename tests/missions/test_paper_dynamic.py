@@ -46,18 +46,14 @@ def test_without_replanning_a_uav_meets_the_strong_wind(sitl_fleet, tmp_path):
 
 
 def test_mavsdk_attached_to_a_vehicle_sees_the_mission_replaced_in_flight(sitl_fleet, tmp_path):
-    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
-    from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
+    from tests.helpers.mavlink import mavsdk_mission
 
     flight = sitl_fleet(DYNAMIC, speedup=25, db=str(tmp_path / "history.sqlite"))
     outcome: dict = {}
     flying = threading.Thread(target=lambda: outcome.setdefault("report", flight.fly()))
 
     async def watch() -> list:
-        async with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as sdk:
-            await sdk.add_any_connection(f"udpin://127.0.0.1:{flight.fleet.ports.api_port(0)}")  # vehicle 1's API port
-            system = await sdk.first_autopilot(timeout_s=20.0)
-            mission = MissionRawAsync(system)
+        async with mavsdk_mission(flight.fleet.ports.api_port(0)) as mission:  # vehicle 1's API port
             flying.start()
             while not flight.station.monitor or not flight.station.monitor.uavs[1].superseded:
                 await asyncio.sleep(0.1)
