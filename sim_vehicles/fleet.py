@@ -9,7 +9,8 @@ of the bus: the wind.
 With ``[wind] update_period_s`` set, the wind truth changes during the flight: every period of
 simulated time one step of the influence model (eq. 1, ``planner.wind.WindTimeline``) takes
 effect, and each snapshot is announced on ``utm/wind/forecast`` ``forecast_lead_s`` before (with
-``forecast_error`` noise on the announced speeds). The crash rule and the strong-wind boundaries
+``forecast_error`` noise on the announced speeds). The wind's clock starts when the first UAV
+takes off (its own or one heard on the bus), so that a run reproduces however long the set-up took. The crash rule and the strong-wind boundaries
 the avoiders see always use the field in force. The queryable answers with the field in force
 and the announced one.
 """
@@ -73,7 +74,7 @@ class Fleet:
         self.wind = self.timeline.speeds  # the truth in force
         self.in_force = self._forecast(0, 0.0, self.timeline.forecast(self.wind))
         self.announced: tuple[Forecast, np.ndarray] | None = None  # (as announced, the truth it will be)
-        self.next_update = scenario.wind.update_period_s
+        self.next_update: float | None = None  # when the next snapshot takes effect; None until the first take-off
         self.clock = SimClock(options.speedup, options.epoch if options.epoch is not None else time.time())
         self.dt = 1.0 / scenario.vehicles.control_rate_hz
         chosen = [(i, u) for i, u in enumerate(scenario.uavs) if options.only is None or u.id in options.only]
@@ -93,6 +94,7 @@ class Fleet:
         if options.serve_forecast:
             self.bus.serve_wind_forecast(self.forecast)
         self.stats = FleetStats()
+        self._someone_flying = False
         self.stop_event = threading.Event()
         self._next_mission_publish = 0.0
         self._published_mission: dict[int, int] = {}
@@ -114,6 +116,10 @@ class Fleet:
         params = self.scenario.wind
         if not params.dynamic:
             return
+        if self.next_update is None:
+            if not self._someone_flying:
+                return
+            self.next_update = t + params.update_period_s  # the weather's clock starts with the first take-off
         for _ in range(2):  # a lead of one period announces the next snapshot in the step the last takes effect
             if self.announced is None and t >= self.next_update - params.lead - 1e-9:
                 truth = self.timeline.advance()
@@ -157,6 +163,7 @@ class Fleet:
                 time.sleep(timeout)
 
     def step(self, t: float) -> None:
+        self._someone_flying = self._someone_flying or any(v.body.status == Status.FLYING for v in self.vehicles)
         self._advance_wind(t)
         while self._missions:  # before the states: a mission is accepted before its vehicle flies it
             mission = self._missions.popleft()
@@ -168,6 +175,7 @@ class Fleet:
         for s in heard:
             for m in self.movers:
                 m.hear_state(s)
+        self._someone_flying = self._someone_flying or any(s.kind == "vehicle" and s.status == "flying" for s in heard)
         self._deliver(heard, t)
         for v in self.vehicles:
             v.step(t, self.dt)

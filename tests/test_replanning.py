@@ -180,6 +180,7 @@ def test_a_vehicle_flies_on_when_its_mission_is_replaced_in_flight_and_repositio
 def test_the_fleet_announces_each_snapshot_ahead_and_puts_it_in_force_on_time(lead, write_scenario):
     from gcs.sitl import free_layout, free_tcp_port
     from sim_vehicles.fleet import Fleet, FleetOptions
+    from sim_vehicles.mission import MissionItem
     from utm_protocol.ports import Ports
 
     text = DYNAMIC.read_text().replace("forecast_lead_s = 30.0", f"forecast_lead_s = {lead}")
@@ -187,6 +188,16 @@ def test_the_fleet_announces_each_snapshot_ahead_and_puts_it_in_force_on_time(le
     fleet = Fleet(scenario, FleetOptions(ports=Ports.from_base(free_layout(3), 3), listen=[f"tcp/127.0.0.1:{free_tcp_port()}"],
                                          obstacles=False))
     try:
+        for k in range(10):  # before any take-off the weather's clock stands still
+            fleet.step(k * 0.05)
+        assert [f.seq for f in fleet.forecast()] == [0]
+        vehicle = fleet.vehicles[0]  # one UAV takes off at t = 0 of the schedule below
+        start = np.asarray(vehicle.uav.start, float)
+        lat0, lon0 = vehicle.frame.to_int(*start)
+        lat1, lon1 = vehicle.frame.to_int(*(start + (0.0, 50.0)))
+        vehicle.set_mission([MissionItem(i, 6, 16, 0, 1, 0.0, 0.0, 0.0, 0.0, lat, lon, 20.0) for i, (lat, lon) in enumerate([(lat0, lon0), (lat1, lon1)])])
+        vehicle.arm()
+        vehicle.start_mission()
         seen = {}
         for k in range(0, 1300):  # 65 s at 20 Hz
             t = k * 0.05
