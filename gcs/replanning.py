@@ -104,6 +104,19 @@ class Replanner:
         self._lock = threading.Lock()
         # each UAV's way so far before its current mission: with the current mission, the plan as flown
         self._before: dict[int, np.ndarray] = {uav_id: np.zeros((0, 2)) for uav_id in monitor.uavs}
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Compile the tuning and search kernels before the flight (the first call can take seconds,
+        which at a speed-up of 50 is minutes of flight): one replan of one UAV from its start, not flown."""
+        if not self.enabled:
+            return
+        uav = self.scenario.uavs[0]
+        try:
+            self.service.replan(self.scenario, self.field, {uav.id: tuple(uav.start)})
+            self.service.replan(self.scenario, self.field, {uav.id: tuple(uav.start)}, retrieve=False)
+        except Exception as exc:  # a warm-up must never stop a flight
+            self.say(f"replanning warm-up failed ({exc.__class__.__name__}: {exc})")
 
     def hear(self, forecast: Forecast) -> None:
         """A forecast from the bus (zenoh's thread): queued with its arrival time."""

@@ -289,15 +289,17 @@ class GroundStation:
         Forecasts of new wind are answered in flight (``replanning``); with `replan` False they are
         still checked and reported, and nothing is replanned."""
         store = open_store(self.options.db) if self.scenario.wind.dynamic else None
+        monitor = Monitor(self.scenario, paths, self.client, wind, self.options.lost_after, self.options.speedup)
+        # made (and its kernels compiled) outside the lock: zenoh's callbacks must never wait on it
+        replanner = None if store is None else Replanner(self.scenario, self.client, monitor, PlanningService(store), self.planned_seq,
+                                                         self.say, enabled=replan)
         with self._lock:
-            self.monitor = Monitor(self.scenario, paths, self.client, wind, self.options.lost_after, self.options.speedup)
+            self.monitor = monitor
             self._pending = []  # states from before the flight are not part of it
-            if store is not None:
-                self.replanner = Replanner(self.scenario, self.client, self.monitor, PlanningService(store), self.planned_seq,
-                                           self.say, enabled=replan)
-                for forecast in self._forecasts:
-                    self.replanner.hear(forecast)
-                self._forecasts = []
+            self.replanner = replanner
+            for forecast in self._forecasts if replanner is not None else ():
+                replanner.hear(forecast)
+            self._forecasts = []
         try:
             self.start()
             self._watch(time_limit, on_tick)
