@@ -12,6 +12,16 @@ from tests.helpers.paths import POSTGRES_BASE, SCENARIOS
 from tests.helpers.processes import Sitl
 
 
+def pytest_addoption(parser):
+    parser.addoption("--fuzz-count", type=int, default=1000,
+                     help="frames and payloads each fuzzing test sends (default 1000; the full run: 100000)")
+
+
+@pytest.fixture
+def fuzz_count(request) -> int:
+    return request.config.getoption("--fuzz-count")
+
+
 @pytest.fixture
 def paper_scenario_path() -> Path:
     return SCENARIOS / "paper.toml"

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from tests.helpers.mavlink import wait_for
+from tests.helpers.processes import resident_mb
 from tests.helpers.paths import ROOT, SCENARIOS
 from utm_protocol import modes, statustext
 from utm_protocol.messages import (Forecast, MessageError, Mission, State, decode_forecast, decode_mission, decode_state,
@@ -151,3 +152,47 @@ def test_bad_states_on_the_bus_are_counted_and_the_fleet_flies_on(sitl):
         listener.close()
     out, _ = fleet.stop()
     assert "rejected on the bus: 4 (" in out, out[-2000:]
+
+
+@pytest.mark.fleet
+def test_malformed_zenoh_payloads_take_no_vehicle_down(sitl, fuzz_count):
+    """Wrong shapes, non-finite values, wrong types, huge and random payloads on every key the fleet listens to."""
+    import random
+
+    from utm_protocol.bus import Bus, make_config
+
+    fleet = sitl(SCENARIOS / "small.toml", "--stats")
+    attacker = Bus(make_config([], [fleet.zenoh]))
+    heard: list[State] = []
+    attacker.on_states(heard.append)
+    rng = random.Random(14)
+    values = [None, True, "x", [], {}, [1.0], [1.0, 2.0, 3.0], float("nan"), 1e308, -1, 2**70, "NaN"]
+    keys = ["utm/vehicle/{}/state", "utm/obstacle/{}/state", "utm/vehicle/{}/mission", "utm/wind/forecast"]
+    try:
+        wait_for(lambda: any(s.id == 1 for s in heard), 20, "the fleet's states")
+        before = resident_mb(fleet.process.pid)
+        for k in range(fuzz_count):
+            kind = rng.randrange(4)
+            if kind == 0:  # a state with one field made wrong
+                payload = json.dumps({**GOOD_STATE, rng.choice(list(GOOD_STATE)): rng.choice(values)}).encode()
+            elif kind == 1:
+                payload = json.dumps({"v": 1, "id": rng.randrange(10), "waypoints": rng.choice(values)}).encode()
+            elif kind == 2:
+                payload = bytes(rng.randrange(256) for _ in range(rng.randrange(0, 200)))
+            else:
+                payload = b"[" * rng.choice([1, 1000, 100_000]) if rng.random() < 0.5 else b"{" + b" " * 1_000_000 + b"}"
+            attacker.session.put(rng.choice(keys).format(rng.randrange(10)), payload)
+            if k % 200 == 199:
+                time.sleep(0.05)
+        heard.clear()
+        time.sleep(1.0)
+        assert fleet.process.poll() is None, fleet.process.communicate()[1][-2000:]
+        assert {s.id for s in heard if s.kind == "vehicle"} >= {1, 2, 3}  # still flying for everyone else
+        grown = resident_mb(fleet.process.pid) - before
+        print(f"fleet resident memory grew {grown:.1f} MB over {fuzz_count} fuzzed inputs")
+        assert grown < 100.0
+    finally:
+        attacker.close()
+    out, _ = fleet.stop()
+    rejected = int(__import__("re").search(r"rejected on the bus: (\d+)", out).group(1))
+    assert rejected >= fuzz_count // 4, out[-600:]

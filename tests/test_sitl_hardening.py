@@ -14,6 +14,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.link import LinkError, MavlinkClient
 from tests.helpers.mavlink import frame_of, start_mission, wait_for
+from tests.helpers.processes import resident_mb
 from tests.helpers.paths import SCENARIOS
 from utm_protocol import modes
 
@@ -61,7 +62,7 @@ def test_non_finite_and_out_of_range_commands_are_refused_and_the_vehicle_lives(
 
 
 @pytest.mark.parametrize("signed", [False, True], ids=["unsigned", "signed"])
-def test_fuzzed_frames_take_no_vehicle_down(sitl, tmp_path, signed):
+def test_fuzzed_frames_take_no_vehicle_down(sitl, tmp_path, signed, fuzz_count):
     """Random bytes, truncated and corrupted frames, and valid frames of every message a vehicle
     handles with random, extreme and non-finite fields. Unsigned, the handlers themselves meet
     them (and the link follows its last sender until the station's next heartbeat wins it back);
@@ -75,7 +76,7 @@ def test_fuzzed_frames_take_no_vehicle_down(sitl, tmp_path, signed):
     encoder = mavlink.MAVLink(None, srcSystem=200, srcComponent=1)
     extreme = [0.0, -1.0, 1e38, -1e38, NAN, INF, -INF, 65535.0, 0.5]
     frames = []
-    for _ in range(600):
+    for _ in range(fuzz_count * 3 // 5):
         c = rng.choice([mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_MISSION_START,
                         mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
                         mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, mavlink.MAV_CMD_DO_REPOSITION, rng.randrange(65536)])
@@ -101,15 +102,21 @@ def test_fuzzed_frames_take_no_vehicle_down(sitl, tmp_path, signed):
         elif mangle == 2:
             frame[rng.randrange(len(frame))] ^= 0xFF
         frames.append(bytes(frame))
-    frames += [bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300))) for _ in range(400)]
+    frames += [bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300))) for _ in range(fuzz_count * 2 // 5)]
     with MavlinkClient(fleet.gcs_port, secret=read_key(key) if signed else None) as client:
         client.wait_heartbeats([1], timeout=20)
         vehicle = client.vehicles[1].address
+        before = resident_mb(fleet.process.pid)
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as attacker:
-            for frame in frames:
+            for k, frame in enumerate(frames):
                 attacker.sendto(frame, vehicle)
+                if k % 500 == 499:
+                    time.sleep(0.05)  # let the fleet drain its socket: a flood beyond its buffer is only dropped
         time.sleep(1.0)
         assert fleet.process.poll() is None, fleet.process.communicate()[1][-3000:]
+        grown = resident_mb(fleet.process.pid) - before
+        print(f"fleet resident memory grew {grown:.1f} MB over {fuzz_count} fuzzed inputs")
+        assert grown < 100.0
         beat = client.vehicles[1].last_heartbeat
         wait_for(lambda: client.vehicles[1].last_heartbeat > beat, 15, "heartbeats after the fuzzing")
         # missions still work once an upload the fuzzer left half done has timed out (4 s; without signing,

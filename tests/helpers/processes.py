@@ -50,3 +50,10 @@ class Sitl:
         stop_process(self.process)
         out, err = self.process.communicate()
         return out, err
+
+
+def resident_mb(pid: int) -> float:
+    """A process's resident memory (Linux /proc), in MB."""
+    with open(f"/proc/{pid}/status") as status:
+        kb = next(int(line.split()[1]) for line in status if line.startswith("VmRSS:"))
+    return kb / 1024.0
