@@ -268,6 +268,9 @@ class Monitor:
                     record.lost = True
                     record.lost_at = now
                     self.note(f"UAV {uav_id} lost: no heartbeat for {now - state.last_heartbeat:.1f} s")
+                elif record.lost and now - state.last_heartbeat <= self.lost_after:
+                    record.lost = False  # its heartbeat is back: the flight goes on for it
+                    self.note(f"UAV {uav_id} back: its heartbeat came again after {now - record.lost_at:.1f} s")
 
     def finished(self) -> bool:
         return all(r.outcome != "unfinished" for r in self.uavs.values())

@@ -74,3 +74,17 @@ def test_the_station_disbelieves_a_state_from_the_future_and_a_crash_only_the_bu
     client.vehicles[3].system_status = 6  # MAV_STATE_EMERGENCY in its heartbeat: now it is one
     monitor.check_links()
     assert monitor.uavs[3].outcome == "crashed"
+
+
+def test_a_lost_vehicle_whose_heartbeat_comes_back_is_no_longer_lost():
+    client = types.SimpleNamespace(vehicles={i: VehicleState(i, last_heartbeat=time.time()) for i in (1, 2, 3)})
+    monitor = monitor_of(client)
+    monitor.lost_after = 0.2
+    monitor.on_state(State("vehicle", 1, 5.0, np.zeros(2), np.zeros(2), 0.6, "flying"))
+    client.vehicles[1].last_heartbeat = time.time() - 1.0
+    monitor.check_links()
+    assert monitor.uavs[1].outcome == "lost"
+    client.vehicles[1].last_heartbeat = time.time()
+    monitor.check_links()
+    assert monitor.uavs[1].outcome == "unfinished"
+    assert [e["text"].split(":")[0] for e in monitor.events if e["text"].startswith("UAV 1")] == ["UAV 1 lost", "UAV 1 back"]
