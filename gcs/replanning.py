@@ -112,9 +112,18 @@ class Replanner:
         if not self.enabled:
             return
         uav = self.scenario.uavs[0]
+        field = self.field.copy()  # with one region on its plan turned strong, so that tuning repairs a stretch too
+        regions = self.scenario.regions
+        path = self.monitor.uavs[uav.id].planned if uav.id in self.monitor.uavs else np.array([uav.start, uav.goal])
+        samples = np.vstack([np.linspace(a, b, 20) for a, b in zip(path[:-1], path[1:])]) if len(path) > 1 else path
+        ends = {regions.region_index(*uav.start), regions.region_index(*uav.goal)}
+        crossed = [r for r in dict.fromkeys(regions.region_index(*q) for q in samples) if r not in ends]
+        if crossed:
+            field[crossed[len(crossed) // 2]] = self.scenario.wind.zeta + 1.0
         try:
-            self.service.replan(self.scenario, self.field, {uav.id: tuple(uav.start)})
-            self.service.replan(self.scenario, self.field, {uav.id: tuple(uav.start)}, retrieve=False)
+            for wind in (self.field, field):
+                self.service.replan(self.scenario, wind, {uav.id: tuple(uav.start)})
+            self.service.replan(self.scenario, field, {uav.id: tuple(uav.start)}, retrieve=False)
         except Exception as exc:  # a warm-up must never stop a flight
             self.say(f"replanning warm-up failed ({exc.__class__.__name__}: {exc})")
 

@@ -21,7 +21,7 @@ DYNAMIC = Path(__file__).resolve().parents[2] / "scenarios" / "paper-dynamic.tom
 def test_with_replanning_every_uav_arrives_clear_of_strong_wind(sitl_fleet, tmp_path):
     flight = sitl_fleet(DYNAMIC, speedup=50, db=str(tmp_path / "history.sqlite"))
     report = flight.fly()
-    assert report["all_reached"], report["events"]
+    assert report["all_reached"], (report["uavs"], report["replanning"], [e for e in report["events"] if "no UAV affected" not in e["text"]])
     for uav in report["uavs"]:
         assert not uav["entered_strong_wind"] and uav["separation_violations"] == 0
         assert uav["min_clearance_to_strong_wind_m"] > 0
