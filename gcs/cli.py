@@ -11,7 +11,9 @@ Exit statuses: `planner.exits` (0 every UAV reached its target, 1 a UAV did not,
 from __future__ import annotations
 
 import argparse
+import shutil
 import sys
+import tempfile
 from pathlib import Path
 
 from planner import exits
@@ -22,6 +24,7 @@ from planner.scenario import Scenario, load_scenario
 from planner.service import PlanningService, mission_key
 from utm_protocol.avoiders import AVOIDER_NAMES, DEFAULT_AVOIDER
 
+EPHEMERAL_KEY_PREFIX = "utm-fleet-key-"  # a key made for one flight of spawned vehicles
 PAPER = Path(__file__).resolve().parent.parent / "scenarios" / "paper.toml"
 
 
@@ -68,6 +71,8 @@ def fly(scenario: Scenario, args: argparse.Namespace, say=print) -> int:
         data = station.run(direct=args.direct, time_limit=args.time_limit)
     finally:
         station.close()
+        if key is not None and key.parent.name.startswith(EPHEMERAL_KEY_PREFIX) and str(key.parent.parent) == tempfile.gettempdir():
+            shutil.rmtree(key.parent, ignore_errors=True)  # this flight's own key goes with it
         if fleet is not None:
             for failure in fleet.failures():
                 print(f"error: {failure}", file=sys.stderr)
@@ -98,7 +103,7 @@ def signing_key_for(args: argparse.Namespace) -> Path | None:
     if default_key_path().is_file():
         return default_key_path()
     if args.spawn_sitl:
-        key = Path(tempfile.mkdtemp(prefix="utm-fleet-key-")) / "fleet.key"
+        key = Path(tempfile.mkdtemp(prefix=EPHEMERAL_KEY_PREFIX)) / "fleet.key"
         new_key(key)
         return key
     return None

@@ -138,13 +138,13 @@ class Monitor:
 
     def _foreign_changes(self, uav_id: int, record: UavRecord, state) -> None:
         """Mode and parameter changes the station did not make, reported once each."""
-        for mode in tuple(getattr(state, "foreign_modes", ())):
+        for mode in tuple(state.foreign_modes):
             key = ("mode", mode)
             if key not in record.foreign:
                 record.foreign.add(key)
                 main, sub = modes.split_custom_mode(mode)
                 self.note(f"UAV {uav_id} switched to PX4 mode {main}.{sub}, which this station did not ask for")
-        for name, value in tuple(getattr(state, "param_values", ())):
+        for name, value in tuple(state.param_values):
             key = ("param", name, value)
             if key not in record.foreign:
                 record.foreign.add(key)

@@ -190,12 +190,14 @@ class Replanner:
         if self.retrieve:
             self._store(forecast, {k: p for k, p in plans.items() if isinstance(p, UavPlan) and done[k]})
 
+    def _current_item(self, uav_id: int) -> int:
+        """The item of its mission the UAV flies to (MISSION_CURRENT), within the mission."""
+        state = self.client.vehicles.get(uav_id)
+        return min(max(state.mission_seq if state else 0, 0), len(self.monitor.uavs[uav_id].planned) - 1)
+
     def remaining(self, uav_id: int, position: np.ndarray) -> np.ndarray:
         """Where the UAV will still fly: from its position through its mission's items from the current one."""
-        planned = self.monitor.uavs[uav_id].planned
-        state = self.client.vehicles.get(uav_id)
-        current = min(max(state.mission_seq if state else 0, 0), len(planned) - 1)
-        return np.vstack([position, planned[current:]])
+        return np.vstack([position, self.monitor.uavs[uav_id].planned[self._current_item(uav_id):]])
 
     # -- one UAV ------------------------------------------------------------------------
     def _apply(self, uav_id: int, plan: UavPlan | NoPathError, forecast: Forecast, cause: str, arrived: float, space_for) -> bool:
@@ -228,10 +230,7 @@ class Replanner:
 
     def _passed(self, uav_id: int) -> np.ndarray:
         """The way a UAV has come: before its current mission, then that mission's items it has passed."""
-        planned = self.monitor.uavs[uav_id].planned
-        state = self.client.vehicles.get(uav_id)
-        current = min(max(state.mission_seq if state else 0, 0), len(planned))
-        return np.vstack([self._before[uav_id], planned[:current]])
+        return np.vstack([self._before[uav_id], self.monitor.uavs[uav_id].planned[:self._current_item(uav_id)]])
 
     def as_flown(self, uav_id: int) -> np.ndarray:
         """The UAV's plan as flown: its way so far, then its current mission."""

@@ -217,7 +217,7 @@ class PlanningService:
             uav = scenario.uav(uav_id)
             space = space_for(uav.radius)
             here = np.asarray(position, dtype=float)
-            start, prefix = here, here[None, :0].reshape(0, 2)
+            start, prefix = here, np.zeros((0, 2))
             if not space.point_is_free(*here):
                 escape = space.nearest_free(*here)
                 if escape is None:
