@@ -3,6 +3,7 @@
   gcs demo                       the paper's IV.C experiment on embedded defaults
   gcs fly SCENARIO [--db URL] [--spawn-sitl] [--speedup X] [--out DIR] [--direct] [--time-limit S]
   gcs plan SCENARIO [--db URL] [--out DIR]
+  gcs keys init | issue NAME --role R  the fleet's MAVLink signing key and zenoh credentials
 
 Exit statuses: `planner.exits` (0 every UAV reached its target, 1 a UAV did not, 2 bad input,
 3 no feasible path, 4 database, 5 no vehicles answered, 6 the flight could not go on, 130 Ctrl-C).
@@ -14,6 +15,7 @@ import argparse
 import shutil
 import sys
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 from planner import exits
@@ -23,8 +25,9 @@ from planner.outputs import say_created, writable_directory
 from planner.scenario import Scenario, load_scenario
 from planner.service import PlanningService, mission_key
 from utm_protocol.avoiders import AVOIDER_NAMES, DEFAULT_AVOIDER
+from utm_protocol.credentials import Credentials
 
-EPHEMERAL_KEY_PREFIX = "utm-fleet-key-"  # a key made for one flight of spawned vehicles
+EPHEMERAL_PREFIX = "utm-flight-keys-"  # keys made for one flight of spawned vehicles
 PAPER = Path(__file__).resolve().parent.parent / "scenarios" / "paper.toml"
 
 
@@ -53,26 +56,32 @@ def ensure_database(scenario: Scenario, db: str | None, count: int, say) -> None
 def fly(scenario: Scenario, args: argparse.Namespace, say=print) -> int:
     from gcs.sitl import SpawnedFleet
     from gcs.station import GroundStation, StationOptions, summary_table
+    from utm_protocol.bus import default_endpoint
 
     fleet = None
-    key = signing_key_for(args)
+    secrets = flight_secrets(args)
     options = StationOptions(db=args.db, out=Path(args.out), speedup=args.speedup, live=not args.quiet,
-                             heartbeat_timeout=args.connect_timeout, replan=not args.no_replan, signing_key=key)
-    if args.spawn_sitl:
-        fleet = SpawnedFleet(scenario.path, args.speedup, count=len(scenario.uavs), avoider=args.avoider, signing_key=key).start()
-        options.gcs_port, options.zenoh_connect = fleet.gcs_port, [fleet.zenoh]
-        say(f"spawned sim-vehicles ({len(scenario.uavs)} UAVs, speed-up {args.speedup:g}x) on UDP {fleet.base}+ and {fleet.zenoh}")
-    else:
-        options.gcs_port = args.gcs_port
-        options.zenoh_connect = args.zenoh_connect or options.zenoh_connect
-    station = GroundStation(scenario, options, say)
+                             heartbeat_timeout=args.connect_timeout, replan=not args.no_replan,
+                             signing_key=secrets.signing_key, zenoh_credentials=secrets.zenoh)
     try:
-        station.connect()
-        data = station.run(direct=args.direct, time_limit=args.time_limit)
+        if args.spawn_sitl:
+            fleet = SpawnedFleet(scenario.path, args.speedup, count=len(scenario.uavs), avoider=args.avoider,
+                                 signing_key=secrets.signing_key, zenoh_tls=secrets.zenoh_directory).start()
+            options.gcs_port, options.zenoh_connect = fleet.gcs_port, [fleet.zenoh]
+            say(f"spawned sim-vehicles ({len(scenario.uavs)} UAVs, speed-up {args.speedup:g}x) on UDP {fleet.base}+ and {fleet.zenoh}"
+                + (" (mutual TLS, access control)" if secrets.zenoh else ""))
+        else:
+            options.gcs_port = args.gcs_port
+            options.zenoh_connect = args.zenoh_connect or [default_endpoint(secrets.zenoh)]
+        station = GroundStation(scenario, options, say)
+        try:
+            station.connect()
+            data = station.run(direct=args.direct, time_limit=args.time_limit)
+        finally:
+            station.close()
     finally:
-        station.close()
-        if key is not None and key.parent.name.startswith(EPHEMERAL_KEY_PREFIX) and str(key.parent.parent) == tempfile.gettempdir():
-            shutil.rmtree(key.parent, ignore_errors=True)  # this flight's own key goes with it
+        if secrets.ephemeral is not None:
+            shutil.rmtree(secrets.ephemeral, ignore_errors=True)  # this flight's own keys go with it
         if fleet is not None:
             for failure in fleet.failures():
                 print(f"error: {failure}", file=sys.stderr)
@@ -85,42 +94,93 @@ def fly(scenario: Scenario, args: argparse.Namespace, say=print) -> int:
     return exits.OK if data["all_reached"] and not any(u["separation_violations"] for u in data["uavs"]) else exits.MISSION_FAILED
 
 
-def signing_key_for(args: argparse.Namespace) -> Path | None:
-    """The fleet key a flight signs with: --signing-key, else the user's (gcs keys init), else, for vehicles
-    this station spawns, a key of their own for this flight; none with --no-signing."""
-    import tempfile
+@dataclass
+class FlightSecrets:
+    signing_key: Path | None  # the MAVLink fleet key file (None: unsigned)
+    zenoh: Credentials | None  # the station's zenoh credentials (None: plain loopback TCP)
+    zenoh_directory: Path | None  # where they are, for spawned vehicles
+    ephemeral: Path | None  # a directory made for this flight alone, removed after it
 
+
+def flight_secrets(args: argparse.Namespace) -> FlightSecrets:
+    """What a flight authenticates with. MAVLink: --signing-key, else the user's key (gcs keys init), else,
+    for vehicles this station spawns, a key of their own for this flight; none with --no-signing.
+    Zenoh: --zenoh-tls DIR, else for spawned vehicles the user's credentials, else ones made for this
+    flight; none with --no-zenoh-tls (and none against running vehicles unless --zenoh-tls says so)."""
+    from utm_protocol import credentials
     from utm_protocol.signing import default_key_path, new_key, read_key
 
-    if args.no_signing:
-        return None
-    if args.signing_key:
+    made: list[Path] = []
+
+    def ephemeral() -> Path:
+        if not made:
+            made.append(Path(tempfile.mkdtemp(prefix=EPHEMERAL_PREFIX)))
+        return made[0]
+
+    key = None
+    if args.signing_key and not args.no_signing:
         try:
             read_key(args.signing_key)
         except ValueError as exc:
             raise exits.CliError(f"--signing-key {exc}") from None
-        return Path(args.signing_key)
-    if default_key_path().is_file():
-        return default_key_path()
-    if args.spawn_sitl:
-        key = Path(tempfile.mkdtemp(prefix=EPHEMERAL_KEY_PREFIX)) / "fleet.key"
+        key = Path(args.signing_key)
+    elif not args.no_signing and default_key_path().is_file():
+        key = default_key_path()
+    elif not args.no_signing and args.spawn_sitl:
+        key = ephemeral() / "fleet.key"
         new_key(key)
-        return key
-    return None
+    directory = None
+    if args.zenoh_tls and not args.no_zenoh_tls:
+        directory = Path(args.zenoh_tls)
+    elif not args.no_zenoh_tls and args.spawn_sitl:
+        directory = credentials.default_directory()
+        if not (directory / "members.toml").is_file():
+            directory = ephemeral() / "zenoh"
+            credentials.init(directory)
+    try:
+        creds = credentials.for_tool(directory, args.zenoh_member, "station") if directory else None
+    except ValueError as exc:
+        if made:
+            shutil.rmtree(made[0], ignore_errors=True)
+        raise exits.CliError(f"--zenoh-tls: {exc}") from None
+    return FlightSecrets(key, creds, directory, made[0] if made else None)
 
 
 def cmd_keys(args: argparse.Namespace) -> int:
+    from utm_protocol import credentials
     from utm_protocol.signing import default_key_path, new_key
 
     path = Path(args.key) if args.key else default_key_path()
+    directory = Path(args.zenoh_dir) if args.zenoh_dir else credentials.default_directory()
+    for existing in (p for p in (path, directory / "ca.pem") if p.exists() and not args.force):
+        raise exits.CliError(f"{existing}: exists already (use --force to replace the fleet key and the zenoh credentials)")
     try:
         new_key(path, force=args.force)
-    except FileExistsError as exc:
-        raise exits.CliError(str(exc)) from None
+        members = credentials.init(directory, force=args.force)
     except OSError as exc:
-        raise exits.CliError(f"{path}: cannot write the key ({exc.strerror or exc})") from None
+        raise exits.CliError(f"{exc.filename or path}: cannot write ({exc.strerror or exc})") from None
     print(f"fleet key written to {path} (mode 0600): `gcs fly` and `sim-vehicles fly --signing-key {path}` sign with it; "
           f"MAVProxy signs with it after `signing key $(cat {path})` at its prompt")
+    print(f"zenoh credentials written to {directory}: a CA and members {', '.join(m.name for m in members)}; "
+          f"`--zenoh-tls {directory}` on gcs fly, sim-vehicles fly and sim-vehicles router runs zenoh over mutual TLS "
+          f"with access control (`gcs keys issue` adds members)")
+    return 0
+
+
+def cmd_keys_issue(args: argparse.Namespace) -> int:
+    from utm_protocol import credentials
+
+    directory = Path(args.zenoh_dir) if args.zenoh_dir else credentials.default_directory()
+    try:
+        member = credentials.issue(directory, args.name, args.role, args.vehicles, force=args.force)
+    except (ValueError, FileExistsError) as exc:
+        raise exits.CliError(str(exc)) from None
+    except OSError as exc:
+        raise exits.CliError(f"{exc.filename or directory}: cannot write ({exc.strerror or exc})") from None
+    speaks = "" if member.vehicles is None else f" for UAV(s) {', '.join(map(str, member.vehicles))}"
+    print(f"member {member.name!r} ({member.role}{speaks}) issued in {directory}: give its host ca.pem, members.toml, "
+          f"{member.name}.pem and {member.name}.key, and run it with `--zenoh-tls DIR --zenoh-member {member.name}`; "
+          f"copy members.toml to every other member too (each enforces the roster)")
     return 0
 
 
@@ -174,6 +234,11 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--signing-key", default=None, metavar="FILE",
                        help="MAVLink 2 signing with this fleet key (default: the one `gcs keys init` wrote, else a new one for spawned vehicles)")
         p.add_argument("--no-signing", action="store_true", help="talk to the vehicles unsigned")
+        p.add_argument("--zenoh-tls", default=None, metavar="DIR",
+                       help="zenoh over mutual TLS with access control: the credentials `gcs keys init` made (default for spawned "
+                            "vehicles: the user's, else ones made for this flight; against running vehicles: plain TCP)")
+        p.add_argument("--zenoh-member", default=None, metavar="NAME", help="which member of DIR the station is (default station)")
+        p.add_argument("--no-zenoh-tls", action="store_true", help="plain TCP zenoh on loopback, even for spawned vehicles")
         p.add_argument("--no-replan", action="store_true",
                        help="fly the first plan whatever the wind forecasts say (the baseline of the dynamic-wind experiment)")
         p.add_argument("--direct", action="store_true",
@@ -192,12 +257,21 @@ def build_parser() -> argparse.ArgumentParser:
     fly_p.add_argument("--build-db", type=int, default=0, metavar="N", help="first build the database with N wind scenarios if it has none for this mission")
     fly_p.set_defaults(func=cmd_fly)
 
-    keys = sub.add_parser("keys", help="the fleet's MAVLink signing key")
+    keys = sub.add_parser("keys", help="the fleet's MAVLink signing key and zenoh credentials")
     keys_sub = keys.add_subparsers(dest="keys_command", required=True)
-    init = keys_sub.add_parser("init", help="write a new fleet key (default: the user config directory)")
-    init.add_argument("--key", default=None, metavar="FILE", help="where to write it")
-    init.add_argument("--force", action="store_true", help="replace an existing key")
+    init = keys_sub.add_parser("init", help="write a new fleet key and zenoh credentials (default: the user config directory)")
+    init.add_argument("--key", default=None, metavar="FILE", help="where to write the MAVLink fleet key")
+    init.add_argument("--zenoh-dir", default=None, metavar="DIR", help="where to write the zenoh CA and member certificates")
+    init.add_argument("--force", action="store_true", help="replace an existing key and credentials")
     init.set_defaults(func=cmd_keys)
+    issue = keys_sub.add_parser("issue", help="a zenoh member certificate signed by the fleet's CA (another fleet host, say)")
+    issue.add_argument("name", help="the member's name, its certificate's common name (lower-case letters, digits, '-')")
+    issue.add_argument("--role", required=True, choices=("station", "fleet", "router"))
+    issue.add_argument("--vehicles", type=int, nargs="+", default=None, metavar="ID",
+                       help="a fleet: the only UAV ids it may publish for (default any)")
+    issue.add_argument("--zenoh-dir", default=None, metavar="DIR", help="the credentials directory (default: the user config directory)")
+    issue.add_argument("--force", action="store_true", help="issue an existing member again (a new key; renews it)")
+    issue.set_defaults(func=cmd_keys_issue)
 
     plan = sub.add_parser("plan", help="plan a scenario and write its missions as QGroundControl .plan files")
     plan.add_argument("scenario")

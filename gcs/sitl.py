@@ -101,6 +101,7 @@ class SpawnedFleet:
     extra: list[str] = field(default_factory=list)
     avoider: str = "drl"
     signing_key: Path | None = None  # the fleet key the vehicles sign with (None: unsigned)
+    zenoh_tls: Path | None = None  # credentials directory: zenoh over TLS as member "fleet" (None: plain TCP)
     processes: dict[int, subprocess.Popen] = field(default_factory=dict)  # UAV id (0: the whole fleet) -> process
     base: int = 0
     zenoh: str = ""
@@ -116,18 +117,20 @@ class SpawnedFleet:
     def _spawn(self, *args: str, listen: str) -> subprocess.Popen:
         command = [sys.executable, "-m", "sim_vehicles", "fly", str(self.scenario), "--speedup", str(self.speedup),
                    "--base-port", str(self.base), "--zenoh-listen", listen, "--avoider", self.avoider, "--quiet",
-                   *(["--signing-key", str(self.signing_key)] if self.signing_key else []), *self.extra, *args]
+                   *(["--signing-key", str(self.signing_key)] if self.signing_key else []),
+                   *(["--zenoh-tls", str(self.zenoh_tls)] if self.zenoh_tls else []), *self.extra, *args]
         return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_die_with_parent)
 
     def start(self) -> "SpawnedFleet":
         self.base = free_layout(self.count)
-        self.zenoh = f"tcp/127.0.0.1:{free_tcp_port()}"
+        scheme = "tls" if self.zenoh_tls else "tcp"
+        self.zenoh = f"{scheme}/127.0.0.1:{free_tcp_port()}"
         if not self.separate:
             self.processes[0] = self._spawn(listen=self.zenoh)
         else:
             epoch = f"{time.time() + 0.5:.6f}"
             for n, uav_id in enumerate(self.uav_ids):
-                listen = self.zenoh if n == 0 else f"tcp/127.0.0.1:{free_tcp_port()}"
+                listen = self.zenoh if n == 0 else f"{scheme}/127.0.0.1:{free_tcp_port()}"
                 join = [] if n == 0 else ["--zenoh-connect", self.zenoh, "--no-obstacles"]
                 self.processes[uav_id] = self._spawn("--only", str(uav_id), "--epoch", epoch, *join, listen=listen)
         time.sleep(0.2)

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import zenoh
 
 from gcs.link import LinkError, MavlinkClient
 from gcs.mission import mission_items, same_mission, write_plans
@@ -34,7 +35,8 @@ from planner.outputs import say_created
 from planner.geometry import polyline_length
 from planner.scenario import Scenario
 from planner.service import PlanningService, PlanResult
-from utm_protocol.bus import DEFAULT_ENDPOINT, Bus, make_config
+from utm_protocol.bus import DEFAULT_ENDPOINT, Bus, make_config, zenoh_error
+from utm_protocol.credentials import Credentials
 from utm_protocol.messages import Forecast, Mission, State
 from utm_protocol.signing import read_key
 
@@ -51,6 +53,7 @@ class StationOptions:
     live: bool = True
     speedup: float = 1.0
     signing_key: Path | None = None  # the fleet key file: MAVLink 2 signing (None: unsigned)
+    zenoh_credentials: Credentials | None = None  # zenoh TLS + access control as this member (None: plain TCP)
     replan: bool = True  # answer forecasts of new wind in flight (False: `--no-replan`, fly the first plan regardless)
 
 
@@ -119,7 +122,12 @@ class GroundStation:
         except OSError as exc:
             raise StationError(f"cannot listen for vehicles on UDP port {self.options.gcs_port}: {exc}") from None
         self.client.on_message(self._log_tlog)
-        self.bus = Bus(make_config([], self.options.zenoh_connect))
+        try:
+            self.bus = Bus(make_config([], self.options.zenoh_connect, credentials=self.options.zenoh_credentials))
+        except ValueError as exc:
+            raise CliError(str(exc)) from None
+        except zenoh.ZError as exc:
+            raise StationError(f"cannot open the zenoh session: {zenoh_error(exc)}") from None
         self.bus.on_states(self._on_state)
         self.bus.on_liveliness(self._on_liveliness)
         self.bus.on_forecasts(self._on_forecast)

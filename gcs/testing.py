@@ -7,7 +7,7 @@
 
 ``sitl_fleet(scenario, speedup=20, separate=False, db=None, avoider="drl")`` starts `sim-vehicles` for the
 scenario on free loopback ports (each fleet its own ports and zenoh endpoint, so tests may run in
-parallel), connects a ground station to it and returns a ``Flight``. ``flight.fly()`` plans
+parallel; signed MAVLink and zenoh over mutual TLS with access control, keys of its own), connects a ground station to it and returns a ``Flight``. ``flight.fly()`` plans
 (database query -> tuning -> insert, or fresh A*), uploads, flies and returns the report dict;
 ``fly(on_tick=...)`` calls back with the monitor during the flight, ``fly(direct=True)`` skips
 planning (each mission is its goal alone), ``fly(time_limit=S)`` stops after S simulated seconds; with ``separate=True``
@@ -26,6 +26,7 @@ from gcs.monitor import Monitor
 from gcs.sitl import SpawnedFleet
 from gcs.station import GroundStation, StationOptions
 from planner.scenario import load_scenario
+from utm_protocol import credentials
 from utm_protocol.signing import new_key
 
 
@@ -33,12 +34,14 @@ class Flight:
     def __init__(self, scenario_path: str | Path, speedup: float, out: Path, separate: bool, db: str | None, avoider: str = "drl") -> None:
         self.scenario = load_scenario(scenario_path)
         out.mkdir(parents=True, exist_ok=True)
-        key = out / "fleet.key"  # signed, as `gcs fly --spawn-sitl` flies
+        key = out / "fleet.key"  # signed MAVLink and mutual-TLS zenoh, as `gcs fly --spawn-sitl` flies
         new_key(key, force=True)
+        credentials.init(out / "zenoh", force=True)
         self.fleet = SpawnedFleet(self.scenario.path, speedup, len(self.scenario.uavs), [u.id for u in self.scenario.uavs], separate,
-                                  avoider=avoider, signing_key=key).start()
+                                  avoider=avoider, signing_key=key, zenoh_tls=out / "zenoh").start()
         options = StationOptions(db=db or str(out / "history.sqlite"), gcs_port=self.fleet.gcs_port,
-                                 zenoh_connect=[self.fleet.zenoh], out=out, live=False, speedup=speedup, signing_key=key)
+                                 zenoh_connect=[self.fleet.zenoh], out=out, live=False, speedup=speedup, signing_key=key,
+                                 zenoh_credentials=credentials.load(out / "zenoh", "station"))
         self.messages: list[str] = []
         self.station = GroundStation(self.scenario, options, self.messages.append)
         self.station.connect()

@@ -18,11 +18,14 @@ import sys
 import threading
 import time
 
+import zenoh
+
 from planner import exits
 from planner.exits import CliError
 from planner.scenario import ScenarioError, load_scenario
 from sim_vehicles.avoider.evaluate import POLICIES
 from utm_protocol.avoiders import AVOIDER_NAMES, DEFAULT_AVOIDER, help_text
+from utm_protocol.bus import zenoh_error
 
 COMMANDS = ("fly", "router", "avoider")
 CLOSE_TIMEOUT = 5.0  # s for the fleet's links to close at the end
@@ -54,22 +57,40 @@ def add_fleet_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--signing-key", default=None, metavar="FILE",
                    help="MAVLink 2 signing with this fleet key (gcs keys init): only signed commands, missions and parameter writes")
     p.add_argument("--stats", action="store_true", help="print the fleet's counters at the end (MAVLink traffic, rejected bus messages, separation losses)")
+    add_zenoh_tls_arguments(p, "fleet")
     p.set_defaults(func=run_fleet)
+
+
+def add_zenoh_tls_arguments(p: argparse.ArgumentParser, role: str) -> None:
+    p.add_argument("--zenoh-tls", default=None, metavar="DIR",
+                   help="zenoh over TLS with mutual authentication and access control: the credentials `gcs keys init` made "
+                        "(every endpoint tls/HOST:PORT; default tls/127.0.0.1:7447)")
+    p.add_argument("--zenoh-member", default=None, metavar="NAME", help=f"which member of DIR this is (default {role})")
+
+
+def _credentials(args: argparse.Namespace, role: str):
+    from utm_protocol import credentials
+
+    try:
+        return credentials.for_tool(args.zenoh_tls, args.zenoh_member, role)
+    except ValueError as exc:
+        raise CliError(f"--zenoh-tls: {exc}") from None
 
 
 def run_fleet(args: argparse.Namespace) -> int:
     from sim_vehicles.fleet import Fleet, FleetOptions, counters_line, status_line
-    from utm_protocol.bus import DEFAULT_ENDPOINT
+    from utm_protocol.bus import default_endpoint
     from utm_protocol.ports import Ports
 
     scenario = load_scenario(args.scenario)
+    creds = _credentials(args, "fleet")
     known = {u.id for u in scenario.uavs}
     if args.only and not set(args.only) <= known:
         raise ScenarioError(scenario.path, "uav", f"--only names UAV ids {sorted(set(args.only) - known)} that the scenario does not have")
     ports = Ports() if args.base_port is None else Ports.from_base(args.base_port, len(scenario.uavs))
     options = FleetOptions(
         speedup=args.speedup, ports=ports, avoider=args.avoider,
-        listen=args.zenoh_listen if args.zenoh_listen is not None else [DEFAULT_ENDPOINT],
+        listen=args.zenoh_listen if args.zenoh_listen is not None else [default_endpoint(creds)], credentials=creds,
         connect=args.zenoh_connect, wind_seed=args.wind_seed, only=args.only,
         obstacles=not args.no_obstacles, epoch=args.epoch,
         signing_secret=_secret(args.signing_key),
@@ -78,6 +99,8 @@ def run_fleet(args: argparse.Namespace) -> int:
         fleet = Fleet(scenario, options)
     except ValueError as exc:
         raise CliError(str(exc)) from None
+    except zenoh.ZError as exc:
+        raise CliError(f"cannot open the zenoh session: {zenoh_error(exc)}") from None
     except OSError as exc:
         raise CliError(f"cannot open the vehicles' ports ({exc.strerror or exc}): choose another --base-port") from None
     # Ctrl-C and SIGTERM end the loop between steps rather than raise wherever the main thread is
@@ -90,7 +113,8 @@ def run_fleet(args: argparse.Namespace) -> int:
     print(f"{scenario.name}: {len(fleet.vehicles)} vehicles, {len(fleet.movers)} dynamic obstacles, speed-up {args.speedup:g}x; "
           f"MAVLink: " + ", ".join(f"UAV {e.vehicle.id} sysid {e.system_id} -> udp {e.links[0].remote[1]} / {e.links[1].remote[1]}"
                                    for e in fleet.endpoints)
-          + f"; zenoh listens on {', '.join(options.listen) or 'nothing'}", flush=True)
+          + f"; zenoh listens on {', '.join(options.listen) or 'nothing'}"
+          + (f" (TLS as member {creds.member.name!r}, with access control)" if creds else ""), flush=True)
     report = None if args.quiet else (lambda f: print(status_line(f), file=out, flush=True))
     try:
         stats = fleet.run(args.duration, args.until_done, report)
@@ -129,13 +153,18 @@ def _close_within(fleet, seconds: float) -> bool:
 
 
 def run_router(args: argparse.Namespace) -> int:
-    import zenoh
+    from utm_protocol.bus import default_endpoint, make_config
 
-    from utm_protocol.bus import DEFAULT_ENDPOINT, make_config
-
-    listen = args.listen or [DEFAULT_ENDPOINT]
-    session = zenoh.open(make_config(listen, [], mode="router"))
-    print(f"zenoh router listening on {', '.join(listen)} (Ctrl-C stops)", flush=True)
+    creds = _credentials(args, "router")
+    listen = args.listen or [default_endpoint(creds)]
+    try:
+        session = zenoh.open(make_config(listen, args.connect, mode="router", credentials=creds))
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    except zenoh.ZError as exc:
+        raise CliError(f"cannot open the zenoh router: {zenoh_error(exc)}") from None
+    secured = f", TLS as member {creds.member.name!r} with access control" if creds else ""
+    print(f"zenoh router listening on {', '.join(listen)}{secured} (Ctrl-C stops)", flush=True)
     stop = []
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
     try:
@@ -301,7 +330,10 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, metavar="{fly,router,avoider}")
     add_fleet_arguments(sub.add_parser("fly", help="run a scenario's vehicles and dynamic obstacles (the default command)"))
     router = sub.add_parser("router", help="a zenoh router joining fleets and stations on several hosts")
-    router.add_argument("--listen", action="append", default=None, metavar="ENDPOINT", help="default tcp/127.0.0.1:7447")
+    router.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
+                        help="default tcp/127.0.0.1:7447 (tls/127.0.0.1:7447 with --zenoh-tls; beyond loopback only with it)")
+    router.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="another router to join (repeatable)")
+    add_zenoh_tls_arguments(router, "router")
     router.set_defaults(func=run_router)
     add_avoider_commands(sub.add_parser("avoider", help="train, evaluate and select the learned avoider"))
     return p

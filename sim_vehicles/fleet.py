@@ -33,6 +33,7 @@ from sim_vehicles.endpoint import Endpoint
 from sim_vehicles.obstacles import Mover
 from sim_vehicles.vehicle import Vehicle
 from utm_protocol.bus import DEFAULT_ENDPOINT, Bus, make_config
+from utm_protocol.credentials import Credentials
 from utm_protocol.messages import Forecast, Mission, State
 from utm_protocol.ports import Ports
 
@@ -53,6 +54,7 @@ class FleetOptions:
     epoch: float | None = None
     serve_forecast: bool = True
     signing_secret: bytes | None = None  # MAVLink 2 signing with the fleet key (None: unsigned)
+    credentials: Credentials | None = None  # zenoh TLS and access control as this member (None: plain loopback TCP)
 
 
 @dataclass
@@ -79,7 +81,7 @@ class Fleet:
         self.dt = 1.0 / scenario.vehicles.control_rate_hz
         chosen = [(i, u) for i, u in enumerate(scenario.uavs) if options.only is None or u.id in options.only]
         options.ports.check(max((i for i, _ in chosen), default=0) + 1)
-        self.bus = Bus(make_config(options.listen, options.connect))
+        self.bus = Bus(make_config(options.listen, options.connect, credentials=options.credentials))
         self.vehicles = [Vehicle(scenario, uav, self.wind, options.avoider) for _, uav in chosen]
         self.endpoints = [Endpoint(v, i, self.clock, options.ports, options.signing_secret) for (i, _), v in zip(chosen, self.vehicles)]
         self.movers = [Mover(spec, scenario) for spec in scenario.dynamic_obstacles] if options.obstacles else []

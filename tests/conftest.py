@@ -62,11 +62,11 @@ def store_url(request, tmp_path):
 
 @pytest.fixture
 def sitl():
-    """Factory: sitl(scenario_path, *args) starts a fleet; every fleet started is stopped afterwards."""
+    """Factory: sitl(scenario_path, *args, zenoh_tls=DIR) starts a fleet; every fleet started is stopped afterwards."""
     started: list[Sitl] = []
 
-    def start(scenario: Path, *extra: str, speedup: float = 20.0) -> Sitl:
-        fleet = Sitl(scenario, *extra, speedup=speedup)
+    def start(scenario: Path, *extra: str, speedup: float = 20.0, zenoh_tls: Path | None = None) -> Sitl:
+        fleet = Sitl(scenario, *extra, speedup=speedup, zenoh_tls=zenoh_tls)
         started.append(fleet)
         return fleet
 

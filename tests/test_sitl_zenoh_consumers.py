@@ -4,7 +4,6 @@ speed), and the station takes a crash only from the vehicle's own MAVLink."""
 
 from __future__ import annotations
 
-import json
 import re
 import time
 import types
@@ -15,17 +14,13 @@ import pytest
 from gcs.link import VehicleState
 from gcs.monitor import Monitor
 from planner.scenario import load_scenario
+from tests.helpers.bus import forged
 from tests.helpers.mavlink import wait_for
 from tests.helpers.paths import SCENARIOS
 from utm_protocol.bus import Bus, make_config
 from utm_protocol.messages import State
 
 SMALL = SCENARIOS / "small.toml"
-
-
-def forged(ident: int, t: float, p, status: str = "flying", vel=(0.0, 0.0)) -> bytes:
-    return json.dumps({"v": 1, "kind": "vehicle", "id": ident, "t": t, "p": list(map(float, p)), "vel": list(vel), "r": 0.6,
-                       "status": status, "tracked": []}).encode()
 
 
 @pytest.mark.fleet

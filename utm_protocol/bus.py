@@ -4,6 +4,10 @@ Default configuration (DESIGN.md): peer mode, explicit TCP endpoints on loopback
 scouting off, so nothing listens on all interfaces unless an endpoint says so. A session in
 router mode (``make_config(mode="router")``) joins processes on several hosts.
 
+Secured (``make_config(..., credentials=...)``): every endpoint is ``tls/``, with mutual
+authentication against the fleet's CA (``credentials``) and access control by the peer's
+certificate (``access``). Listening beyond loopback is refused without credentials.
+
 Subscribers decode every sample strictly (``messages``); a sample that does not decode is
 dropped and counted in ``Bus.rejected`` by reason, and a callback that raises is counted too:
 neither ever reaches zenoh's thread or the caller. Callbacks run on zenoh's threads, so keep
@@ -13,6 +17,7 @@ them short.
 from __future__ import annotations
 
 import collections
+import ipaddress
 import json
 import threading
 from collections.abc import Callable, Sequence
@@ -21,19 +26,68 @@ from typing import Any
 import zenoh
 
 from utm_protocol import keys
+from utm_protocol.access import acl_config
+from utm_protocol.credentials import Credentials
 from utm_protocol.messages import (Forecast, MessageError, Mission, State, decode_forecast, decode_mission, decode_state,
                                    encode_forecast, encode_mission, encode_state)
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
 
-def make_config(listen: Sequence[str] = (), connect: Sequence[str] = (), mode: str = "peer") -> zenoh.Config:
+def default_endpoint(credentials: Credentials | None) -> str:
+    return DEFAULT_ENDPOINT.replace("tcp/", "tls/") if credentials is not None else DEFAULT_ENDPOINT
+
+
+def zenoh_error(exc: Exception) -> str:
+    """A zenoh error's first sentence, without the Rust source locations it carries."""
+    return str(exc).split(" at /")[0].strip()[:300]
+
+
+def make_config(listen: Sequence[str] = (), connect: Sequence[str] = (), mode: str = "peer",
+                credentials: Credentials | None = None) -> zenoh.Config:
+    """A session's config; ValueError naming the endpoint when it is not allowed."""
+    check_endpoints(listen, connect, credentials is not None)
     config = zenoh.Config()
     config.insert_json5("mode", json.dumps(mode))
     config.insert_json5("listen/endpoints", json.dumps(list(listen)))
     config.insert_json5("connect/endpoints", json.dumps(list(connect)))
     config.insert_json5("scouting/multicast/enabled", "false")
+    if credentials is not None:
+        config.insert_json5("transport/link/tls", json.dumps(tls_config(credentials)))
+        config.insert_json5("access_control", json.dumps(acl_config(credentials.members)))
     return config
+
+
+def tls_config(credentials: Credentials) -> dict:
+    """Zenoh's TLS link settings: this member's certificate both ways, peers must show one of the CA's.
+    Host names are not checked (the certificate's common name is who a peer is, and access control
+    decides what it may do), so one member certificate serves on any host."""
+    mine = {"private_key": str(credentials.key), "certificate": str(credentials.certificate)}
+    return {"root_ca_certificate": str(credentials.ca), "enable_mtls": True, "verify_name_on_connect": False,
+            **{f"listen_{k}": v for k, v in mine.items()}, **{f"connect_{k}": v for k, v in mine.items()}}
+
+
+def check_endpoints(listen: Sequence[str], connect: Sequence[str], secured: bool) -> None:
+    for endpoint in [*listen, *connect]:
+        protocol, _, address = endpoint.partition("/")
+        if secured and protocol != "tls":
+            raise ValueError(f"zenoh endpoint {endpoint!r}: with credentials every endpoint is tls/HOST:PORT")
+        if protocol not in ("tcp", "tls"):
+            raise ValueError(f"zenoh endpoint {endpoint!r}: tcp/HOST:PORT or tls/HOST:PORT")
+    for endpoint in listen:
+        if not secured and not _loopback(endpoint.partition("/")[2]):
+            raise ValueError(f"zenoh endpoint {endpoint!r} listens beyond loopback: that needs credentials "
+                             "(--zenoh-tls DIR, made by `gcs keys init`) and a tls/ endpoint")
+
+
+def _loopback(address: str) -> bool:
+    host = address.rpartition(":")[0].strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
 
 
 class Bus:

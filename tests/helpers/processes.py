@@ -34,13 +34,13 @@ def stop_process(process: subprocess.Popen, timeout: float = 10.0) -> None:
 class Sitl:
     """A `sim-vehicles` process on free ports; `gcs_port` and `api_port(i)` are where it sends."""
 
-    def __init__(self, scenario: Path, *extra: str, speedup: float = 20.0) -> None:
+    def __init__(self, scenario: Path, *extra: str, speedup: float = 20.0, zenoh_tls: Path | None = None) -> None:
         self.base = free_base_port()
         self.ports = Ports.from_base(self.base, 3)
-        self.zenoh = f"tcp/127.0.0.1:{free_port()}"
+        self.zenoh = f"{'tls' if zenoh_tls else 'tcp'}/127.0.0.1:{free_port()}"
         self.gcs_port = self.ports.gcs_remote
         args = [sys.executable, "-m", "sim_vehicles", str(scenario), "--speedup", str(speedup), "--base-port", str(self.base),
-                "--zenoh-listen", self.zenoh, "--quiet", *extra]
+                "--zenoh-listen", self.zenoh, "--quiet", *(["--zenoh-tls", str(zenoh_tls)] if zenoh_tls else []), *extra]
         self.process = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
     def api_port(self, instance: int) -> int:
