@@ -12,6 +12,7 @@ served from several threads at once.
 from __future__ import annotations
 
 import collections
+import math
 import os
 import queue
 import socket
@@ -28,6 +29,7 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 from utm_protocol import modes, signing  # noqa: E402
 
 MAX_TEXTS = 200  # STATUSTEXTs kept per vehicle
+MAX_WIND_MPS = 200.0  # a WIND_COV above this is no measurement
 MAX_SOURCES = 512  # senders with a parser of their own (the oldest forgotten first)
 TIMEOUT = 1.0  # seconds per try (mavlink.io suggests 1.5 s for missions; loopback links are faster)
 RETRIES = 6
@@ -58,6 +60,7 @@ class VehicleState:
     foreign_modes: collections.deque = field(default_factory=lambda: collections.deque(maxlen=MAX_TEXTS))  # modes this station did not ask for
     param_values: collections.deque = field(default_factory=lambda: collections.deque(maxlen=MAX_TEXTS))  # (name, value) announced
     texts: collections.deque = field(default_factory=lambda: collections.deque(maxlen=MAX_TEXTS))  # (severity, text), the latest
+    wind_reports: collections.deque = field(default_factory=lambda: collections.deque(maxlen=MAX_TEXTS))  # (vehicle's t s, m/s) from WIND_COV
 
     @property
     def in_mission_mode(self) -> bool:
@@ -93,7 +96,8 @@ class MavlinkClient:
         self._running = True
         self._thread = threading.Thread(target=self._receive_loop, name="mavlink-rx", daemon=True)
         self._thread.start()
-        self.heartbeating = True  # a ground station's 1 Hz HEARTBEAT to every vehicle it knows (their datalink check)
+        self.heartbeating = True  # a ground station's HEARTBEAT to every vehicle it knows (their datalink check)
+        self.heartbeat_period = 1.0  # wall s; the station sets liveness.heartbeat_period(speed-up): 1 Hz on the vehicles' clock
         self._beat = threading.Thread(target=self._heartbeat_loop, name="mavlink-hb", daemon=True)
         self._beat.start()
 
@@ -179,6 +183,10 @@ class MavlinkClient:
                 state.texts.append((msg.severity, msg.text))
             elif kind == "PARAM_VALUE":
                 state.param_values.append((str(msg.param_id).rstrip("\x00"), msg.param_value))
+            elif kind == "WIND_COV":
+                speed, t = math.hypot(msg.wind_x, msg.wind_y), msg.time_usec / 1e6
+                if math.isfinite(speed) and speed <= MAX_WIND_MPS:  # a measurement, not a number from the wire
+                    state.wind_reports.append((t, speed))
             waiters = [w for w in self._waiters if w.system_id == sysid and w.match(msg)]
         for w in waiters:
             w.inbox.put(msg)
@@ -194,10 +202,11 @@ class MavlinkClient:
                         self.send(system_id, beat)
                     except (LinkError, OSError):
                         pass
-            for _ in range(10):
+            due = time.time() + self.heartbeat_period
+            while time.time() < due:
                 if not self._running:
                     return
-                time.sleep(0.1)
+                time.sleep(min(0.1, max(due - time.time(), 0.0)))
 
     # -- sending -------------------------------------------------------------------------
     def send(self, system_id: int, msg: Any) -> None:

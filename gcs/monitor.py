@@ -3,7 +3,8 @@
 Positions come from the UTM state bus (zenoh, every control step in simulated time), so
 separations and deviations are measured at the vehicles' own rate; mission progress, crash
 reports and liveness come over MAVLink. A vehicle whose heartbeat has been silent for
-``lost_after`` wall seconds is marked lost and the others carry on.
+``lost_after`` seconds of the vehicles' clock (``utm_protocol.liveness``) is marked lost, found
+again when its heartbeat returns, and the others carry on.
 
 Separation is the gap between two discs: centre distance minus both radii (negative: they
 overlap). Clearance to static obstacles and to regions of wind above zeta is the gap between the
@@ -25,6 +26,7 @@ from gcs.link import MavlinkClient
 from planner.geometry import distance_to_polyline, polyline_length
 from planner.scenario import Scenario
 from utm_protocol import modes, statustext
+from utm_protocol.liveness import silence_limit
 from utm_protocol.messages import State, implausible
 
 MAX_AHEAD_S = 2.0  # simulated seconds a state may lead the vehicles' clock as the station reckons it (plus one wall second)
@@ -248,6 +250,7 @@ class Monitor:
     def check_links(self) -> None:
         """Mark silent vehicles lost; note crashes the vehicles reported over MAVLink."""
         now = time.time()
+        limit = silence_limit(self.lost_after, self.speedup)
         with self._lock:
             for uav_id, record in self.uavs.items():
                 state = self.client.vehicles.get(uav_id)
@@ -264,11 +267,12 @@ class Monitor:
                     record.crash_confirmed = True  # its heartbeat says so (the STATUSTEXT with the reason may follow)
                     record.crash_reason = record.crash_reason if record.crash_reason != BUS_CRASH else "crashed (heartbeat: emergency)"
                 self._foreign_changes(uav_id, record, state)
-                if not record.lost and record.finished is None and now - state.last_heartbeat > self.lost_after:
+                silent = now - state.last_heartbeat
+                if not record.lost and record.finished is None and silent > limit:
                     record.lost = True
                     record.lost_at = now
-                    self.note(f"UAV {uav_id} lost: no heartbeat for {now - state.last_heartbeat:.1f} s")
-                elif record.lost and now - state.last_heartbeat <= self.lost_after:
+                    self.note(f"UAV {uav_id} lost: no heartbeat for {silent * self.speedup:.1f} s of the vehicles' clock ({silent:.1f} s wall)")
+                elif record.lost and silent <= limit:
                     record.lost = False  # its heartbeat is back: the flight goes on for it
                     self.note(f"UAV {uav_id} back: its heartbeat came again after {now - record.lost_at:.1f} s")
 

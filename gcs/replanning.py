@@ -14,7 +14,8 @@ Where no path exists (boxed in, or the goal under strong wind) the UAV holds: PX
 where it is, or at the nearest point of C_free (MAV_CMD_DO_REPOSITION) when where it is will be
 under strong wind; a later forecast that opens a way resumes it. A forecast on another grid, with
 a sequence number that does not follow, or taking effect in the past is rejected with its
-reason; an upload the vehicle refuses or does not answer is retried once, then reported, and the
+reason; one with regions the wind model (eq. 1) cannot produce from the last trusted forecast is
+flagged and planned on with the stronger of the old and the announced speed there; an upload the vehicle refuses or does not answer is retried once, then reported, and the
 UAV keeps its old mission, held if that one is unsafe. No forecast for three update periods is
 reported as a lost forecast.
 """
@@ -22,6 +23,7 @@ reported as a lost forecast.
 from __future__ import annotations
 
 import collections
+import dataclasses
 import threading
 import time
 from collections.abc import Callable
@@ -30,6 +32,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from gcs.history import History, Proposal
 from gcs.link import LinkError, MavlinkClient
 from gcs.mission import frame_of, mission_items, same_mission
 from gcs.monitor import Monitor
@@ -37,6 +40,7 @@ from planner.astar import NoPathError
 from planner.geometry import polyline_length
 from planner.scenario import Scenario
 from planner.service import PlanningService, UavPlan
+from planner.wind import implausible_regions
 from utm_protocol.messages import Forecast
 
 PAST_TOLERANCE_S = 1.0  # a forecast may arrive this late (simulated s) and still be planned on
@@ -44,10 +48,24 @@ UPLOAD_TRIES = 2
 
 
 class ForecastGate:
-    """Accepts the forecasts the station can plan on, and says why it refuses the others."""
+    """Accepts the forecasts the station can plan on, says why it refuses the others, and flags the
+    regions of an accepted one that the wind model (eq. 1) cannot produce from the last forecast
+    that was not flagged (``implausible``)."""
 
-    def __init__(self, scenario: Scenario, last_seq: int = -1) -> None:
+    def __init__(self, scenario: Scenario, last_seq: int = -1, field: np.ndarray | None = None) -> None:
         self.scenario, self.last_seq = scenario, last_seq
+        self.trusted = (last_seq, None if field is None else np.asarray(field, dtype=float))  # (seq, speeds)
+
+    def implausible(self, forecast: Forecast) -> np.ndarray:
+        """Regions of `forecast` beyond what eq. (1) allows since the last trusted forecast (none: it becomes that)."""
+        seq, speeds = self.trusted
+        if speeds is None:
+            self.trusted = (forecast.seq, np.asarray(forecast.speeds, dtype=float))
+            return np.zeros(0, dtype=np.int64)
+        regions = implausible_regions(self.scenario.wind, self.scenario.regions, speeds, forecast.speeds, max(forecast.seq - seq, 1))
+        if not len(regions):
+            self.trusted = (forecast.seq, np.asarray(forecast.speeds, dtype=float))
+        return regions
 
     def refusal(self, forecast: Forecast, now: float) -> str | None:
         """Why `forecast` cannot be used at simulated time `now`, or None (and it becomes the latest)."""
@@ -88,16 +106,18 @@ class Replanner:
     """Takes forecasts from zenoh's thread and answers them in the station's loop (``poll``)."""
 
     def __init__(self, scenario: Scenario, client: MavlinkClient, monitor: Monitor, service: PlanningService, planned_seq: int,
-                 say: Callable[[str], None], enabled: bool = True) -> None:
+                 say: Callable[[str], None], enabled: bool = True, history: History | None = None) -> None:
         self.scenario, self.client, self.monitor, self.service, self.say = scenario, client, monitor, service, say
         self.enabled = enabled
+        self.history = history if history is not None else History(scenario)  # where the plans as flown are proposed
         self.retrieve = True  # plan through the database (False: fresh A* only, the benchmark's peer)
         self.last_planning_s = 0.0  # the planning service's share of the last answer
         self.last_accepted_at = 0.0  # perf_counter() when the last answer's missions were all accepted
-        self.gate = ForecastGate(scenario, planned_seq)
-        self.field = np.asarray(monitor.wind, dtype=float)
+        self.field = np.asarray(monitor.wind, dtype=float)  # the wind the station believes is coming
+        self.gate = ForecastGate(scenario, planned_seq, self.field)
         self.records: list[ReplanRecord] = []
         self.rejected: list[str] = []
+        self.flagged: list[dict] = []  # forecasts with regions the wind model cannot produce
         self._inbox: collections.deque[tuple[Forecast, float]] = collections.deque()
         self._last_forecast_at = time.time()
         self._lost_reported = False
@@ -143,11 +163,27 @@ class Replanner:
                 continue
             self._last_forecast_at = time.time()
             self._lost_reported = False
-            self.answer(forecast, arrived)
+            self.answer(self.believed(forecast), arrived)
         period = self.scenario.wind.update_period_s
         if period > 0 and not self._lost_reported and time.time() - self._last_forecast_at > 3 * period / speedup:
             self._lost_reported = True
             self.monitor.note(f"forecast lost: no wind forecast for three update periods ({3 * period:g} s)")
+
+    def believed(self, forecast: Forecast) -> Forecast:
+        """The forecast the station plans on: as announced, except in regions the wind model cannot
+        reach from the last trusted forecast; there the stronger of what it believed and what is
+        announced (a forecast of calm must not lure a UAV into strong wind; one of storm only costs a detour)."""
+        regions = self.gate.implausible(forecast)
+        if not len(regions):
+            return forecast
+        speeds = np.asarray(forecast.speeds, dtype=float).copy()
+        speeds[regions] = np.maximum(speeds[regions], self.field[regions])
+        shown = ", ".join(f"{r}: {self.field[r]:.0f} -> {forecast.speeds[r]:.0f} m/s" for r in regions[:5])
+        detail = (f"forecast {forecast.seq} flagged: {len(regions)} region(s) changed beyond what the wind model allows "
+                  f"({shown}{', ...' if len(regions) > 5 else ''}); planning on the stronger of the two there")
+        self.flagged.append({"seq": forecast.seq, "regions": regions.tolist(), "detail": detail})
+        self.monitor.note(detail)
+        return dataclasses.replace(forecast, speeds=speeds)
 
     def affected_by(self, speeds: np.ndarray) -> dict[int, np.ndarray]:
         """The UAVs in the air whose remaining path leaves the C_free of `speeds` (and those holding), with their positions."""
@@ -168,6 +204,7 @@ class Replanner:
         changed, strong, calm = changed_regions(self.field, forecast.speeds, zeta)
         self.field = np.asarray(forecast.speeds, dtype=float)
         self.monitor.add_wind(forecast.t_effective, forecast.speeds)
+        self.history.forecast(forecast.t_effective, forecast.seq, forecast.speeds)
         space_for = self.scenario.world.free_spaces(forecast.speeds)
         affected = self.affected_by(forecast.speeds) if affected is None else affected
         cause = (f"forecast {forecast.seq} (effective t = {forecast.t_effective:.1f} s): {len(changed)} regions changed, "
@@ -290,7 +327,8 @@ class Replanner:
                  + (f", {record.length_m} m" if record.length_m else "") + (f" ({record.detail})" if record.detail else ""))
 
     def _store(self, forecast: Forecast, accepted: dict[int, UavPlan]) -> None:
-        """The plans as flown for this wind: each UAV's mission so far, then what it flies now."""
+        """The plans as flown for this wind (each UAV's mission so far, then what it flies now), proposed to
+        the history: stored when the flight ends unless the forecast proves false."""
         if not accepted:
             return
         plans = []
@@ -300,10 +338,8 @@ class Replanner:
             path = self.as_flown(uav.id)
             method = accepted[uav.id].method if uav.id in accepted else "tuned"
             plans.append(UavPlan(uav.id, path, polyline_length(path), method))
-        try:
-            self.service.insert(self.scenario, forecast.speeds, plans, 0.0)
-        except Exception as exc:  # the store went away: the flight goes on, the plan is not kept
-            self.monitor.note(f"the replans for forecast {forecast.seq} were not stored ({exc.__class__.__name__}: {exc})")
+        self.history.propose(Proposal(forecast.seq, np.asarray(forecast.speeds, dtype=float), plans, f"the replans for forecast {forecast.seq}"))
 
     def report(self) -> dict:
-        return {"replans": [asdict(r) for r in self.records], "rejected_forecasts": list(self.rejected), "enabled": self.enabled}
+        return {"replans": [asdict(r) for r in self.records], "rejected_forecasts": list(self.rejected),
+                "flagged_forecasts": list(self.flagged), "enabled": self.enabled}

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from gcs.history import FIRST_PLAN, History, Proposal
 from gcs.link import LinkError, MavlinkClient
 from gcs.mission import mission_items, same_mission, write_plans
 from gcs.monitor import Monitor
@@ -37,6 +38,7 @@ from planner.scenario import Scenario
 from planner.service import PlanningService, PlanResult
 from utm_protocol.bus import DEFAULT_ENDPOINT, Bus, make_config, zenoh_error
 from utm_protocol.credentials import Credentials
+from utm_protocol.liveness import heartbeat_period
 from utm_protocol.messages import Forecast, Mission, State
 from utm_protocol.signing import read_key
 
@@ -48,7 +50,7 @@ class StationOptions:
     zenoh_connect: list[str] = field(default_factory=lambda: [DEFAULT_ENDPOINT])
     out: Path = Path("gcs-output")
     wind_source: str = "auto"  # "auto" (forecast if it answers, else the scenario), "forecast", "scenario"
-    lost_after: float = 3.0
+    lost_after: float = 3.0  # seconds of the vehicles' clock without a heartbeat (utm_protocol.liveness)
     heartbeat_timeout: float = 20.0
     live: bool = True
     speedup: float = 1.0
@@ -111,12 +113,14 @@ class GroundStation:
         self.planned_seq = 0  # the sequence number of the forecast the plan was made for
         self._tlogs: dict[int, Any] = {}
         self._lock = threading.Lock()
+        self.history = History(scenario)  # plans proposed in this flight, written when it ends
 
     # -- connections ---------------------------------------------------------------------
     def connect(self) -> None:
         try:
             secret = read_key(self.options.signing_key) if self.options.signing_key is not None else None
             self.client = MavlinkClient(self.options.gcs_port, secret=secret)
+            self.client.heartbeat_period = heartbeat_period(self.options.speedup)  # 1 Hz on the vehicles' clock
         except ValueError as exc:  # the key file
             raise CliError(f"--signing-key {exc}") from None
         except OSError as exc:
@@ -223,12 +227,15 @@ class GroundStation:
     def plan(self, wind: np.ndarray) -> PlanResult:
         with open_store(self.options.db) as store:
             say_created(store, self.say)
-            result = PlanningService(store).plan(self.scenario, wind)
+            result = PlanningService(store).plan(self.scenario, wind, insert=False)
         m = result.match
+        self.history.forecast(0.0, self.planned_seq, wind)
+        self.history.propose(Proposal(self.planned_seq, np.asarray(wind, dtype=float), result.uavs, FIRST_PLAN,
+                                      result.timings["total_s"], m.id if m else None, m))
         where = f"retrieved plan {m.id} at distance {m.distance:.3f}" if m else "no stored plan for this mission"
         t = result.timings
         self.say(f"plan: {where}; query {t['query_s'] * 1e3:.1f} ms, tuning {t['tuning_s'] * 1e3:.1f} ms, "
-                 f"fresh A* {t['fresh_s'] * 1e3:.1f} ms; stored as plan {result.plan_id}")
+                 f"fresh A* {t['fresh_s'] * 1e3:.1f} ms; stored when the flight ends, unless the vehicles prove its wind false")
         for u in result.uavs:
             how = f"tuned from plan {u.retrieved_plan}, {u.repaired} repaired" if u.method == "tuned" else f"fresh A* ({u.fresh_reason})"
             self.say(f"  UAV {u.uav_id}: {len(u.waypoints)} waypoints, {u.length:.1f} m, {how}")
@@ -300,7 +307,7 @@ class GroundStation:
         monitor = Monitor(self.scenario, paths, self.client, wind, self.options.lost_after, self.options.speedup)
         # made (and its kernels compiled) outside the lock: zenoh's callbacks must never wait on it
         replanner = None if store is None else Replanner(self.scenario, self.client, monitor, PlanningService(store), self.planned_seq,
-                                                         self.say, enabled=replan)
+                                                         self.say, enabled=replan, history=self.history)
         with self._lock:
             self.monitor = monitor
             self._pending = []  # states from before the flight are not part of it
@@ -319,6 +326,8 @@ class GroundStation:
             if store is not None:
                 store.close()
         self.monitor.check_links()
+        self._check_wind_reports()
+        self._keep_history()
         for event in self.monitor.events:
             self.say(f"  event at {event['flight_time_s'] if event['flight_time_s'] is not None else '-'} s: {event['text']}")
         return self.monitor
@@ -331,6 +340,7 @@ class GroundStation:
         next_line = 0.0
         while time.time() < deadline:
             monitor.check_links()
+            self._check_wind_reports()
             if self.replanner is not None:
                 self.replanner.poll(self.options.speedup)
             if on_tick is not None:
@@ -345,12 +355,39 @@ class GroundStation:
                 self.say(monitor.live_line())
             time.sleep(0.05)
 
+    def _check_wind_reports(self) -> None:
+        """The vehicles' wind measurements (WIND_COV) against the forecasts planned on."""
+        for uav_id, state in list(self.client.vehicles.items()):
+            position = self.monitor.position(uav_id) if uav_id in self.monitor.uavs else None
+            while state.wind_reports:
+                t, speed = state.wind_reports.popleft()
+                if position is not None:
+                    proved = self.history.measured(uav_id, t, position, speed)
+                    if proved:
+                        self.monitor.note(proved)
+
+    def _keep_history(self) -> None:
+        """Write this flight's plans whose forecasts held; a store that went away loses them, not the flight."""
+        if not self.history.proposals:
+            return
+        try:
+            with open_store(self.options.db) as store:
+                self.history.commit(PlanningService(store))
+        except Exception as exc:
+            self.monitor.note(f"this flight's plans were not stored ({exc.__class__.__name__}: {exc})")
+        kept = ", ".join(f"{e['what']} as plan {e['plan_id']}" for e in self.history.stored)
+        dropped = ", ".join(f"{e['what']}" for e in self.history.dropped)
+        self.say("history: " + (f"stored {kept}" if kept else "nothing stored") + (f"; not kept (forecast proved false): {dropped}" if dropped else ""))
+
     def outputs(self, monitor: Monitor, wind: np.ndarray, paths: dict[int, np.ndarray], planning: dict, direct: bool = False) -> dict:
         out = self.options.out
         data = report(monitor, self.scenario, planning)
         data["bus_rejected"] = self.bus.rejected_total if self.bus is not None else 0
         if self.replanner is not None:
             data["replanning"] = self.replanner.report()
+        data["history"] = self.history.report()
+        if "stored_plan" in data.get("planning", {}):
+            data["planning"]["stored_plan"] = self.history.initial_plan_id
         for f in self._tlogs.values():
             f.flush()
         title = "flown trajectories, no path planning (direct)" if direct else "flown trajectories (planned dashed)"

@@ -260,6 +260,32 @@ class WindTimeline:
         return np.maximum(noisy, self.params.w_min)
 
 
+def reachable_statuses(params: WindParams, grid: RegionGrid, status: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """(lowest, highest) status each region can hold `steps` steps of eq. (1) after `status`.
+
+    The support of eq. (1): a region's next status is one status or less from its own (its lazy
+    walk) or, when its neighbours influence it (``self_weight`` < 1), from a neighbour's. The
+    interval is the hull of that set, so what falls outside it the model cannot produce."""
+    low = high = np.asarray(status, dtype=np.int64)
+    table = grid.neighbour_table() if params.self_weight < 1 else grid.neighbour_table()[:, :1]
+    present = table >= 0
+    top = params.statuses - 1
+    for _ in range(max(int(steps), 0)):
+        spread_low = np.where(present, low[np.where(present, table, 0)], top).min(axis=1)
+        spread_high = np.where(present, high[np.where(present, table, 0)], 0).max(axis=1)
+        low, high = np.maximum(spread_low - 1, 0), np.minimum(spread_high + 1, top)
+    return low, high
+
+
+def implausible_regions(params: WindParams, grid: RegionGrid, before: np.ndarray, after: np.ndarray, steps: int = 1) -> np.ndarray:
+    """Regions whose speed in `after` eq. (1) cannot reach from `before` in `steps` steps, allowing
+    for the forecast error on both (four standard deviations of their difference)."""
+    slack = int(math.ceil(4.0 * math.sqrt(2.0) * params.forecast_error / params.resolution - 1e-9))
+    low, high = reachable_statuses(params, grid, params.snap(before), steps)
+    announced = params.snap(after)
+    return np.flatnonzero((announced < low - slack) | (announced > high + slack))
+
+
 def current_wind(params: WindParams, grid: RegionGrid, seed: int | None = None) -> np.ndarray:
     """The wind scenario a plan uses: the first snapshot for the seed."""
     return scenarios(params, grid, 1, seed)[0]

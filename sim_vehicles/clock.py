@@ -3,8 +3,9 @@
 Simulated seconds run `speedup` times faster than the wall clock from a common wall-clock
 epoch, so processes started apart agree on the simulated time (they only need the same epoch
 and speed-up, which the fleet passes to each of them). Control steps happen at fixed
-simulated instants k / rate; telemetry and heartbeats stay on the wall clock, because the
-tools on the other end (MAVSDK, QGroundControl) time out in wall time.
+simulated instants k / rate; telemetry stays on the wall clock, because the tools on the other
+end (MAVSDK, QGroundControl) time out in wall time, and heartbeats come once a simulated second
+within wall-time bounds (``utm_protocol.liveness``).
 """
 
 from __future__ import annotations

@@ -31,6 +31,7 @@ from sim_vehicles.params import DLL_CONTINUE, DLL_HOLD, ParamTable, vehicle_para
 from sim_vehicles.vehicle import Vehicle
 from utm_protocol import modes, signing
 from utm_protocol.avoiders import avoider_of_code
+from utm_protocol.liveness import heartbeat_period, silence_limit
 from utm_protocol.ports import Ports
 
 DEFAULT_RATES_HZ = {
@@ -43,6 +44,7 @@ DEFAULT_RATES_HZ = {
     mavlink.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
     mavlink.MAVLINK_MSG_ID_MISSION_CURRENT: 2.0,
     mavlink.MAVLINK_MSG_ID_VFR_HUD: 2.0,
+    mavlink.MAVLINK_MSG_ID_WIND_COV: 2.0,  # the wind measured where the vehicle is (PX4 streams its estimate so)
 }
 SENSORS = (
     mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
@@ -91,7 +93,7 @@ class Endpoint:
         self.mission_changed = True
         self.handled = 0
         self.refused = 0  # messages refused as malformed (non-finite or out-of-range fields)
-        self.station_heard: float | None = None  # simulated time of the station's last heartbeat
+        self.station_heard: float | None = None  # wall time of the station's last heartbeat
         self.datalink_lost = False
         self.replies_dropped = 0  # replies beyond the reply budget
         self._budget = {link.name: [REPLY_BUDGET[0], 0.0] for link in self.links}  # tokens, last refill (wall)
@@ -321,7 +323,7 @@ class Endpoint:
             self.broadcast(self._mission_current())
         if wall >= self.next_heartbeat:
             self.broadcast(self._heartbeat())
-            self.next_heartbeat = wall + 1.0
+            self.next_heartbeat = wall + heartbeat_period(self.clock.speedup)
         for msg_id, rate in self.rates.items():
             if rate <= 0 or wall < self.next_due.get(msg_id, 0.0):
                 continue
@@ -340,18 +342,18 @@ class Endpoint:
                 (mavlink.MAV_SEVERITY_WARNING, f"UAV {self.system_id}: unsigned {msg.get_type()[:14]} from {source[0]}/{source[1]}"))
 
     def _station_heartbeat(self) -> None:
-        self.station_heard = self.clock.now()
+        self.station_heard = time.time()
         if self.datalink_lost:
             self.datalink_lost = False
             self.vehicle.events.messages.append((mavlink.MAV_SEVERITY_INFO, f"UAV {self.system_id} datalink regained"))
 
     def _check_datalink(self) -> None:
-        """PX4's datalink-loss failsafe: no station heartbeat for COM_DL_LOSS_T (simulated s) in the air -> NAV_DLL_ACT."""
+        """PX4's datalink-loss failsafe: no station heartbeat for COM_DL_LOSS_T (simulated s, ``liveness``) in the air -> NAV_DLL_ACT."""
         action = int(self.params["NAV_DLL_ACT"])
         v = self.vehicle
         if action == DLL_CONTINUE or self.station_heard is None or self.datalink_lost or v.body.status != Status.FLYING:
             return
-        if self.clock.now() - self.station_heard <= float(self.params["COM_DL_LOSS_T"]):
+        if time.time() - self.station_heard <= silence_limit(float(self.params["COM_DL_LOSS_T"]), self.clock.speedup):
             return
         self.datalink_lost = True
         if action == DLL_HOLD:
@@ -442,6 +444,9 @@ class Endpoint:
                                            v.frame.alt0 + up, 0.0)
         if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return self._autopilot_version()
+        if msg_id == mavlink.MAVLINK_MSG_ID_WIND_COV:
+            # the wind model gives a speed and no direction: carried as wind from the north; time_usec is the vehicle's clock
+            return self.mav.wind_cov_encode(int(clock.now() * 1e6), v.wind_here(), 0.0, 0.0, 0.0, 0.0, v.frame.alt0 + up, 0.0, 0.0)
         return None
 
 

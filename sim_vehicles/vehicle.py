@@ -294,6 +294,10 @@ class Vehicle:
         """A state heard on the bus at simulated time `now` (default: the vehicle's last step)."""
         self.tracks.ingest(s, self.body.position, self.t if now is None else now)
 
+    def wind_here(self) -> float:
+        """The true wind speed (m/s) where the vehicle is, in the field in force."""
+        return float(self.wind[self.scenario.regions.region_index(self.body.x, self.body.y)])
+
     def _check_world(self) -> None:
         b = self.body
         region = self.scenario.regions.region_index(b.x, b.y)

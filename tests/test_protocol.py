@@ -196,3 +196,13 @@ def test_malformed_zenoh_payloads_take_no_vehicle_down(sitl, fuzz_count):
     out, _ = fleet.stop()
     rejected = int(__import__("re").search(r"rejected on the bus: (\d+)", out).group(1))
     assert rejected >= fuzz_count // 4, out[-600:]
+
+
+def test_liveness_counts_silence_on_the_vehicles_clock_within_wall_bounds():
+    from utm_protocol.liveness import MIN_SILENCE_S, heartbeat_period, silence_limit
+
+    assert heartbeat_period(1.0) == 1.0 and heartbeat_period(5.0) == 0.2  # once a simulated second
+    assert heartbeat_period(50.0) == 0.1 and heartbeat_period(0.25) == 1.0  # ten a second at most, one at least
+    assert silence_limit(3.0, 1.0) == 3.0 and silence_limit(10.0, 2.0) == 5.0  # the same simulated silence at any speed-up...
+    assert silence_limit(3.0, 0.5) == 6.0
+    assert silence_limit(3.0, 50.0) == MIN_SILENCE_S  # ...but never shorter than a busy host's scheduling

@@ -62,6 +62,36 @@ def test_the_gate_refuses_another_grid_a_backwards_sequence_and_the_past():
     assert gate.refusal(forecast_of(scenario, wind, 4, 120.0), now=100.0) is None and gate.last_seq == 4
 
 
+def test_the_gate_flags_what_the_wind_model_cannot_produce_and_only_that():
+    scenario = load_scenario(DYNAMIC)
+    timeline = WindTimeline(scenario.wind, scenario.regions)
+    gate = ForecastGate(scenario, 0, timeline.speeds)
+    for seq in range(1, 60):  # the model's own steps are never flagged
+        assert not len(gate.implausible(forecast_of(scenario, timeline.advance(), seq, 30.0 * seq)))
+    strong = np.flatnonzero(timeline.speeds > scenario.wind.zeta)
+    calm = forecast_of(scenario, np.zeros(100), 60, 1800.0)  # calm everywhere, at once
+    assert len(strong) and set(strong) <= set(gate.implausible(calm).tolist())
+    assert gate.trusted[0] == 59  # a flagged forecast is not the one the next is judged against
+    later = forecast_of(scenario, timeline.speeds, 63, 1890.0)  # four steps on, the last trusted field is reachable again
+    assert not len(gate.implausible(later)) and gate.trusted[0] == 63
+
+
+def test_a_flagged_forecast_of_calm_never_calms_a_strong_region(replanner_over):
+    wind = np.full(100, 3.0)
+    _, _, monitor, replanner = replanner_over(refuse=False, planned_seq=0, wind=wind)
+    scenario = replanner.scenario
+    region = scenario.regions.region_index(500.0, 500.0)
+    wind[region] = 9.0
+    replanner.field = wind.copy()
+    replanner.gate = ForecastGate(scenario, 0, wind)
+    lure = wind.copy()
+    lure[region] = 0.0  # 9 -> 0 m/s in one step: eq. (1) moves a region by one status at a time
+    believed = replanner.believed(forecast_of(scenario, lure, 1, 30.0))
+    assert believed.speeds[region] == 9.0 and np.array_equal(np.delete(believed.speeds, region), np.delete(lure, region))
+    assert replanner.flagged[0]["regions"] == [region] and "flagged" in monitor.events[-1]["text"]
+    assert replanner.report()["flagged_forecasts"][0]["seq"] == 1
+
+
 class FakeClient:
     """The station's MAVLink client, as far as the replanner uses it; uploads can be refused."""
 
@@ -100,10 +130,10 @@ def replanner_over(tmp_path):
     """replanner_over(refuse, planned_seq): a replanner on a calm field, every UAV 1 s into its straight flight."""
     stores = []
 
-    def make(refuse: bool, planned_seq: int):
+    def make(refuse: bool, planned_seq: int, wind=None):
         scenario = load_scenario(DYNAMIC)
         client = FakeClient(refuse)
-        monitor = flying_monitor(scenario, client, np.full(100, 1.0))
+        monitor = flying_monitor(scenario, client, np.full(100, 1.0) if wind is None else wind)
         stores.append(open_store(tmp_path / "h.sqlite"))
         return scenario, client, monitor, Replanner(scenario, client, monitor, PlanningService(stores[-1]), planned_seq, say=lambda _: None)
 

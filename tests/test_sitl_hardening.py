@@ -17,6 +17,7 @@ from tests.helpers.mavlink import frame_of, start_mission, wait_for
 from tests.helpers.processes import resident_mb
 from tests.helpers.paths import SCENARIOS
 from utm_protocol import modes
+from utm_protocol.liveness import heartbeat_period
 
 pytestmark = pytest.mark.fleet
 
@@ -136,6 +137,7 @@ def test_fuzzed_frames_take_no_vehicle_down(sitl, tmp_path, signed, fuzz_count):
 def test_one_stray_datagram_does_not_take_the_telemetry(sitl):
     fleet = sitl(SMALL, speedup=5.0)
     with MavlinkClient(fleet.gcs_port) as client:
+        client.heartbeat_period = heartbeat_period(5.0)  # as the station does: once a second of the vehicles' clock
         client.wait_heartbeats([1], timeout=20)
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as stray:
             stray.bind(("127.0.0.1", 0))
@@ -168,6 +170,7 @@ def test_in_air_disarm_needs_the_force_value_and_streams_are_capped(sitl):
 def test_a_vehicle_that_loses_its_station_holds_and_says_so(sitl):
     fleet = sitl(SMALL, speedup=5.0)
     with MavlinkClient(fleet.gcs_port) as client:
+        client.heartbeat_period = heartbeat_period(5.0)  # as the station does: once a second of the vehicles' clock
         client.wait_heartbeats([1], timeout=20)
         from utm_protocol.messages import SCHEMA_VERSION  # noqa: F401  (the contract is importable from tests)
         from sim_vehicles.params import INT32, REAL32, pack
@@ -175,8 +178,10 @@ def test_a_vehicle_that_loses_its_station_holds_and_says_so(sitl):
         for name, kind, value in (("NAV_DLL_ACT", INT32, 1), ("COM_DL_LOSS_T", REAL32, 2.0)):
             client.send(1, client.encoder.param_set_encode(1, 1, name.encode(), pack(kind, value), kind))
         time.sleep(0.3)
-        start_mission(client, 1, frame_of(SMALL), [(0.0, 0.0), (0.0, 4.0), (-1.0, 4.0), (-1.0, 0.0)])
+        start_mission(client, 1, frame_of(SMALL), [(0.0, 0.0), (0.0, 10.0), (-3.0, 10.0), (-3.0, 0.0), (0.0, 0.0)])
         wait_for(lambda: client.vehicles[1].in_mission_mode and client.vehicles[1].armed, 10, "in mission mode")
+        time.sleep(1.0)
+        assert client.vehicles[1].custom_mode != modes.LOITER  # heartbeats once a simulated second: no false loss
         client.heartbeating = False  # the station goes silent
         wait_for(lambda: client.vehicles[1].custom_mode == modes.LOITER, 10, "AUTO.LOITER after the datalink loss")
         assert any("datalink lost: holding" in t for _, t in tuple(client.vehicles[1].texts))

@@ -32,6 +32,10 @@ def test_upload_download_arm_fly_a_mission(sitl, small):
         client.wait_heartbeats([1, 2, 3], timeout=20)
         hb = client.vehicles[1]
         assert not hb.armed
+        wait_for(lambda: len(client.vehicles[1].wind_reports) > 0, 5, "a WIND_COV from vehicle 1")
+        t, speed = client.vehicles[1].wind_reports[-1]
+        wind = small.current_wind()[small.regions.region_index(*small.uav(1).start)]
+        assert speed == pytest.approx(wind) and t >= 0  # the true wind where it stands, on its clock
         points = [(0.0, 0.0), (2.0, 1.0), (4.0, 3.0)]
         items = items_for(client, 1, frame, points)
         client.upload_mission(1, items)
