@@ -57,9 +57,15 @@ def fly(scenario: Scenario, args: argparse.Namespace, say=print) -> int:
     from gcs.sitl import SpawnedFleet
     from gcs.station import GroundStation, StationOptions, summary_table
     from utm_protocol.bus import default_endpoint
+    from utm_protocol.ports import is_loopback
 
     fleet = None
     secrets = flight_secrets(args)
+    if not is_loopback(args.gcs_listen) and secrets.signing_key is None:
+        if secrets.ephemeral is not None:
+            shutil.rmtree(secrets.ephemeral, ignore_errors=True)
+        raise exits.CliError(f"--gcs-listen {args.gcs_listen} is beyond loopback: that needs MAVLink signing "
+                             "(--signing-key, or `gcs keys init`; not --no-signing)")
     options = StationOptions(db=args.db, out=Path(args.out), speedup=args.speedup, live=not args.quiet,
                              heartbeat_timeout=args.connect_timeout, replan=not args.no_replan,
                              signing_key=secrets.signing_key, zenoh_credentials=secrets.zenoh)
@@ -71,7 +77,7 @@ def fly(scenario: Scenario, args: argparse.Namespace, say=print) -> int:
             say(f"spawned sim-vehicles ({len(scenario.uavs)} UAVs, speed-up {args.speedup:g}x) on UDP {fleet.base}+ and {fleet.zenoh}"
                 + (" (mutual TLS, access control)" if secrets.zenoh else ""))
         else:
-            options.gcs_port = args.gcs_port
+            options.gcs_port, options.gcs_listen = args.gcs_port, args.gcs_listen
             options.zenoh_connect = args.zenoh_connect or [default_endpoint(secrets.zenoh)]
         station = GroundStation(scenario, options, say)
         try:
@@ -246,13 +252,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = sub.add_parser("demo", help="the paper's IV.C experiment on embedded defaults")
     flight_options(demo, 50.0)
-    demo.set_defaults(func=cmd_demo, gcs_port=14550, zenoh_connect=None)
+    demo.set_defaults(func=cmd_demo, gcs_port=14550, gcs_listen="127.0.0.1", zenoh_connect=None)
 
     fly_p = sub.add_parser("fly", help="fly a scenario against running vehicles, or spawn them")
     fly_p.add_argument("scenario")
     flight_options(fly_p, 1.0)
     fly_p.add_argument("--spawn-sitl", action="store_true", help="start the scenario's vehicles (sim-vehicles) on free local ports")
     fly_p.add_argument("--gcs-port", type=int, default=14550, help="UDP port the vehicles send to (default 14550)")
+    fly_p.add_argument("--gcs-listen", default="127.0.0.1", metavar="ADDR",
+                       help="address to bind that port on (default 127.0.0.1; beyond loopback only with MAVLink signing)")
     fly_p.add_argument("--zenoh-connect", action="append", default=None, metavar="ENDPOINT", help="the vehicles' zenoh (default tcp/127.0.0.1:7447)")
     fly_p.add_argument("--build-db", type=int, default=0, metavar="N", help="first build the database with N wind scenarios if it has none for this mission")
     fly_p.set_defaults(func=cmd_fly)

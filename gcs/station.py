@@ -47,6 +47,7 @@ from utm_protocol.signing import read_key
 class StationOptions:
     db: str | None = None
     gcs_port: int = 14550
+    gcs_listen: str = "127.0.0.1"  # the address the station's MAVLink port is bound on
     zenoh_connect: list[str] = field(default_factory=lambda: [DEFAULT_ENDPOINT])
     out: Path = Path("gcs-output")
     wind_source: str = "auto"  # "auto" (forecast if it answers, else the scenario), "forecast", "scenario"
@@ -119,7 +120,7 @@ class GroundStation:
     def connect(self) -> None:
         try:
             secret = read_key(self.options.signing_key) if self.options.signing_key is not None else None
-            self.client = MavlinkClient(self.options.gcs_port, secret=secret)
+            self.client = MavlinkClient(self.options.gcs_port, self.options.gcs_listen, secret=secret)
             self.client.heartbeat_period = heartbeat_period(self.options.speedup)  # 1 Hz on the vehicles' clock
         except ValueError as exc:  # the key file
             raise CliError(f"--signing-key {exc}") from None

@@ -56,6 +56,9 @@ def add_fleet_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no live status line")
     p.add_argument("--signing-key", default=None, metavar="FILE",
                    help="MAVLink 2 signing with this fleet key (gcs keys init): only signed commands, missions and parameter writes")
+    p.add_argument("--mavlink-host", default="127.0.0.1", metavar="ADDR",
+                   help="where the ground station and API clients are (default 127.0.0.1); beyond loopback the vehicles "
+                        "bind every interface and need --signing-key")
     p.add_argument("--stats", action="store_true", help="print the fleet's counters at the end (MAVLink traffic, rejected bus messages, separation losses)")
     add_zenoh_tls_arguments(p, "fleet")
     p.set_defaults(func=run_fleet)
@@ -80,7 +83,7 @@ def _credentials(args: argparse.Namespace, role: str):
 def run_fleet(args: argparse.Namespace) -> int:
     from sim_vehicles.fleet import Fleet, FleetOptions, counters_line, status_line
     from utm_protocol.bus import default_endpoint
-    from utm_protocol.ports import Ports
+    from utm_protocol.ports import Ports, is_loopback
 
     scenario = load_scenario(args.scenario)
     creds = _credentials(args, "fleet")
@@ -88,6 +91,9 @@ def run_fleet(args: argparse.Namespace) -> int:
     if args.only and not set(args.only) <= known:
         raise ScenarioError(scenario.path, "uav", f"--only names UAV ids {sorted(set(args.only) - known)} that the scenario does not have")
     ports = Ports() if args.base_port is None else Ports.from_base(args.base_port, len(scenario.uavs))
+    ports = ports.towards(args.mavlink_host)
+    if not is_loopback(args.mavlink_host) and args.signing_key is None:
+        raise CliError(f"--mavlink-host {args.mavlink_host} is beyond loopback: that needs --signing-key (gcs keys init makes one)")
     options = FleetOptions(
         speedup=args.speedup, ports=ports, avoider=args.avoider,
         listen=args.zenoh_listen if args.zenoh_listen is not None else [default_endpoint(creds)], credentials=creds,

@@ -75,7 +75,7 @@ class Endpoint:
         self.vehicle = vehicle
         self.clock = clock
         self.system_id = vehicle.id
-        self.links = [UdpLink(name, ports.host, local, remote, self.system_id, secret=secret, link_id=k)
+        self.links = [UdpLink(name, ports.host, local, remote, self.system_id, secret=secret, link_id=k, bind=ports.bind)
                       for k, (name, local, remote) in enumerate(ports.for_instance(instance))]
         self.signed = secret is not None
         self.unsigned_refused = 0  # commands, missions and parameter writes refused for want of a good signature

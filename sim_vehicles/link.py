@@ -20,10 +20,10 @@ from utm_protocol import signing  # noqa: E402
 
 class UdpLink:
     def __init__(self, name: str, host: str, local_port: int, remote_port: int, system_id: int, component_id: int = 1,
-                 secret: bytes | None = None, link_id: int = 0) -> None:
+                 secret: bytes | None = None, link_id: int = 0, bind: str = "127.0.0.1") -> None:
         self.name = name
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # no SO_REUSEADDR: nobody else may bind the port
-        self.sock.bind((host, local_port))
+        self.sock.bind((bind, local_port))
         self.sock.setblocking(False)
         self.remote = (host, remote_port)
         self.mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)

@@ -99,3 +99,13 @@ def test_keys_commands_write_once_and_say_what_is_wrong(tmp_path):
                    "beyond loopback")
     one_clear_line(run("-m", "gcs", "fly", str(SCENARIOS / "small.toml"), "--zenoh-tls", str(directory), "--zenoh-member", "fleet"),
                    "is a fleet, not a station")
+
+
+def test_mavlink_beyond_loopback_needs_signing(tmp_path):
+    small = str(SCENARIOS / "small.toml")
+    one_clear_line(run("-m", "sim_vehicles", "fly", small, "--mavlink-host", "10.0.0.2"), "beyond loopback", "--signing-key")
+    one_clear_line(run("-m", "gcs", "fly", small, "--gcs-listen", "0.0.0.0", "--no-signing"), "beyond loopback", "signing")
+    from utm_protocol.ports import Ports, is_loopback
+
+    assert Ports().towards("10.0.0.2").bind == "0.0.0.0" and Ports().towards("127.0.0.2").bind == "127.0.0.1"
+    assert is_loopback("localhost") and is_loopback("::1") and not is_loopback("10.0.0.2") and not is_loopback("0.0.0.0")

@@ -17,7 +17,6 @@ them short.
 from __future__ import annotations
 
 import collections
-import ipaddress
 import json
 import threading
 from collections.abc import Callable, Sequence
@@ -28,6 +27,7 @@ import zenoh
 from utm_protocol import keys
 from utm_protocol.access import acl_config
 from utm_protocol.credentials import Credentials
+from utm_protocol.ports import is_loopback
 from utm_protocol.messages import (Forecast, MessageError, Mission, State, decode_forecast, decode_mission, decode_state,
                                    encode_forecast, encode_mission, encode_state)
 
@@ -75,19 +75,9 @@ def check_endpoints(listen: Sequence[str], connect: Sequence[str], secured: bool
         if protocol not in ("tcp", "tls"):
             raise ValueError(f"zenoh endpoint {endpoint!r}: tcp/HOST:PORT or tls/HOST:PORT")
     for endpoint in listen:
-        if not secured and not _loopback(endpoint.partition("/")[2]):
+        if not secured and not is_loopback(endpoint.partition("/")[2].rpartition(":")[0]):
             raise ValueError(f"zenoh endpoint {endpoint!r} listens beyond loopback: that needs credentials "
                              "(--zenoh-tls DIR, made by `gcs keys init`) and a tls/ endpoint")
-
-
-def _loopback(address: str) -> bool:
-    host = address.rpartition(":")[0].strip("[]")
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 class Bus:

@@ -8,7 +8,8 @@ moves the whole layout so that several fleets can run on one host.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import ipaddress
+from dataclasses import dataclass, replace
 
 PX4_GCS_PORT = 14550
 PX4_API_BASE = 14540
@@ -24,7 +25,12 @@ class Ports:
     api_remote_base: int = PX4_API_BASE
     gcs_local_base: int = PX4_GCS_LOCAL_BASE
     api_local_base: int = PX4_API_LOCAL_BASE
-    host: str = "127.0.0.1"
+    host: str = "127.0.0.1"  # where the ground station and API clients are
+    bind: str = "127.0.0.1"  # the address the vehicles' ports are bound on
+
+    def towards(self, host: str) -> "Ports":
+        """The same layout sending to `host`: bound on loopback when that is loopback, else on every interface."""
+        return replace(self, host=host, bind="127.0.0.1" if is_loopback(host) else "0.0.0.0")
 
     @classmethod
     def from_base(cls, base: int, count: int = 10) -> "Ports":
@@ -54,3 +60,14 @@ class Ports:
                     if port in used and not (what.startswith("gcs clients") and used[port].startswith("gcs clients")):
                         raise ValueError(f"port {port} is used by both the {used[port]} and the {what}: choose another --base-port")
                     used.setdefault(port, what)
+
+
+def is_loopback(host: str) -> bool:
+    """Whether `host` (an address or "localhost") is this machine's loopback."""
+    host = host.strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
