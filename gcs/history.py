@@ -1,11 +1,11 @@
-"""What a flight adds to the historical database (paper III.A, Table 1): only plans whose wind held.
+"""What a flight leaves in the historical database (paper III.A, Table 1): only plans whose wind held.
 
 The online phase inserts every plan it makes (the first plan, then each replan's plans as flown)
-so that the next query finds them. A plan is only as good as the forecast it was made from, so
-here the plans are proposed as they are made and written when the flight ends, except those made
-from a forecast the vehicles proved false: a vehicle measured wind above zeta (its WIND_COV) in a
+as it makes it, so that the next query, in this flight or another, finds it. A plan is only as
+good as the forecast it was made from, so when the flight ends the plans made from a forecast the
+vehicles proved false are taken out again: a vehicle measured wind above zeta (its WIND_COV) in a
 region that the forecast in force at that moment said was calm. A poisoned or simply wrong
-forecast then never becomes history that later flights are tuned from.
+forecast then does not stay in the history that later flights are tuned from.
 """
 
 from __future__ import annotations
@@ -15,40 +15,36 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from planner.scenario import Scenario
-from planner.service import PlanningService, UavPlan
-from planner.similarity import Match
+from planner.service import PlanningService
+
+FIRST_PLAN = "the first plan"
 
 
-@dataclass
-class Proposal:
-    """Plans made for one forecast, waiting for the flight to confirm it."""
+@dataclass(frozen=True)
+class Kept:
+    """A plan this flight stored, and the forecast it was made from."""
 
-    seq: int  # the forecast's sequence number
-    speeds: np.ndarray  # the wind the plans were made for
-    plans: list[UavPlan]
-    what: str  # "the first plan", "the replans for forecast 3"
-    seconds: float = 0.0
-    tuned_from: int | None = None
-    match: Match | None = None
+    plan_id: int
+    seq: int
+    what: str  # FIRST_PLAN, "the replans for forecast 3"
 
 
 @dataclass
 class History:
     scenario: Scenario
     forecasts: list[tuple[float, int, np.ndarray]] = field(default_factory=list)  # (t it takes effect, seq, speeds), sorted
-    proposals: list[Proposal] = field(default_factory=list)
+    kept: list[Kept] = field(default_factory=list)
     disproved: dict[int, str] = field(default_factory=dict)  # forecast seq -> what proved it false
-    stored: list[dict] = field(default_factory=list)
     dropped: list[dict] = field(default_factory=list)
-    initial_plan_id: int | None = None
 
     def forecast(self, t_effective: float, seq: int, speeds: np.ndarray) -> None:
-        """A forecast the station planned on (as announced), in force from `t_effective`."""
+        """A forecast the station planned on, in force from `t_effective`."""
         self.forecasts.append((float(t_effective), int(seq), np.asarray(speeds, dtype=float)))
         self.forecasts.sort(key=lambda entry: entry[0])
 
-    def propose(self, proposal: Proposal) -> None:
-        self.proposals.append(proposal)
+    def stored(self, plan_id: int | None, seq: int, what: str) -> None:
+        if plan_id is not None:
+            self.kept.append(Kept(plan_id, seq, what))
 
     def in_force(self, t: float) -> tuple[int, np.ndarray] | None:
         """(seq, speeds) of the forecast in force at simulated time `t`."""
@@ -73,21 +69,17 @@ class History:
                                f"where forecast {seq} said {speeds[region]:.1f} m/s (zeta {zeta:g})")
         return f"forecast {seq} proved false: {self.disproved[seq]}; plans made from it will not be kept"
 
-    def commit(self, service: PlanningService) -> None:
-        """Write the proposals whose forecast held; say why the others are dropped."""
-        for p in self.proposals:
-            if p.seq in self.disproved:
-                self.dropped.append({"what": p.what, "forecast_seq": p.seq, "why": self.disproved[p.seq]})
-                continue
-            plan_id = service.insert(self.scenario, p.speeds, p.plans, p.seconds, p.tuned_from, p.match)
-            self.stored.append({"what": p.what, "forecast_seq": p.seq, "plan_id": plan_id})
-            if p.what == FIRST_PLAN:
-                self.initial_plan_id = plan_id
-        self.proposals = []
+    def settle(self, service: PlanningService) -> None:
+        """Take the plans made from forecasts proved false out of the store."""
+        for k in [k for k in self.kept if k.seq in self.disproved]:
+            service.delete(k.plan_id)
+            self.kept.remove(k)
+            self.dropped.append({"what": k.what, "plan_id": k.plan_id, "forecast_seq": k.seq, "why": self.disproved[k.seq]})
+
+    @property
+    def initial_plan_id(self) -> int | None:
+        return next((k.plan_id for k in self.kept if k.what == FIRST_PLAN), None)
 
     def report(self) -> dict:
-        return {"stored": list(self.stored), "dropped": list(self.dropped),
-                "forecasts_proved_false": {str(k): v for k, v in self.disproved.items()}}
-
-
-FIRST_PLAN = "the first plan"
+        return {"stored": [{"what": k.what, "plan_id": k.plan_id, "forecast_seq": k.seq} for k in self.kept],
+                "dropped": list(self.dropped), "forecasts_proved_false": {str(k): v for k, v in self.disproved.items()}}

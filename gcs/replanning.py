@@ -32,7 +32,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from gcs.history import History, Proposal
+from gcs.history import History
 from gcs.link import LinkError, MavlinkClient
 from gcs.mission import frame_of, mission_items, same_mission
 from gcs.monitor import Monitor
@@ -109,7 +109,7 @@ class Replanner:
                  say: Callable[[str], None], enabled: bool = True, history: History | None = None) -> None:
         self.scenario, self.client, self.monitor, self.service, self.say = scenario, client, monitor, service, say
         self.enabled = enabled
-        self.history = history if history is not None else History(scenario)  # where the plans as flown are proposed
+        self.history = history if history is not None else History(scenario)  # the plans stored, by forecast
         self.retrieve = True  # plan through the database (False: fresh A* only, the benchmark's peer)
         self.last_planning_s = 0.0  # the planning service's share of the last answer
         self.last_accepted_at = 0.0  # perf_counter() when the last answer's missions were all accepted
@@ -327,8 +327,8 @@ class Replanner:
                  + (f", {record.length_m} m" if record.length_m else "") + (f" ({record.detail})" if record.detail else ""))
 
     def _store(self, forecast: Forecast, accepted: dict[int, UavPlan]) -> None:
-        """The plans as flown for this wind (each UAV's mission so far, then what it flies now), proposed to
-        the history: stored when the flight ends unless the forecast proves false."""
+        """The plans as flown for this wind: each UAV's mission so far, then what it flies now (taken out
+        again when the flight ends if the vehicles prove the forecast false: ``history``)."""
         if not accepted:
             return
         plans = []
@@ -338,7 +338,12 @@ class Replanner:
             path = self.as_flown(uav.id)
             method = accepted[uav.id].method if uav.id in accepted else "tuned"
             plans.append(UavPlan(uav.id, path, polyline_length(path), method))
-        self.history.propose(Proposal(forecast.seq, np.asarray(forecast.speeds, dtype=float), plans, f"the replans for forecast {forecast.seq}"))
+        try:
+            plan_id = self.service.insert(self.scenario, forecast.speeds, plans, 0.0)
+        except Exception as exc:  # the store went away: the flight goes on, the plan is not kept
+            self.monitor.note(f"the replans for forecast {forecast.seq} were not stored ({exc.__class__.__name__}: {exc})")
+            return
+        self.history.stored(plan_id, forecast.seq, f"the replans for forecast {forecast.seq}")
 
     def report(self) -> dict:
         return {"replans": [asdict(r) for r in self.records], "rejected_forecasts": list(self.rejected),

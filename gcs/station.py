@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from gcs.history import FIRST_PLAN, History, Proposal
+from gcs.history import FIRST_PLAN, History
 from gcs.link import LinkError, MavlinkClient
 from gcs.mission import mission_items, same_mission, write_plans
 from gcs.monitor import Monitor
@@ -114,7 +114,7 @@ class GroundStation:
         self.planned_seq = 0  # the sequence number of the forecast the plan was made for
         self._tlogs: dict[int, Any] = {}
         self._lock = threading.Lock()
-        self.history = History(scenario)  # plans proposed in this flight, written when it ends
+        self.history = History(scenario)  # the plans this flight stores, and the forecasts they were made from
 
     # -- connections ---------------------------------------------------------------------
     def connect(self) -> None:
@@ -228,15 +228,14 @@ class GroundStation:
     def plan(self, wind: np.ndarray) -> PlanResult:
         with open_store(self.options.db) as store:
             say_created(store, self.say)
-            result = PlanningService(store).plan(self.scenario, wind, insert=False)
+            result = PlanningService(store).plan(self.scenario, wind)
         m = result.match
         self.history.forecast(0.0, self.planned_seq, wind)
-        self.history.propose(Proposal(self.planned_seq, np.asarray(wind, dtype=float), result.uavs, FIRST_PLAN,
-                                      result.timings["total_s"], m.id if m else None, m))
+        self.history.stored(result.plan_id, self.planned_seq, FIRST_PLAN)
         where = f"retrieved plan {m.id} at distance {m.distance:.3f}" if m else "no stored plan for this mission"
         t = result.timings
         self.say(f"plan: {where}; query {t['query_s'] * 1e3:.1f} ms, tuning {t['tuning_s'] * 1e3:.1f} ms, "
-                 f"fresh A* {t['fresh_s'] * 1e3:.1f} ms; stored when the flight ends, unless the vehicles prove its wind false")
+                 f"fresh A* {t['fresh_s'] * 1e3:.1f} ms; stored as plan {result.plan_id}")
         for u in result.uavs:
             how = f"tuned from plan {u.retrieved_plan}, {u.repaired} repaired" if u.method == "tuned" else f"fresh A* ({u.fresh_reason})"
             self.say(f"  UAV {u.uav_id}: {len(u.waypoints)} waypoints, {u.length:.1f} m, {how}")
@@ -368,17 +367,16 @@ class GroundStation:
                         self.monitor.note(proved)
 
     def _keep_history(self) -> None:
-        """Write this flight's plans whose forecasts held; a store that went away loses them, not the flight."""
-        if not self.history.proposals:
+        """Take out of the store this flight's plans made from forecasts the vehicles proved false."""
+        if not self.history.disproved:
             return
         try:
             with open_store(self.options.db) as store:
-                self.history.commit(PlanningService(store))
-        except Exception as exc:
-            self.monitor.note(f"this flight's plans were not stored ({exc.__class__.__name__}: {exc})")
-        kept = ", ".join(f"{e['what']} as plan {e['plan_id']}" for e in self.history.stored)
-        dropped = ", ".join(f"{e['what']}" for e in self.history.dropped)
-        self.say("history: " + (f"stored {kept}" if kept else "nothing stored") + (f"; not kept (forecast proved false): {dropped}" if dropped else ""))
+                self.history.settle(PlanningService(store))
+        except Exception as exc:  # the store went away: the flight is still reported
+            self.monitor.note(f"the plans of forecasts proved false could not be taken out ({exc.__class__.__name__}: {exc})")
+        for e in self.history.dropped:
+            self.monitor.note(f"history: plan {e['plan_id']} ({e['what']}) taken out: forecast {e['forecast_seq']} proved false")
 
     def outputs(self, monitor: Monitor, wind: np.ndarray, paths: dict[int, np.ndarray], planning: dict, direct: bool = False) -> dict:
         out = self.options.out

@@ -197,6 +197,19 @@ class Store(ABC):
                 )
         return int(scenario_id), int(plan_id)
 
+    def delete_plan(self, plan_id: int) -> bool:
+        """Take one plan (its paths and its wind scenario) out atomically; plans tuned from it keep their
+        paths and forget where they came from. False when there is no such plan."""
+        with self._transaction() as cur:
+            row = self._execute(cur, "SELECT scenario_id FROM plans WHERE id = ?", (plan_id,)).fetchone()
+            if row is None:
+                return False
+            self._execute(cur, "UPDATE plans SET tuned_from = NULL WHERE tuned_from = ?", (plan_id,))
+            self._execute(cur, "DELETE FROM paths WHERE plan_id = ?", (plan_id,))
+            self._execute(cur, "DELETE FROM plans WHERE id = ?", (plan_id,))
+            self._execute(cur, "DELETE FROM scenarios WHERE id = ?", (row[0],))
+        return True
+
     def plans_after(self, mission_id: int, after_plan_id: int = 0) -> Iterator[tuple[int, int, int, np.ndarray]]:
         """(plan id, rows, cols, speeds) of the mission's plans with ids above `after_plan_id`, in id order."""
         with self._transaction() as cur:

@@ -23,7 +23,7 @@ from dataclasses import asdict, dataclass, field, is_dataclass
 import numpy as np
 
 from planner.astar import NoPathError, astar, shortcut
-from planner.database import PathRecord, PlanRecord, Store
+from planner.database import PathRecord, PlanRecord, Store, StoreError
 from planner.geometry import nearest_on_segments, polyline_length
 from planner.scenario import Scenario
 from planner.similarity import Match, SimilarityIndex, SimilarityParams
@@ -153,11 +153,32 @@ class PlanningService:
             return None, None
         return mission_id, self.index(mission_id, scenario.wind.rows, scenario.wind.cols).nearest(wind)
 
+    def delete(self, plan_id: int) -> bool:
+        """Take a plan out of the store (``Store.delete_plan``) and out of this service's indexes."""
+        self._plans.pop(plan_id, None)
+        self._indexes.clear()  # rebuilt on the next query
+        return self.store.delete_plan(plan_id)
+
+    def retrieve(self, scenario: Scenario, wind: np.ndarray) -> tuple[Match | None, PlanRecord | None]:
+        """The nearest stored plan (eq. 5) and its record. A plan taken out of the store since the index
+        was built (``Store.delete_plan``) rebuilds the mission's index, once."""
+        for attempt in range(2):
+            mission_id, match = self.query(scenario, wind)
+            if match is None:
+                return None, None
+            try:
+                return match, self.load_plan(match.id)
+            except StoreError:
+                if attempt:
+                    raise
+                self._indexes.pop(mission_id, None)
+                self._plans.clear()
+        return None, None
+
     def plan(self, scenario: Scenario, wind: np.ndarray, insert: bool = True) -> PlanResult:
         began = time.perf_counter()
         wind = np.asarray(wind, dtype=float)
-        mission_id, match = self.query(scenario, wind)
-        record = self.load_plan(match.id) if match else None
+        match, record = self.retrieve(scenario, wind)
         timings = {"query_s": time.perf_counter() - began}
 
         planning = scenario.planning
@@ -208,8 +229,7 @@ class PlanningService:
         ``retrieve=False`` plans every UAV fresh with A* (what the database saves, measured).
         """
         wind = np.asarray(wind, dtype=float)
-        _, match = self.query(scenario, wind) if retrieve else (None, None)
-        record = self.load_plan(match.id) if match else None
+        match, record = self.retrieve(scenario, wind) if retrieve else (None, None)
         space_for = scenario.world.free_spaces(wind)
         planning = scenario.planning
         out: dict[int, UavPlan | NoPathError] = {}
