@@ -23,6 +23,7 @@ import zenoh
 from planner import exits
 from planner.exits import CliError
 from planner.scenario import ScenarioError, load_scenario
+from sim_vehicles import workers
 from sim_vehicles.avoider.evaluate import POLICIES
 from utm_protocol.avoiders import AVOIDER_NAMES, DEFAULT_AVOIDER, help_text
 from utm_protocol.bus import zenoh_error
@@ -35,6 +36,13 @@ def _positive_float(text: str) -> float:
     value = float(text)
     if not value > 0:
         raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
     return value
 
 
@@ -60,6 +68,9 @@ def add_fleet_arguments(p: argparse.ArgumentParser) -> None:
                    help="where the ground station and API clients are (default 127.0.0.1); beyond loopback the vehicles "
                         "bind every interface and need --signing-key")
     p.add_argument("--stats", action="store_true", help="print the fleet's counters at the end (MAVLink traffic, rejected bus messages, separation losses)")
+    p.add_argument("--workers", type=_positive_int, default=None, metavar="N",
+                   help="split the vehicles over N processes that share only zenoh (default: one per core, "
+                        f"at most one per {workers.VEHICLES_PER_WORKER} vehicles)")
     add_zenoh_tls_arguments(p, "fleet")
     p.set_defaults(func=run_fleet)
 
@@ -94,10 +105,14 @@ def run_fleet(args: argparse.Namespace) -> int:
     ports = ports.towards(args.mavlink_host)
     if not is_loopback(args.mavlink_host) and args.signing_key is None:
         raise CliError(f"--mavlink-host {args.mavlink_host} is beyond loopback: that needs --signing-key (gcs keys init makes one)")
+    ids = [u.id for u in scenario.uavs if args.only is None or u.id in args.only]
+    parts = workers.blocks(ids, args.workers if args.workers is not None else workers.default_workers(len(ids)))
+    if len(parts) > 1:
+        args.epoch = args.epoch if args.epoch is not None else time.time() + workers.START_MARGIN_S  # one clock for all
     options = FleetOptions(
         speedup=args.speedup, ports=ports, avoider=args.avoider,
         listen=args.zenoh_listen if args.zenoh_listen is not None else [default_endpoint(creds)], credentials=creds,
-        connect=args.zenoh_connect, wind_seed=args.wind_seed, only=args.only,
+        connect=args.zenoh_connect, wind_seed=args.wind_seed, only=parts[0] if len(parts) > 1 else args.only,
         obstacles=not args.no_obstacles, epoch=args.epoch,
         signing_secret=_secret(args.signing_key),
     )
@@ -115,7 +130,11 @@ def run_fleet(args: argparse.Namespace) -> int:
         signal.signal(stop_signal, lambda *_: fleet.stop_event.set())
     if hasattr(signal, "SIGUSR1"):
         faulthandler.register(signal.SIGUSR1, all_threads=True)
+    children = workers.start(_worker_arguments(args), parts[1:], args.epoch, options.listen[0], args.zenoh_connect) if len(parts) > 1 else []
     out = sys.stdout
+    if children:
+        print(f"{len(parts)} workers: UAVs {parts[0][0]}-{parts[0][-1]} here (pid {os.getpid()}), "
+              + ", ".join(f"{p[0]}-{p[-1]} in pid {c.pid}" for p, c in zip(parts[1:], children)), flush=True)
     print(f"{scenario.name}: {len(fleet.vehicles)} vehicles, {len(fleet.movers)} dynamic obstacles, speed-up {args.speedup:g}x; "
           f"MAVLink: " + ", ".join(f"UAV {e.vehicle.id} sysid {e.system_id} -> udp {e.links[0].remote[1]} / {e.links[1].remote[1]}"
                                    for e in fleet.endpoints)
@@ -128,6 +147,7 @@ def run_fleet(args: argparse.Namespace) -> int:
         stats = fleet.stats
     finally:
         closed = _close_within(fleet, CLOSE_TIMEOUT)
+        workers.stop(children)
     print(status_line(fleet))
     print(f"stopped after {stats.sim_time:.1f} simulated s in {stats.wall_time:.1f} wall s "
           f"(real-time factor {stats.real_time_factor:.1f}, {stats.late_steps} late steps)", flush=True)
@@ -137,6 +157,16 @@ def run_fleet(args: argparse.Namespace) -> int:
         print(f"warning: the vehicles' links did not close within {CLOSE_TIMEOUT:g} s; exiting anyway", file=sys.stderr, flush=True)
         os._exit(0)  # a native thread stuck in the zenoh session would hold the interpreter's exit too
     return 0
+
+
+def _worker_arguments(args: argparse.Namespace) -> list[str]:
+    """What every worker after the first is told: the same scenario, clock rate, layout and keys."""
+    out = [args.scenario, "--speedup", repr(args.speedup), "--avoider", args.avoider, "--mavlink-host", args.mavlink_host]
+    for flag, value in (("--base-port", args.base_port), ("--wind-seed", args.wind_seed), ("--signing-key", args.signing_key),
+                        ("--zenoh-tls", args.zenoh_tls), ("--zenoh-member", args.zenoh_member), ("--duration", args.duration)):
+        if value is not None:
+            out += [flag, str(value)]
+    return out + [flag for flag, on in (("--until-done", args.until_done), ("--stats", args.stats)) if on]
 
 
 def _secret(path: str | None) -> bytes | None:

@@ -303,7 +303,8 @@ class Endpoint:
             link.send(msg)
 
     def tick(self, wall: float) -> None:
-        """Send what is due: mission re-requests, the vehicle's events, heartbeat and streams.
+        """Send what is due: mission re-requests, the vehicle's events, heartbeat and streams (these only
+        on links a peer has spoken on lately: encoding telemetry nobody reads is most of a fleet's cost).
 
         Events go first: a streamed MISSION_CURRENT that already shows the mission complete must
         not overtake the MISSION_ITEM_REACHED of its last item (MAVSDK then reports the mission
@@ -324,13 +325,14 @@ class Endpoint:
         if wall >= self.next_heartbeat:
             self.broadcast(self._heartbeat())
             self.next_heartbeat = wall + heartbeat_period(self.clock.speedup)
+        live = [link for link in self.links if link.live(wall)]
         for msg_id, rate in self.rates.items():
             if rate <= 0 or wall < self.next_due.get(msg_id, 0.0):
                 continue
             self.next_due[msg_id] = wall + 1.0 / rate
-            msg = self._message(msg_id)
-            if msg is not None:
-                self.broadcast(msg)
+            msg = self._message(msg_id) if live else None
+            for link in live if msg is not None else ():
+                link.send(msg)
 
     def _refuse_unsigned(self, msg: Any) -> None:
         """Drop a message that would change something and is not signed with the fleet key; say so once per source."""

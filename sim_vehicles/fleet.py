@@ -34,7 +34,8 @@ from sim_vehicles.obstacles import Mover
 from sim_vehicles.vehicle import Vehicle
 from utm_protocol.bus import DEFAULT_ENDPOINT, Bus, make_config
 from utm_protocol.credentials import Credentials
-from utm_protocol.messages import Forecast, Mission, State
+from sim_vehicles.tracks import MAX_AHEAD_S
+from utm_protocol.messages import Forecast, Mission, State, implausible
 from utm_protocol.ports import Ports
 
 
@@ -96,6 +97,7 @@ class Fleet:
         if options.serve_forecast:
             self.bus.serve_wind_forecast(self.forecast)
         self.stats = FleetStats()
+        self.profile: collections.Counter[str] = collections.Counter()  # wall s spent per part of the steps (bench/scale.py)
         self._someone_flying = False
         self.stop_event = threading.Event()
         self._next_mission_publish = 0.0
@@ -165,6 +167,7 @@ class Fleet:
                 time.sleep(timeout)
 
     def step(self, t: float) -> None:
+        lap = time.perf_counter()
         self._someone_flying = self._someone_flying or any(v.body.status == Status.FLYING for v in self.vehicles)
         self._advance_wind(t)
         while self._missions:  # before the states: a mission is accepted before its vehicle flies it
@@ -178,11 +181,15 @@ class Fleet:
             for m in self.movers:
                 m.hear_state(s)
         self._someone_flying = self._someone_flying or any(s.kind == "vehicle" and s.status == "flying" for s in heard)
+        lap = self._lap("other", lap)
         self._deliver(heard, t)
+        lap = self._lap("tracks", lap)
         for v in self.vehicles:
             v.step(t, self.dt)
+        lap = self._lap("vehicles", lap)
         for m in self.movers:
             m.step(t, self.dt)
+        lap = self._lap("other", lap)
         for v in self.vehicles:
             self.bus.publish_state(v.state())
         for m in self.movers:
@@ -195,20 +202,31 @@ class Fleet:
                 self.bus.publish_mission(Mission(v.id, v.waypoints()))
         if periodic:
             self._next_mission_publish = wall + 1.0
+        self._lap("bus", lap)
+
+    def _lap(self, part: str, since: float) -> float:
+        """Add the time since `since` to `part` of the step's cost (``profile``); the time now."""
+        now = time.perf_counter()
+        self.profile[part] += now - since
+        return now
 
     def _deliver(self, heard: list[State], t: float) -> None:
         """Hand each vehicle the sightings it can sense or already tracks (the rest it would drop)."""
         if not heard or not self.vehicles:
             return
+        index = {(s.kind, s.id): i for i, s in enumerate(heard)}  # the latest sighting of each object
+        heard = [heard[i] for i in sorted(index.values())]
+        index = {(s.kind, s.id): i for i, s in enumerate(heard)}
         where = np.array([s.position for s in heard])
         reach = np.array([s.radius for s in heard])
-        index = {(s.kind, s.id): i for i, s in enumerate(heard)}  # the latest sighting of each object
+        believable = [implausible(s, t, MAX_AHEAD_S) is None for s in heard]  # the same for every vehicle here
         for v in self.vehicles:
             gap = np.hypot(where[:, 0] - v.body.x, where[:, 1] - v.body.y)
             chosen = set(np.flatnonzero(gap <= v.tracks.sensing_range + reach).tolist())
-            chosen.update(index[key] for key in v.tracks.tracks if key in index)
-            for i in sorted(chosen):
-                v.observe(heard[i], t)
+            chosen.update(index[key] for key in v.tracks.keys if key in index)
+            if chosen:
+                picked = sorted(chosen)
+                v.observe_many([heard[i] for i in picked], t, [believable[i] for i in picked])
 
     def run(self, duration: float | None = None, until_finished: bool = False, on_second=None) -> FleetStats:
         """Run until `duration` simulated seconds, everything finished, or stop_event."""
@@ -223,7 +241,9 @@ class Fleet:
             target = self.clock.wall_of(t)
             if time.time() > target + self.dt / self.clock.speedup:
                 self.stats.late_steps += 1
+            lap = time.perf_counter()
             self._serve(target)
+            self._lap("mavlink", lap)
             self.step(t)
             self.stats.steps += 1
             self.stats.sim_time = t - t0
@@ -257,7 +277,7 @@ def status_line(fleet: Fleet) -> str:
         wp = f"{min(v.current + 1, len(v.items))}/{len(v.items)}" if v.items else "-"
         extra = f" ({b.crash_reason})" if b.status == Status.CRASHED else ""
         parts.append(f"UAV{v.id} {b.status.value:<7} wp {wp:>5} ({b.x:7.1f},{b.y:7.1f}) {np.hypot(b.vx, b.vy):4.1f} m/s"
-                     f" trk {len(v.tracks.tracks)}{extra}")
+                     f" trk {len(v.tracks)}{extra}")
     for m in fleet.movers:
         parts.append(f"OBS{m.id} ({m.position[0]:7.1f},{m.position[1]:7.1f})")
     return " | ".join(parts)

@@ -1,6 +1,8 @@
 """UDP MAVLink 2 links of one vehicle, in PX4 SITL's multi-vehicle layout (``utm_protocol.ports``).
 
-Each link answers whoever last sent it a packet that parses, so a tool may sit on any port. Every
+Each link answers whoever last sent it a packet that parses, so a tool may sit on any port, and
+streams telemetry while someone is on the other end (``live``: a packet heard in the last
+``PEER_TIMEOUT_S``); heartbeats always go out, so that a tool listening can find the vehicle. Every
 datagram is parsed robustly: garbage, truncated packets and bad checksums are counted and
 skipped, never raised.
 """
@@ -9,6 +11,7 @@ from __future__ import annotations
 
 import os
 import socket
+import time
 from typing import Any
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -16,6 +19,8 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from utm_protocol import signing  # noqa: E402
+
+PEER_TIMEOUT_S = 5.0  # wall seconds: MAVSDK and QGroundControl heartbeat at 1 Hz
 
 
 class UdpLink:
@@ -33,6 +38,11 @@ class UdpLink:
             signing.sign(self.mav, secret, link_id)
         self.bad_packets = 0
         self.sent = 0
+        self.heard_at: float | None = None  # wall time of the last packet that parsed: someone is on the other end
+
+    def live(self, wall: float) -> bool:
+        """Whether a peer has spoken on this link lately (telemetry streams only to a live link)."""
+        return self.heard_at is not None and wall - self.heard_at < PEER_TIMEOUT_S
 
     def fileno(self) -> int:
         return self.sock.fileno()
@@ -56,6 +66,8 @@ class UdpLink:
                 continue
             good = [msg for msg in messages if msg.get_type() != "BAD_DATA"]
             self.bad_packets += len(messages) - len(good)
+            if good:
+                self.heard_at = time.time()
             if any(getattr(msg, "_signed", False) for msg in good) if self.signed else good:
                 self.remote = address  # answers go to the last sender of a packet that parses (and is signed, with a key)
             out += good

@@ -294,6 +294,10 @@ class Vehicle:
         """A state heard on the bus at simulated time `now` (default: the vehicle's last step)."""
         self.tracks.ingest(s, self.body.position, self.t if now is None else now)
 
+    def observe_many(self, states: list[State], now: float, believable: list[bool] | None = None) -> None:
+        """States heard on the bus at simulated time `now`, at most one per object, in one batch."""
+        self.tracks.ingest_many(states, self.body.position, now, believable)
+
     def wind_here(self) -> float:
         """The true wind speed (m/s) where the vehicle is, in the field in force."""
         return float(self.wind[self.scenario.regions.region_index(self.body.x, self.body.y)])
@@ -330,7 +334,7 @@ class Vehicle:
         b = self.body
         if b.status == Status.CRASHED or not self.armed:
             return
-        tracked = [(key, n) for key, n in zip(self.tracks.tracks, self.tracks.neighbours(t))]
+        tracked = list(zip(self.tracks.keys, self.tracks.neighbours(t)))
         if b.status == Status.FLYING:
             self._fly(dt, [n for _, n in tracked] + self.static_neighbours())
         elif self.hold_target is not None and math.dist(b.position, self.hold_target) > self.acceptance_radius:

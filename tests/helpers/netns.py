@@ -1,6 +1,6 @@
-"""Two "hosts" for a test: network namespaces joined by a veth pair (Linux, root).
+"""Hosts for a test: network namespaces on a bridge of their own (Linux, root).
 
-Traffic between them stays on the pair; nothing is bound in the test machine's own namespace.
+Traffic between them stays inside the namespaces; nothing is bound in the test machine's own.
 """
 
 from __future__ import annotations
@@ -37,23 +37,30 @@ def _ip(*args: str) -> None:
 
 
 @contextlib.contextmanager
-def two_hosts():
-    """(station host, fleet host): 10.213.N.1 and 10.213.N.2 on a veth pair, loopback up in each."""
-    tag = f"{random.randrange(16**6):06x}"
+def hosts(count: int):
+    """`count` hosts 10.213.N.1, .2, ... on one switch: a bridge in a namespace of its own, a veth pair from
+    it to each host, loopback up everywhere."""
+    tag = f"{random.randrange(16**5):05x}"
     subnet = random.randrange(1, 250)
-    a, b = Host(f"utm-a-{tag}", f"10.213.{subnet}.1"), Host(f"utm-b-{tag}", f"10.213.{subnet}.2")
+    switch = f"utm-sw-{tag}"
     made: list[str] = []
     try:
-        for host in (a, b):
+        _ip("netns", "add", switch)
+        made.append(switch)
+        _ip("-n", switch, "link", "add", "br0", "type", "bridge")
+        _ip("-n", switch, "link", "set", "br0", "up")
+        out = []
+        for n in range(1, count + 1):
+            host = Host(f"utm-h{n}-{tag}", f"10.213.{subnet}.{n}")
             _ip("netns", "add", host.namespace)
             made.append(host.namespace)
-        _ip("link", "add", f"va{tag}", "type", "veth", "peer", "name", f"vb{tag}")
-        for host, end in ((a, f"va{tag}"), (b, f"vb{tag}")):
-            _ip("link", "set", end, "netns", host.namespace)
-            _ip("-n", host.namespace, "addr", "add", f"{host.address}/24", "dev", end)
-            _ip("-n", host.namespace, "link", "set", end, "up")
+            _ip("link", "add", f"uh{n}{tag}", "netns", host.namespace, "type", "veth", "peer", "name", f"us{n}{tag}", "netns", switch)
+            _ip("-n", switch, "link", "set", f"us{n}{tag}", "master", "br0", "up")
+            _ip("-n", host.namespace, "addr", "add", f"{host.address}/24", "dev", f"uh{n}{tag}")
+            _ip("-n", host.namespace, "link", "set", f"uh{n}{tag}", "up")
             _ip("-n", host.namespace, "link", "set", "lo", "up")
-        yield a, b
+            out.append(host)
+        yield out
     finally:
-        for namespace in made:  # deleting a namespace deletes its end of the pair, and so the pair
+        for namespace in reversed(made):  # a namespace takes its ends of the pairs with it
             subprocess.run(["ip", "netns", "del", namespace], capture_output=True)

@@ -1,0 +1,174 @@
+"""Fleet scale benchmark (issue: large scale): real-time factor against vehicle count, dense and sparse.
+
+Every vehicle flies with the drl avoider, its MAVLink links serving telemetry and the zenoh bus
+carrying every state at the control rate, flat out (a speed-up the fleet cannot reach) for a few
+wall seconds once all are in the air. Dense: two groups of vehicles 12 m apart, one flying east
+and one flying north, crossing in one square (every vehicle meets the other group). Sparse: a
+grid about 90 m apart flying east (as bench/sim.py). In the same run, the same fleet with the
+previous release's tracks (one filterpy ``KalmanFilter`` object per neighbour, the peer) and
+IR-SIM stepping as many robots with no I/O. Then where a dense step's time goes (tracks, the
+vehicles' avoider and dynamics, the bus, MAVLink).
+
+Run: python bench/scale.py [--counts 10 30 100 250] [--seconds S]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import machine  # noqa: E402
+from sim import free_base, run_irsim, start_missions  # noqa: E402
+
+from planner.scenario import parse_scenario  # noqa: E402
+from sim_vehicles import tracks  # noqa: E402
+from sim_vehicles.fleet import Fleet, FleetOptions  # noqa: E402
+from utm_protocol.ports import Ports  # noqa: E402
+
+
+def dense(count: int):
+    """Two groups 12 m apart crossing at right angles: east-bound rows and north-bound columns."""
+    half = count // 2
+    side = max(int(math.ceil(math.sqrt(half))), 1)
+    uavs = []
+    for n in range(count):
+        group, k = divmod(n, half) if n < 2 * half else (0, n - 2 * half)
+        i, j = k % side, k // side
+        if group == 0:  # east-bound: starts west of the crossing
+            start, goal = (300.0 - 12.0 * i, 400.0 + 12.0 * j), (900.0 - 12.0 * i, 400.0 + 12.0 * j)
+        else:  # north-bound: starts south of it
+            start, goal = (400.0 + 12.0 * i, 300.0 - 12.0 * j), (400.0 + 12.0 * i, 900.0 - 12.0 * j)
+        uavs.append({"id": n + 1, "start": list(start), "goal": list(goal), "radius": 0.6, "max_speed": 5.0})
+    return _scenario(f"dense-{count}", uavs)
+
+
+def sparse(count: int):
+    side = int(np.ceil(np.sqrt(count)))
+    uavs = []
+    for i in range(count):
+        x, y = 100 + (i % side) * 800 / max(side - 1, 1), 100 + (i // side) * 800 / max(side - 1, 1)
+        uavs.append({"id": i + 1, "start": [x, y], "goal": [min(x + 600, 990.0), y], "radius": 0.6, "max_speed": 5.0})
+    return _scenario(f"sparse-{count}", uavs)
+
+
+def _scenario(name: str, uavs: list[dict]):
+    data = {"name": name, "world": {"bounds": [0.0, 1600.0, 0.0, 1000.0]}, "wind": {"rows": 1, "cols": 1, "speeds": [[2.0]]},
+            "uav": uavs}
+    return parse_scenario(data, Path(f"{name}.toml"))
+
+
+class FilterpyTracks(tracks.TrackTable):
+    """The previous release's tracks, the peer: one filterpy KalmanFilter object per neighbour."""
+
+    def ingest_many(self, states, own_position, now, believable=None) -> None:
+        from filterpy.kalman import KalmanFilter
+
+        for s in states:
+            key = (s.kind, s.id)
+            if key == self.own:
+                continue
+            if tracks.implausible(s, now, tracks.MAX_AHEAD_S) is not None:
+                self.disbelieved += 1
+                continue
+            near = float(np.hypot(*(np.asarray(s.position) - own_position))) <= self.sensing_range + s.radius
+            kf = self.filters.get(key)
+            if kf is not None and not near:
+                del self.filters[key]
+            elif kf is not None and s.t > kf.t:
+                dt = s.t - kf.t
+                kf.F = np.array([[1, dt, 0, 0], [0, 1, 0, 0], [0, 0, 1, dt], [0, 0, 0, 1.0]])
+                kf.Q = tracks.cv_model(np.array([dt]), self.accel_sigma)[1][0]
+                kf.predict()
+                kf.update(np.asarray(s.position, dtype=float))
+                kf.t, kf.heard, kf.radius = s.t, now, s.radius
+            elif kf is None and near:
+                kf = self.filters[key] = KalmanFilter(dim_x=4, dim_z=2)
+                kf.x = np.array([s.position[0], s.velocity[0], s.position[1], s.velocity[1]], dtype=float)
+                kf.H, kf.R = tracks.H.copy(), np.eye(2) * self.position_sigma**2
+                kf.P = np.diag([self.position_sigma**2, 1.0, self.position_sigma**2, 1.0])
+                kf.t, kf.heard, kf.radius = s.t, now, s.radius
+        self._mirror()
+
+    def _mirror(self) -> None:
+        """Expose the filters as the arrays the vehicle reads."""
+        self.keys = list(self.filters)
+        self.row = {key: i for i, key in enumerate(self.keys)}
+        self.status = ["flying"] * len(self.keys)
+        kfs = list(self.filters.values())
+        self.x = np.array([kf.x for kf in kfs]).reshape(-1, 4)
+        self.t = np.array([kf.t for kf in kfs])
+        self.heard = np.array([kf.heard for kf in kfs])
+        self.radius = np.array([kf.radius for kf in kfs])
+
+    def expire(self, t: float):
+        stale = [key for key, kf in self.filters.items() if t - kf.heard > self.max_age]
+        for key in stale:
+            del self.filters[key]
+        self._mirror()
+        return stale
+
+
+def run(scenario, seconds: float, peer_tracks: bool = False) -> tuple[float, dict[str, float]]:
+    count = len(scenario.uavs)
+    options = FleetOptions(speedup=10_000.0, ports=Ports.from_base(free_base(count) + 7000, count),
+                           listen=[f"tcp/127.0.0.1:{31000 + count}"], obstacles=False, avoider="drl")
+    fleet = Fleet(scenario, options)
+    if peer_tracks:
+        for v in fleet.vehicles:
+            old = v.tracks
+            v.tracks = FilterpyTracks(*old.own, old.sensing_range)
+            v.tracks.filters = {}
+    start_missions(fleet)
+    _run_for(fleet, 1.0)  # take-off and the first encounters, not timed
+    fleet.profile.clear()
+    steps_before = fleet.stats.steps
+    stats = _run_for(fleet, seconds)
+    fleet.close()
+    steps = max(stats.steps - steps_before, 1)
+    return stats.real_time_factor, {part: total / steps * 1e3 for part, total in fleet.profile.items()}
+
+
+def _run_for(fleet: Fleet, seconds: float):
+    fleet.stop_event.clear()
+    timer = threading.Timer(seconds, fleet.stop_event.set)
+    timer.start()
+    stats = fleet.run()
+    timer.cancel()
+    return stats
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--counts", type=int, nargs="+", default=[10, 30, 100, 250])
+    parser.add_argument("--seconds", type=float, default=6.0)
+    args = parser.parse_args()
+    print(f"machine: {machine()}")
+    print("real-time factor, drl avoider, MAVLink telemetry and zenoh on (flat out)")
+    print(f"{'vehicles':>8} {'layout':>7} {'ours':>7} {'filterpy tracks':>16} {'ratio':>7} {'IR-SIM':>8} {'ours/IR-SIM':>12}")
+    splits = {}
+    for count in args.counts:
+        for layout, make in (("dense", dense), ("sparse", sparse)):
+            ours, split = run(make(count), args.seconds)
+            peer, _ = run(make(count), args.seconds, peer_tracks=True)
+            irsim = run_irsim(count, args.seconds) if layout == "sparse" else None
+            splits[(count, layout)] = split
+            irsim_text = f"{irsim:>8.2f} {ours / irsim:>11.2f}x" if irsim else f"{'':>8} {'':>12}"
+            print(f"{count:>8} {layout:>7} {ours:>7.2f} {peer:>16.2f} {ours / peer:>6.2f}x {irsim_text}", flush=True)
+    print("\nwhere a dense step goes (ms per step of the whole fleet)")
+    parts = ("tracks", "vehicles", "bus", "mavlink", "other")
+    print(f"{'vehicles':>8} " + " ".join(f"{p:>9}" for p in parts))
+    for (count, layout), split in splits.items():
+        if layout == "dense":
+            print(f"{count:>8} " + " ".join(f"{split.get(p, 0.0):>9.2f}" for p in parts))
+    print("targets (issue): dense, 100 vehicles at least 3x, 250 at least 1x; PX4 Gazebo SITL about 200 at 0.9x (cap 254), "
+          "gym-pybullet-drones 80 at 0.8x")
+
+
+if __name__ == "__main__":
+    main()
