@@ -4,7 +4,8 @@ Every vehicle flies with the drl avoider, its MAVLink links serving telemetry an
 carrying every state at the control rate, flat out (a speed-up the fleet cannot reach) for a few
 wall seconds once all are in the air. Dense: two groups of vehicles 12 m apart, one flying east
 and one flying north, crossing in one square (every vehicle meets the other group). Sparse: a
-grid about 90 m apart flying east (as bench/sim.py). In the same run, the same fleet with the
+grid about 90 m apart flying east (as bench/sim.py). A station process listens on the ground-station
+port and heartbeats, so every vehicle streams its telemetry to it. In the same run, the same fleet with the
 previous release's tracks (one filterpy ``KalmanFilter`` object per neighbour, the peer) and
 IR-SIM stepping as many robots with no I/O. Then where a dense step's time goes (tracks, the
 vehicles' avoider and dynamics, the bus, MAVLink).
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import subprocess
 import sys
 import threading
 from pathlib import Path
@@ -114,10 +116,19 @@ class FilterpyTracks(tracks.TrackTable):
         return stale
 
 
+STATION = """
+import sys, time
+from gcs.link import MavlinkClient
+with MavlinkClient(int(sys.argv[1])) as client:  # heartbeats to every vehicle it hears: their telemetry flows to it
+    time.sleep(float(sys.argv[2]))
+"""
+
+
 def run(scenario, seconds: float, peer_tracks: bool = False) -> tuple[float, dict[str, float]]:
     count = len(scenario.uavs)
-    options = FleetOptions(speedup=10_000.0, ports=Ports.from_base(free_base(count) + 7000, count),
-                           listen=[f"tcp/127.0.0.1:{31000 + count}"], obstacles=False, avoider="drl")
+    ports = Ports.from_base(free_base(count) + 7000, count)
+    options = FleetOptions(speedup=10_000.0, ports=ports, listen=[f"tcp/127.0.0.1:{31000 + count}"], obstacles=False, avoider="drl")
+    station = subprocess.Popen([sys.executable, "-c", STATION, str(ports.gcs_remote), str(seconds + 30)])
     fleet = Fleet(scenario, options)
     if peer_tracks:
         for v in fleet.vehicles:
@@ -130,6 +141,8 @@ def run(scenario, seconds: float, peer_tracks: bool = False) -> tuple[float, dic
     steps_before = fleet.stats.steps
     stats = _run_for(fleet, seconds)
     fleet.close()
+    station.terminate()
+    station.wait()
     steps = max(stats.steps - steps_before, 1)
     return stats.real_time_factor, {part: total / steps * 1e3 for part, total in fleet.profile.items()}
 

@@ -221,6 +221,25 @@ def cmd_db_stats(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_scenario_generate(args: argparse.Namespace) -> int:
+    from planner.generate import CitySpec, generate, to_toml
+
+    out = Path(args.out)
+    if out.suffix != ".toml":
+        raise CliError(f"--out {out}: a scenario file ends in .toml")
+    writable_directory(out.parent if str(out.parent) else ".")
+    spec = CitySpec(size=args.size, regions=args.regions, uavs=args.uavs, block=args.block, street=args.street,
+                    density=args.density, spacing=args.spacing, seed=args.seed)
+    try:
+        data = generate(spec)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    out.write_text(to_toml(data))
+    load_scenario(out)  # what was written reads back as a valid scenario
+    print(f"wrote {out}: {data['description']}, {len(data['obstacle'])} buildings")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="planner", description="Data-driven multi-UAV path planning (A*, wind scenarios).")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -238,6 +257,20 @@ def build_parser() -> argparse.ArgumentParser:
     wind.add_argument("--out", required=True, help="output directory")
     wind.add_argument("--wind-seed", type=_non_negative_int, default=None)
     wind.set_defaults(func=cmd_wind)
+
+    scenario = sub.add_parser("scenario", help="scenario files: generate large ones")
+    scenario_sub = scenario.add_subparsers(dest="scenario_command", required=True)
+    gen = scenario_sub.add_parser("generate", help="a city on a street grid with the paper's wind model and many missions")
+    gen.add_argument("--out", required=True, metavar="FILE.toml")
+    gen.add_argument("--size", type=float, default=3000.0, help="side of the square world in metres (default 3000)")
+    gen.add_argument("--regions", type=_positive_int, default=30, help="wind regions per side (default 30)")
+    gen.add_argument("--uavs", type=_positive_int, default=250, help="number of UAVs (default 250)")
+    gen.add_argument("--block", type=float, default=100.0, help="street-grid block in metres (default 100)")
+    gen.add_argument("--street", type=float, default=30.0, help="street width in metres (default 30)")
+    gen.add_argument("--density", type=float, default=0.5, help="share of blocks with a building (default 0.5)")
+    gen.add_argument("--spacing", type=float, default=20.0, help="least distance between two starts, or two goals (m, default 20)")
+    gen.add_argument("--seed", type=_non_negative_int, default=0)
+    gen.set_defaults(func=cmd_scenario_generate)
 
     db = sub.add_parser("db", help="the historical database: build (offline), query (online), stats")
     dbsub = db.add_subparsers(dest="db_command", required=True)

@@ -62,3 +62,17 @@ def test_bad_arguments_exit_2():
     result = run("wind", str(SCENARIOS / "paper.toml"), "--count", "0", "--out", "x")
     assert result.returncode == 2
     assert "--count" in result.stderr
+
+
+def test_scenario_generate_writes_a_reproducible_city_with_missions_in_free_space(tmp_path):
+    first, again, other = tmp_path / "a.toml", tmp_path / "b.toml", tmp_path / "c.toml"
+    for path, seed in ((first, "4"), (again, "4"), (other, "5")):
+        made = run("scenario", "generate", "--out", str(path), "--size", "800", "--regions", "8", "--uavs", "20", "--seed", seed)
+        assert made.returncode == 0, made.stderr
+    assert first.read_text() == again.read_text() and first.read_text() != other.read_text()
+    scenario = load_scenario(first)
+    assert len(scenario.uavs) == 20 and scenario.wind.rows == 8 and len(scenario.obstacles) > 10
+    space = scenario.world.free_space(scenario.current_wind(), 0.6)
+    assert all(space.point_is_free(*u.start) and space.point_is_free(*u.goal) for u in scenario.uavs)
+    crowded = run("scenario", "generate", "--out", str(tmp_path / "d.toml"), "--size", "150", "--uavs", "400")
+    assert crowded.returncode == 2 and "free points for only" in crowded.stderr and not (tmp_path / "d.toml").exists()
