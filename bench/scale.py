@@ -10,16 +10,21 @@ previous release's tracks (one filterpy ``KalmanFilter`` object per neighbour, t
 IR-SIM stepping as many robots with no I/O. Then where a dense step's time goes (tracks, the
 vehicles' avoider and dynamics, the bus, MAVLink).
 
-Run: python bench/scale.py [--counts 10 30 100 250] [--seconds S]
+Also: planning the generated 250-UAV city (3 km, 30 x 30 regions, beta = 1 m), fresh and through
+the database, with both cores.
+
+Run: python bench/scale.py [--counts 10 30 100 250] [--seconds S] [--planning-uavs 250] [--skip-fleet]
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -156,12 +161,64 @@ def _run_for(fleet: Fleet, seconds: float):
     return stats
 
 
+def _every_mission_free(scenario, wind) -> bool:
+    spaces = {r: scenario.world.free_space(wind, r) for r in {u.radius for u in scenario.uavs}}
+    return all(spaces[u.radius].point_is_free(*p) for u in scenario.uavs for p in (u.start, u.goal))
+
+
+def planning(uavs: int, size: float, regions: int) -> None:
+    """Plan a generated city fresh (A* for all) and through the database (query + tuning) for the next wind."""
+    import resource
+    import tempfile
+
+    from planner.database import open_store
+    from planner.generate import CitySpec, generate, to_toml
+    from planner.scenario import load_scenario
+    from planner.service import PlanningService
+    from planner.wind import scenarios as wind_scenarios
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "city.toml"
+        path.write_text(to_toml(generate(CitySpec(size=size, regions=regions, uavs=uavs, seed=1))))
+        scenario = load_scenario(path)
+        snapshots = wind_scenarios(scenario.wind, scenario.regions, 50)
+        first = snapshots[0]
+        second = next(w for w in snapshots[1:] if _every_mission_free(scenario, w))  # the next one every mission can fly
+        with open_store(Path(tmp) / "warm.sqlite") as store:  # compile the kernels, load the caches (not timed)
+            warm = PlanningService(store)
+            warm.plan(scenario, first)
+            warm.plan(scenario, second, insert=False)
+        with open_store(Path(tmp) / "h.sqlite") as store:
+            service = PlanningService(store)
+            began = time.perf_counter()
+            fresh = service.plan(scenario, first)  # an empty store: A* for every UAV, then stored
+            fresh_s = time.perf_counter() - began
+            began = time.perf_counter()
+            tuned = service.plan(scenario, second, insert=False)  # the next snapshot: query + tuning
+            tuned_s = time.perf_counter() - began
+    per_uav = [u.length for u in fresh.uavs]
+    repaired = sum(u.repaired for u in tuned.uavs)
+    print(f"\nplanning {uavs} UAVs in a generated {size:g} m city ({regions} x {regions} regions, beta = 1 m, "
+          f"{len(scenario.obstacles)} buildings), {os.cpu_count()} threads")
+    print(f"  fresh A* for all: {fresh_s:.2f} s ({fresh_s / uavs * 1e3:.1f} ms per UAV; mean path {np.mean(per_uav):.0f} m)")
+    print(f"  through the database, next wind snapshot: {tuned_s:.2f} s (query {tuned.timings['query_s'] * 1e3:.1f} ms, "
+          f"{sum(u.method == 'tuned' for u in tuned.uavs)} tuned, {repaired} stretches repaired); {fresh_s / tuned_s:.1f}x")
+    print(f"  peak resident memory {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB; "
+          "targets: at most 10 s fresh, 2 s through the database")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--counts", type=int, nargs="+", default=[10, 30, 100, 250])
     parser.add_argument("--seconds", type=float, default=6.0)
+    parser.add_argument("--planning-uavs", type=int, default=250, help="0: no planning part")
+    parser.add_argument("--skip-fleet", action="store_true", help="only the planning part")
     args = parser.parse_args()
     print(f"machine: {machine()}")
+    if args.planning_uavs:
+        planning(args.planning_uavs, 3000.0, 30)
+    if args.skip_fleet:
+        return
     print("real-time factor, drl avoider, MAVLink telemetry and zenoh on (flat out)")
     print(f"{'vehicles':>8} {'layout':>7} {'ours':>7} {'filterpy tracks':>16} {'ratio':>7} {'IR-SIM':>8} {'ours/IR-SIM':>12}")
     splits = {}

@@ -25,7 +25,7 @@ import numba
 import numpy as np
 
 from planner.geometry import polyline_length
-from planner.gridsearch import WORKSPACE, Workspace, heap_pop, heap_push, heap_reserve, heuristic, open_start, trace_cells
+from planner.gridsearch import Workspace, thread_workspace, heap_pop, heap_push, heap_reserve, heuristic, open_start, trace_cells
 from planner.jps import jps_search
 from planner.world import FreeSpace
 
@@ -58,7 +58,7 @@ class GridPath:
     expanded: int = 0
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _search(padded, g, parent, stamp, seen, start, goal, eps, kind, corner_cutting):
     """A* over the padded grid (flat indices). Returns (goal reached, expansions)."""
     width = padded.shape[1]
@@ -116,7 +116,7 @@ def astar_kernel(
     Returns (cells goal..start, expansions); no cells if the goal is unreachable.
     """
     kernel = SEARCHES[search]
-    ws = workspace or WORKSPACE
+    ws = workspace or thread_workspace()
     padded = ws.prepare(blocked)
     nx = blocked.shape[1]
     width = nx + 2

@@ -8,6 +8,7 @@ in a reusable ``Workspace`` padded with a blocked border, so the kernels need no
 from __future__ import annotations
 
 import math
+import threading
 
 import numba
 import numpy as np
@@ -108,7 +109,15 @@ class Workspace:
         return padded
 
 
-WORKSPACE = Workspace()
+_LOCAL = threading.local()
+
+
+def thread_workspace() -> Workspace:
+    """This thread's workspace: searches run in parallel threads (the kernels release the GIL)."""
+    ws = getattr(_LOCAL, "workspace", None)
+    if ws is None:
+        ws = _LOCAL.workspace = Workspace()
+    return ws
 
 
 @numba.njit(cache=True)

@@ -120,7 +120,7 @@ def _directions(flat, node, parent, width, cut, out):
     return count
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def jps_search(padded, g, parent, stamp, seen, start, goal, eps, kind, cut):
     """Jump point search over the padded grid. Returns (goal reached, jump points expanded)."""
     width = padded.shape[1]

@@ -15,9 +15,11 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import os
 import time
 import weakref
 from collections import OrderedDict
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, is_dataclass
 
 import numpy as np
@@ -32,6 +34,18 @@ from planner.world import Raster
 
 
 DETOUR_LIMIT = 1.25  # a mid-flight tuned path longer than this many straight lines is checked against A*
+_POOL: tuple[int, ThreadPoolExecutor] | None = None  # (the pid that made it: a forked child makes its own, pool)
+
+
+def parallel_map(function, items) -> list:
+    """`function` over `items` in threads, one per core, in order (the grid searches release the GIL)."""
+    global _POOL
+    items = list(items)
+    if len(items) < 2 or (os.cpu_count() or 1) < 2:
+        return [function(item) for item in items]
+    if _POOL is None or _POOL[0] != os.getpid():
+        _POOL = (os.getpid(), ThreadPoolExecutor(max_workers=os.cpu_count(), thread_name_prefix="planner"))
+    return list(_POOL[1].map(function, items))
 
 
 @dataclass(frozen=True)
@@ -181,33 +195,12 @@ class PlanningService:
         match, record = self.retrieve(scenario, wind)
         timings = {"query_s": time.perf_counter() - began}
 
-        planning = scenario.planning
         space_for = scenario.world.free_spaces(wind)
-        uavs: list[UavPlan] = []
-        tuning_s = fresh_s = 0.0
-        for uav in scenario.uavs:
-            reason = "the store has no plan for this mission" if record is None else ""
-            if record is not None and uav.id in record.paths:
-                t0 = time.perf_counter()
-                try:
-                    tuned = tune_path(
-                        space_for(uav.radius), record.paths[uav.id].waypoints, uav.start, uav.goal, uav.id,
-                        planning.epsilon, planning.heuristic, planning.shortcut, planning.search,
-                    )
-                    uavs.append(UavPlan(uav.id, tuned.path.waypoints, tuned.path.length, "tuned", tuned.repaired, record.id, match.distance))
-                    tuning_s += time.perf_counter() - t0
-                    continue
-                except NoPathError as exc:
-                    reason = f"tuning found no safe continuation ({exc.reason})"
-                tuning_s += time.perf_counter() - t0
-            t0 = time.perf_counter()
-            space = space_for(uav.radius)
-            path = astar(space, uav.start, uav.goal, planning.epsilon, planning.heuristic, uav_id=uav.id, search=planning.search)
-            if planning.shortcut:
-                path = shortcut(space, path)
-            uavs.append(UavPlan(uav.id, path.waypoints, path.length, "astar", fresh_reason=reason))
-            fresh_s += time.perf_counter() - t0
-        timings.update(tuning_s=tuning_s, fresh_s=fresh_s)
+        for radius in {u.radius for u in scenario.uavs}:
+            space_for(radius)  # built once, before the UAVs are planned side by side
+        results = parallel_map(lambda uav: self._plan_uav(scenario, uav, record, match, space_for), scenario.uavs)
+        uavs = [plan for plan, _, _ in results]
+        timings.update(tuning_s=sum(t for _, t, _ in results), fresh_s=sum(f for _, _, f in results))
 
         plan_id = None
         if insert:
@@ -217,6 +210,28 @@ class PlanningService:
         timings["total_s"] = time.perf_counter() - began
         retrieved_paths = {} if record is None else {u: p.waypoints for u, p in record.paths.items()}
         return PlanResult(uavs, match, None if record is None else record.speeds, retrieved_paths, plan_id, timings)
+
+    @staticmethod
+    def _plan_uav(scenario: Scenario, uav, record: PlanRecord | None, match: Match | None, space_for) -> tuple[UavPlan, float, float]:
+        """One UAV of ``plan``: its retrieved path tuned, else fresh A*; (plan, tuning s, fresh s)."""
+        planning = scenario.planning
+        reason, tuning_s = "the store has no plan for this mission" if record is None else "", 0.0
+        if record is not None and uav.id in record.paths:
+            t0 = time.perf_counter()
+            try:
+                tuned = tune_path(space_for(uav.radius), record.paths[uav.id].waypoints, uav.start, uav.goal, uav.id,
+                                  planning.epsilon, planning.heuristic, planning.shortcut, planning.search)
+                plan = UavPlan(uav.id, tuned.path.waypoints, tuned.path.length, "tuned", tuned.repaired, record.id, match.distance)
+                return plan, time.perf_counter() - t0, 0.0
+            except NoPathError as exc:
+                reason = f"tuning found no safe continuation ({exc.reason})"
+            tuning_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        space = space_for(uav.radius)
+        path = astar(space, uav.start, uav.goal, planning.epsilon, planning.heuristic, uav_id=uav.id, search=planning.search)
+        if planning.shortcut:
+            path = shortcut(space, path)
+        return UavPlan(uav.id, path.waypoints, path.length, "astar", fresh_reason=reason), tuning_s, time.perf_counter() - t0
 
     def replan(self, scenario: Scenario, wind: np.ndarray, positions: dict[int, tuple[float, float]],
                retrieve: bool = True) -> dict[int, UavPlan | NoPathError]:

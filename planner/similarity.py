@@ -23,6 +23,8 @@ the survivors' exact distances are abandoned as soon as they pass it.
 
 from __future__ import annotations
 
+import functools
+
 from dataclasses import dataclass
 
 import numba
@@ -47,16 +49,16 @@ def window_members(rows: int, cols: int, z: int) -> list[np.ndarray]:
     return members
 
 
+@functools.lru_cache(maxsize=64)
 def resolution_matrix(rows: int, cols: int, z: int) -> np.ndarray:
-    """E_z as an L x L matrix: E_z[l, m] = 1/|phi(z, l)| / lambda(m, z) for m in phi(z, l)."""
-    members = window_members(rows, cols, z)
-    size = np.array([len(m) for m in members], dtype=float)
-    lam = np.zeros(rows * cols)
-    for l, m in enumerate(members):
-        lam[m] += 1.0 / size[l]
-    matrix = np.zeros((rows * cols, rows * cols))
-    for l, m in enumerate(members):
-        matrix[l, m] = 1.0 / size[l] / lam[m]
+    """E_z as an L x L matrix: E_z[l, m] = 1/|phi(z, l)| / lambda(m, z) for m in phi(z, l) (read-only, cached)."""
+    index = np.arange(rows * cols)
+    r, c = index // cols, index % cols
+    member = (np.abs(r[:, None] - r[None, :]) <= z) & (np.abs(c[:, None] - c[None, :]) <= z)  # m in phi(z, l)
+    share = member / member.sum(axis=1, keepdims=True)  # 1 / |phi(z, l)| on the window
+    lam = share.sum(axis=0)  # lambda(m, z)
+    matrix = share / lam[None, :]
+    matrix.setflags(write=False)
     return matrix
 
 
