@@ -198,9 +198,11 @@ class PlanningService:
         space_for = scenario.world.free_spaces(wind)
         for radius in {u.radius for u in scenario.uavs}:
             space_for(radius)  # built once, before the UAVs are planned side by side
+        t0 = time.perf_counter()
         results = parallel_map(lambda uav: self._plan_uav(scenario, uav, record, match, space_for), scenario.uavs)
         uavs = [plan for plan, _, _ in results]
-        timings.update(tuning_s=sum(t for _, t, _ in results), fresh_s=sum(f for _, _, f in results))
+        # tuning_s and fresh_s add up the UAVs' own times (they run side by side); uavs_s is the phase's wall time
+        timings.update(tuning_s=sum(t for _, t, _ in results), fresh_s=sum(f for _, _, f in results), uavs_s=time.perf_counter() - t0)
 
         plan_id = None
         if insert:
@@ -246,45 +248,50 @@ class PlanningService:
         wind = np.asarray(wind, dtype=float)
         match, record = self.retrieve(scenario, wind) if retrieve else (None, None)
         space_for = scenario.world.free_spaces(wind)
+        for radius in {scenario.uav(uav_id).radius for uav_id in positions}:
+            space_for(radius)  # built once, before the UAVs are planned side by side
+        items = list(positions.items())
+        plans = parallel_map(lambda item: self._replan_uav(scenario, item[0], item[1], record, match, space_for), items)
+        return {uav_id: plan for (uav_id, _), plan in zip(items, plans)}
+
+    @staticmethod
+    def _replan_uav(scenario: Scenario, uav_id: int, position, record: PlanRecord | None, match: Match | None,
+                    space_for) -> UavPlan | NoPathError:
+        """One UAV of ``replan``."""
         planning = scenario.planning
-        out: dict[int, UavPlan | NoPathError] = {}
-        for uav_id, position in positions.items():
-            uav = scenario.uav(uav_id)
-            space = space_for(uav.radius)
-            here = np.asarray(position, dtype=float)
-            start, prefix = here, np.zeros((0, 2))
-            if not space.point_is_free(*here):
-                escape = space.nearest_free(*here)
-                if escape is None:
-                    out[uav_id] = NoPathError(uav_id, "no cell of the world is free")
-                    continue
-                start, prefix = np.array(escape), here[None, :]
-            stored = record.paths[uav_id].waypoints if record is not None and uav_id in record.paths else None
-            reason = "the store has no plan for this mission" if stored is None else ""
-            plan = None
-            if stored is not None:
-                nearest = int(np.argmin(nearest_on_segments(start, stored[:-1], stored[1:])[1])) if len(stored) > 1 else 0
-                try:
-                    tuned = tune_path(space, np.vstack([start, stored[nearest + 1:]]), tuple(start), uav.goal, uav_id,
-                                      planning.epsilon, planning.heuristic, planning.shortcut, planning.search)
-                    plan = UavPlan(uav_id, np.vstack([prefix, tuned.path.waypoints]), 0.0, "tuned", tuned.repaired, record.id, match.distance)
-                except NoPathError as exc:
-                    reason = f"tuning found no safe continuation ({exc.reason})"
-            straight = float(np.hypot(*(np.asarray(uav.goal) - start)))
-            if plan is not None and polyline_length(plan.waypoints[len(prefix):]) > DETOUR_LIMIT * straight:
-                reason = f"the tuned path was over {DETOUR_LIMIT:g}x the straight line: A* as well, the shorter kept"
-            if plan is None or reason:
-                try:
-                    path = astar(space, tuple(start), uav.goal, planning.epsilon, planning.heuristic, uav_id=uav_id, search=planning.search)
-                except NoPathError as exc:
-                    out[uav_id] = plan if plan is not None else exc
-                    continue
-                if planning.shortcut:
-                    path = shortcut(space, path)
-                if plan is None or path.length < polyline_length(plan.waypoints[len(prefix):]):
-                    plan = UavPlan(uav_id, np.vstack([prefix, path.waypoints]), 0.0, "astar", fresh_reason=reason)
-            out[uav_id] = dataclasses.replace(plan, length=polyline_length(plan.waypoints))
-        return out
+        uav = scenario.uav(uav_id)
+        space = space_for(uav.radius)
+        here = np.asarray(position, dtype=float)
+        start, prefix = here, np.zeros((0, 2))
+        if not space.point_is_free(*here):
+            escape = space.nearest_free(*here)
+            if escape is None:
+                return NoPathError(uav_id, "no cell of the world is free")
+            start, prefix = np.array(escape), here[None, :]
+        stored = record.paths[uav_id].waypoints if record is not None and uav_id in record.paths else None
+        reason = "the store has no plan for this mission" if stored is None else ""
+        plan = None
+        if stored is not None:
+            nearest = int(np.argmin(nearest_on_segments(start, stored[:-1], stored[1:])[1])) if len(stored) > 1 else 0
+            try:
+                tuned = tune_path(space, np.vstack([start, stored[nearest + 1:]]), tuple(start), uav.goal, uav_id,
+                                  planning.epsilon, planning.heuristic, planning.shortcut, planning.search)
+                plan = UavPlan(uav_id, np.vstack([prefix, tuned.path.waypoints]), 0.0, "tuned", tuned.repaired, record.id, match.distance)
+            except NoPathError as exc:
+                reason = f"tuning found no safe continuation ({exc.reason})"
+        straight = float(np.hypot(*(np.asarray(uav.goal) - start)))
+        if plan is not None and polyline_length(plan.waypoints[len(prefix):]) > DETOUR_LIMIT * straight:
+            reason = f"the tuned path was over {DETOUR_LIMIT:g}x the straight line: A* as well, the shorter kept"
+        if plan is None or reason:
+            try:
+                path = astar(space, tuple(start), uav.goal, planning.epsilon, planning.heuristic, uav_id=uav_id, search=planning.search)
+            except NoPathError as exc:
+                return plan if plan is not None else exc
+            if planning.shortcut:
+                path = shortcut(space, path)
+            if plan is None or path.length < polyline_length(plan.waypoints[len(prefix):]):
+                plan = UavPlan(uav_id, np.vstack([prefix, path.waypoints]), 0.0, "astar", fresh_reason=reason)
+        return dataclasses.replace(plan, length=polyline_length(plan.waypoints))
 
     def insert(
         self, scenario: Scenario, wind: np.ndarray, uavs: list[UavPlan], seconds: float,

@@ -33,7 +33,7 @@ def test_build_query_stats_round_trip(store_url, tmp_path):
     answer = json.loads(queried.stdout)
     assert answer["retrieved"]["plan_id"] == 3 and answer["retrieved"]["distance"] == 0  # snapshot 2 is stored as plan 3
     assert all(u["method"] == "tuned" and u["repaired_segments"] == 0 for u in answer["uavs"])
-    assert set(answer["timings"]) == {"query_s", "tuning_s", "fresh_s", "insert_s", "total_s"}
+    assert set(answer["timings"]) == {"query_s", "tuning_s", "fresh_s", "uavs_s", "insert_s", "total_s"}
     assert picture.stat().st_size > 30_000
     after = json.loads(run("db", "stats", "--db", store_url, "--json").stdout)
     assert after["plans"] == 7 and after["plans_by_method"]["tuned"] == 1

@@ -105,9 +105,10 @@ def test_service_plans_fresh_then_retrieves_tunes_and_inserts(paper, store_url):
         plan = store.load_plan(other.plan_id)
         assert plan.tuned_from == other.match.id
         np.testing.assert_array_equal(plan.speeds, winds[1])
-        for key in ("query_s", "tuning_s", "fresh_s", "insert_s", "total_s"):
+        for key in ("query_s", "tuning_s", "fresh_s", "uavs_s", "insert_s", "total_s"):
             assert other.timings[key] >= 0
-        assert other.timings["total_s"] >= other.timings["query_s"] + other.timings["tuning_s"]
+        assert other.timings["total_s"] >= other.timings["query_s"] + other.timings["uavs_s"] + other.timings["insert_s"]
+        assert other.timings["tuning_s"] > 0  # the UAVs' own times: with threads their sum may exceed the phase's wall time
 
 
 def test_index_sees_plans_stored_by_another_ground_station(paper, store_url):
