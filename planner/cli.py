@@ -113,10 +113,16 @@ def cmd_db_build(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     with open_store(args.db) as store:
         say_created(store)
-        done = build_database(scenario, store, args.count, args.wind_seed, args.workers, args.force,
-                              progress=lambda results: tqdm(results, desc="offline A*", unit="scenario", disable=args.quiet))
+        try:
+            done = build_database(scenario, store, args.count, args.wind_seed, args.workers, args.force,
+                                  progress=lambda results: tqdm(results, desc="offline A*", unit="scenario", disable=args.quiet),
+                                  dask=args.dask)
+        except OSError as exc:  # distributed raises OSError (TimeoutError) when no scheduler answers
+            raise CliError(f"--dask {args.dask}: no Dask scheduler answered ({exc.__class__.__name__}: {str(exc)[:200]})") from None
+        except ImportError:
+            raise CliError("--dask needs Dask's distributed scheduler: pip install 'dask[distributed]'") from None
         where = store.url
-    workers = f"{done.workers} worker{'s' if done.workers > 1 else ''}"
+    workers = f"on the Dask cluster at {args.dask}" if args.dask else f"{done.workers} worker{'s' if done.workers > 1 else ''}"
     print(f"stored {done.stored} of {done.generated} wind scenarios with A* paths for {len(scenario.uavs)} UAVs in {done.seconds:.1f} s "
           f"({workers}); {where} now holds {done.plans_in_store} plans")
     if done.already_stored:
@@ -283,6 +289,7 @@ def build_parser() -> argparse.ArgumentParser:
     build.add_argument("--workers", type=_positive_int, default=max(1, os.cpu_count() or 1), help="planning processes (default: one per core)")
     build.add_argument("--wind-seed", type=_non_negative_int, default=None)
     build.add_argument("--force", action="store_true", help="store every snapshot, even those the database already holds for this mission")
+    build.add_argument("--dask", default=None, metavar="SCHEDULER", help="run the searches on this Dask cluster (tcp://HOST:8786) instead of local workers")
     build.add_argument("--quiet", action="store_true", help="no progress bar")
     build.set_defaults(func=cmd_db_build)
 
