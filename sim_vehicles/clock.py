@@ -26,6 +26,10 @@ class SimClock:
     def wall_of(self, sim_time: float) -> float:
         return self.epoch + sim_time / self.speedup
 
+    def usec(self) -> int:
+        """time_usec for MAVLink: simulated microseconds since the epoch (0 before it: the field is unsigned)."""
+        return int(max(self.now(), 0.0) * 1e6)
+
     def boot_ms(self) -> int:
         """time_boot_ms for MAVLink: simulated milliseconds since the epoch."""
         return int(max(self.now(), 0.0) * 1000) & 0xFFFFFFFF

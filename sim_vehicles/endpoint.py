@@ -427,7 +427,7 @@ class Endpoint:
             return self.mav.attitude_encode(boot, 0.0, 0.0, ned_yaw(b.heading), 0.0, 0.0, 0.0)
         if msg_id == mavlink.MAVLINK_MSG_ID_GPS_RAW_INT:
             return self.mav.gps_raw_int_encode(
-                int(clock.now() * 1e6), mavlink.GPS_FIX_TYPE_3D_FIX, int(round(lat * 1e7)), int(round(lon * 1e7)),
+                clock.usec(), mavlink.GPS_FIX_TYPE_3D_FIX, int(round(lat * 1e7)), int(round(lon * 1e7)),
                 int(alt * 1000), 80, 120, int(math.hypot(b.vx, b.vy) * 100), 65535, 14,
             )
         if msg_id == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
@@ -448,7 +448,7 @@ class Endpoint:
             return self._autopilot_version()
         if msg_id == mavlink.MAVLINK_MSG_ID_WIND_COV:
             # the wind model gives a speed and no direction: carried as wind from the north; time_usec is the vehicle's clock
-            return self.mav.wind_cov_encode(int(clock.now() * 1e6), v.wind_here(), 0.0, 0.0, 0.0, 0.0, v.frame.alt0 + up, 0.0, 0.0)
+            return self.mav.wind_cov_encode(clock.usec(), v.wind_here(), 0.0, 0.0, 0.0, 0.0, v.frame.alt0 + up, 0.0, 0.0)
         return None
 
 

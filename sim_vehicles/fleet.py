@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import collections
 import select
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -64,6 +65,7 @@ class FleetStats:
     sim_time: float = 0.0
     wall_time: float = 0.0
     late_steps: int = 0
+    endpoint_failures: int = 0  # MAVLink work of a vehicle that raised (a bug: said on stderr)
 
     @property
     def real_time_factor(self) -> float:
@@ -97,6 +99,7 @@ class Fleet:
         if options.serve_forecast:
             self.bus.serve_wind_forecast(self.forecast)
         self.stats = FleetStats()
+        self._failed_endpoints: set[int] = set()
         self.profile: collections.Counter[str] = collections.Counter()  # wall s spent per part of the steps (bench/scale.py)
         self._someone_flying = False
         self.stop_event = threading.Event()
@@ -154,17 +157,28 @@ class Fleet:
             ready = select.select(self._sockets, [], [], timeout)[0] if self._sockets else []
             wall = time.time()
             for endpoint in {self._endpoint_of[sock.fileno()] for sock in ready}:
-                endpoint.poll(wall)
+                self._guarded(endpoint, endpoint.poll, wall)
             if wall >= self._next_tick:
                 self._next_tick = wall + TICK_S
                 for e in self.endpoints:
-                    e.tick(wall)
+                    self._guarded(e, e.tick, wall)
             remaining = until_wall - time.time()
             if remaining <= 0:
                 return
             timeout = max(min(remaining, self._next_tick - time.time()), 0.0)
             if not self._sockets:
                 time.sleep(timeout)
+
+    def _guarded(self, endpoint: Endpoint, work, wall: float) -> None:
+        """One vehicle's MAVLink work; a failure of its own is said once and never takes the other vehicles down."""
+        try:
+            work(wall)
+        except Exception as exc:
+            self.stats.endpoint_failures += 1
+            if endpoint.system_id not in self._failed_endpoints:
+                self._failed_endpoints.add(endpoint.system_id)
+                print(f"warning: UAV {endpoint.system_id}'s MAVLink endpoint failed ({exc.__class__.__name__}: {exc}); "
+                      "the fleet flies on", file=sys.stderr, flush=True)
 
     def step(self, t: float) -> None:
         lap = time.perf_counter()

@@ -54,8 +54,11 @@ def test_the_paper_iv_c_flight_across_three_hosts_signed_and_over_mutual_tls(tmp
                 sys.executable, "-m", "gcs", "fly", str(PAPER), "--gcs-listen", station_host.address, "--signing-key", str(key),
                 "--zenoh-tls", str(keys), "--zenoh-connect", router, "--speedup", "20", "--db", str(tmp_path / "h.sqlite"),
                 "--out", str(out), "--quiet"), cwd=ROOT, capture_output=True, text=True, timeout=300)
-            (tmp_path / "station.txt").write_text(flown.stdout + flown.stderr)
-            assert flown.returncode == 0, flown.stdout[-2000:] + flown.stderr[-2000:]
+            if flown.returncode != 0:
+                for process in processes:
+                    stop_process(process)
+                said = [process.communicate() for process in processes]
+                raise AssertionError(flown.stdout[-1500:] + flown.stderr[-1000:] + "".join(f"\n--- {o[-1500:]} {e[-1500:]}" for o, e in said))
             report = json.loads((out / "report.json").read_text())
             assert report["all_reached"] and {u["id"] for u in report["uavs"]} == {1, 2, 3}
             assert all(u["separation_violations"] == 0 and not u["entered_strong_wind"] for u in report["uavs"])
