@@ -161,11 +161,6 @@ def _run_for(fleet: Fleet, seconds: float):
     return stats
 
 
-def _every_mission_free(scenario, wind) -> bool:
-    spaces = {r: scenario.world.free_space(wind, r) for r in {u.radius for u in scenario.uavs}}
-    return all(spaces[u.radius].point_is_free(*p) for u in scenario.uavs for p in (u.start, u.goal))
-
-
 def planning(uavs: int, size: float, regions: int) -> None:
     """Plan a generated city fresh (A* for all) and through the database (query + tuning) for the next wind."""
     import resource
@@ -181,9 +176,9 @@ def planning(uavs: int, size: float, regions: int) -> None:
         path = Path(tmp) / "city.toml"
         path.write_text(to_toml(generate(CitySpec(size=size, regions=regions, uavs=uavs, seed=1))))
         scenario = load_scenario(path)
-        snapshots = wind_scenarios(scenario.wind, scenario.regions, 50)
-        first = snapshots[0]
-        second = next(w for w in snapshots[1:] if _every_mission_free(scenario, w))  # the next one every mission can fly
+        first, second = wind_scenarios(scenario.wind, scenario.regions, 2)
+        ends = [scenario.regions.region_index(*p) for u in scenario.uavs for p in (u.start, u.goal)]
+        second[ends] = np.minimum(second[ends], scenario.wind.zeta - 1.0)  # the next snapshot, every mission's ends flyable
         with open_store(Path(tmp) / "warm.sqlite") as store:  # compile the kernels, load the caches (not timed)
             warm = PlanningService(store)
             warm.plan(scenario, first)

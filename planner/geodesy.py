@@ -10,6 +10,7 @@ import math
 
 from dataclasses import dataclass
 
+import numpy as np
 import pymap3d
 
 
@@ -23,6 +24,12 @@ class LocalFrame:
         """(lat, lon, alt above the ellipsoid) of local (x east, y north, up)."""
         lat, lon, alt = pymap3d.enu2geodetic(x, y, up, self.lat0, self.lon0, self.alt0)
         return float(lat), float(lon), float(alt)
+
+    def to_geodetic_many(self, x: np.ndarray, y: np.ndarray, up: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``to_geodetic`` for arrays of points in one pymap3d call (its cost is per call, not per point)."""
+        lat, lon, alt = pymap3d.enu2geodetic(np.asarray(x, float), np.asarray(y, float), np.asarray(up, float),
+                                             self.lat0, self.lon0, self.alt0)
+        return np.atleast_1d(lat), np.atleast_1d(lon), np.atleast_1d(alt)
 
     def to_local(self, lat: float, lon: float, alt: float | None = None) -> tuple[float, float, float]:
         """(x east, y north, up) of a geodetic point; alt defaults to the origin's."""

@@ -392,13 +392,25 @@ class Endpoint:
             CAPABILITIES, (1 << 24) | (15 << 16), 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, uid
         )
 
+    def geodetic_key(self) -> tuple[float, float, float]:
+        """(x, y, height above home): what the geodetic position is converted from."""
+        v, b = self.vehicle, self.vehicle.body
+        return b.x, b.y, (v.altitude if v.armed else 0.0)
+
+    def geodetic_due(self, wall: float) -> bool:
+        """Whether this tick sends a message with a geodetic position converted from a new local one."""
+        return (self._geo_key != self.geodetic_key() and any(self.rates.get(m, 0) > 0 and wall >= self.next_due.get(m, 0.0)
+                                                             for m in GEODETIC_MESSAGES) and any(link.live(wall) for link in self.links))
+
+    def prime_geodetic(self, key: tuple[float, float, float], geodetic: tuple[float, float, float]) -> None:
+        """The conversion of `key`, done for many vehicles at once by the fleet."""
+        self._geo_key, self._geo = key, (*geodetic, key[2])
+
     def _geodetic(self) -> tuple[float, float, float, float]:
         """(lat, lon, alt, height above home) of the vehicle, converted once per position."""
-        v, b = self.vehicle, self.vehicle.body
-        up = v.altitude if v.armed else 0.0
-        key = (b.x, b.y, up)
+        key = self.geodetic_key()
         if self._geo_key != key:
-            self._geo_key, self._geo = key, (*v.frame.to_geodetic(b.x, b.y, up), up)
+            self._geo_key, self._geo = key, (*self.vehicle.frame.to_geodetic(*key), key[2])
         return self._geo
 
     def _message(self, msg_id: int) -> Any:
@@ -450,6 +462,18 @@ class Endpoint:
             # the wind model gives a speed and no direction: carried as wind from the north; time_usec is the vehicle's clock
             return self.mav.wind_cov_encode(clock.usec(), v.wind_here(), 0.0, 0.0, 0.0, 0.0, v.frame.alt0 + up, 0.0, 0.0)
         return None
+
+
+def convert_positions(endpoints: list[Endpoint], wall: float) -> None:
+    """The geodetic positions this tick will send, converted in one pymap3d call for all the vehicles
+    (they share the scenario's frame; pymap3d's cost is per call, not per point)."""
+    due = [e for e in endpoints if e.geodetic_due(wall)]
+    if len(due) < 2:
+        return  # one (or none) converts itself
+    keys = np.array([e.geodetic_key() for e in due])
+    lat, lon, alt = due[0].vehicle.frame.to_geodetic_many(keys[:, 0], keys[:, 1], keys[:, 2])
+    for e, key, point in zip(due, keys, zip(lat, lon, alt)):
+        e.prime_geodetic(tuple(float(k) for k in key), tuple(float(p) for p in point))
 
 
 class _Budgeted:

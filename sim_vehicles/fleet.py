@@ -30,7 +30,7 @@ from planner.scenario import Scenario
 from planner.wind import WindTimeline
 from sim_vehicles.clock import SimClock
 from sim_vehicles.dynamics import Status
-from sim_vehicles.endpoint import Endpoint
+from sim_vehicles.endpoint import Endpoint, convert_positions
 from sim_vehicles.obstacles import Mover
 from sim_vehicles.vehicle import Vehicle
 from utm_protocol.bus import DEFAULT_ENDPOINT, Bus, make_config
@@ -160,6 +160,7 @@ class Fleet:
                 self._guarded(endpoint, endpoint.poll, wall)
             if wall >= self._next_tick:
                 self._next_tick = wall + TICK_S
+                convert_positions(self.endpoints, wall)
                 for e in self.endpoints:
                     self._guarded(e, e.tick, wall)
             remaining = until_wall - time.time()

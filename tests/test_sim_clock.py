@@ -25,3 +25,25 @@ def test_every_stream_encodes_before_the_epoch():
             assert msg is not None and len(msg.pack(endpoint.mav)) > 0
     finally:
         endpoint.close()
+
+
+def test_positions_converted_for_all_vehicles_at_once_are_each_ones_own():
+    from sim_vehicles.endpoint import convert_positions
+
+    scenario = load_scenario(SCENARIOS / "small.toml")
+    clock = SimClock(1.0)
+    ports = Ports.from_base(free_layout(3), 3)
+    endpoints = [Endpoint(Vehicle(scenario, uav, scenario.current_wind()), i, clock, ports) for i, uav in enumerate(scenario.uavs)]
+    try:
+        wall = time.time()
+        for e in endpoints:
+            e.links[0].heard_at = wall  # a station on the line: positions are due
+        assert all(e.geodetic_due(wall) for e in endpoints)
+        convert_positions(endpoints, wall)
+        for e in endpoints:
+            assert not e.geodetic_due(wall)  # converted already...
+            lat, lon, _ = e.vehicle.frame.to_geodetic(*e.geodetic_key())
+            assert e._geodetic()[:2] == (lat, lon)  # ...to what converting its own position gives
+    finally:
+        for e in endpoints:
+            e.close()
