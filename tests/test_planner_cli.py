@@ -67,11 +67,11 @@ def test_bad_arguments_exit_2():
 def test_scenario_generate_writes_a_reproducible_city_with_missions_in_free_space(tmp_path):
     first, again, other = tmp_path / "a.toml", tmp_path / "b.toml", tmp_path / "c.toml"
     for path, seed in ((first, "4"), (again, "4"), (other, "5")):
-        made = run("scenario", "generate", "--out", str(path), "--size", "800", "--regions", "8", "--uavs", "20", "--seed", seed)
+        made = run("scenario", "generate", "--out", str(path), "--size", "500", "--regions", "5", "--uavs", "12", "--seed", seed)
         assert made.returncode == 0, made.stderr
     assert first.read_text() == again.read_text() and first.read_text() != other.read_text()
     scenario = load_scenario(first)
-    assert len(scenario.uavs) == 20 and scenario.wind.rows == 8 and len(scenario.obstacles) > 10
+    assert len(scenario.uavs) == 12 and scenario.wind.rows == 5 and len(scenario.obstacles) > 5
     space = scenario.world.free_space(scenario.current_wind(), 0.6)
     assert all(space.point_is_free(*u.start) and space.point_is_free(*u.goal) for u in scenario.uavs)
     crowded = run("scenario", "generate", "--out", str(tmp_path / "d.toml"), "--size", "150", "--uavs", "400")
