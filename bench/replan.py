@@ -115,7 +115,7 @@ def run_case(scenario_path: Path, snapshots: int, forecasts: int, work: Path, se
     db = str(work / f"{scenario.name}.sqlite")
     with open_store(db) as store:
         build_database(scenario, store, snapshots, workers=os.cpu_count() or 1)
-    fleet = SpawnedFleet(scenario.path, 1.0, count=len(scenario.uavs), avoider="straight", extra=["--no-obstacles"]).start()
+    fleet = SpawnedFleet(scenario.path, 1.0, count=len(scenario.uavs), avoider="straight", extra=["--no-obstacles", "--workers", "1"]).start()
     options = StationOptions(db=db, gcs_port=fleet.gcs_port, zenoh_connect=[fleet.zenoh], out=work / scenario.name, live=False,
                              heartbeat_timeout=60.0)
     station = GroundStation(scenario, options, say=lambda _: None)
