@@ -31,13 +31,6 @@ EPHEMERAL_PREFIX = "utm-flight-keys-"  # keys made for one flight of spawned veh
 PAPER = Path(__file__).resolve().parent.parent / "scenarios" / "paper.toml"
 
 
-def _positive_float(text: str) -> float:
-    value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
-    return value
-
-
 def ensure_database(scenario: Scenario, db: str | None, count: int, say) -> None:
     """Build the offline database (IV.A) for this mission if the store holds none of its plans."""
     import os
@@ -229,13 +222,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     def flight_options(p: argparse.ArgumentParser, speedup: float) -> None:
         p.add_argument("--db", default=None, help=db_help)
-        p.add_argument("--speedup", type=_positive_float, default=speedup, help=f"simulated seconds per wall second (default {speedup:g})")
+        p.add_argument("--speedup", type=exits.positive_float, default=speedup, help=f"simulated seconds per wall second (default {speedup:g})")
         p.add_argument("--out", default="gcs-output", help="directory for the report, picture, logs and plans (default gcs-output)")
         p.add_argument("--quiet", action="store_true", help="no live view")
         p.add_argument("--avoider", default=DEFAULT_AVOIDER, choices=AVOIDER_NAMES,
                        help="the spawned vehicles' avoider: drl (default), safe, drl-raw or straight")
-        p.add_argument("--connect-timeout", type=_positive_float, default=20.0, help="seconds to wait for the vehicles (default 20)")
-        p.add_argument("--time-limit", type=_positive_float, default=None, metavar="S",
+        p.add_argument("--connect-timeout", type=exits.positive_float, default=20.0, help="seconds to wait for the vehicles (default 20)")
+        p.add_argument("--time-limit", type=exits.positive_float, default=None, metavar="S",
                        help="simulated seconds the flight may take (default 3x the longest mission at top speed, plus 10)")
         p.add_argument("--signing-key", default=None, metavar="FILE",
                        help="MAVLink 2 signing with this fleet key (default: the one `gcs keys init` wrote, else a new one for spawned vehicles)")

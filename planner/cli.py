@@ -26,20 +26,6 @@ from planner.similarity import SimilarityParams
 from planner.wind import scenarios as wind_scenarios
 
 
-def _non_negative_int(text: str) -> int:
-    value = int(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
-    return value
-
-
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
-
-
 def _plan_json(plans: list[UavPath], seconds: float) -> dict:
     return {
         "uavs": [
@@ -252,16 +238,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     plan = sub.add_parser("plan", help="plan every UAV of a scenario with A* (Algorithm 1)")
     plan.add_argument("scenario", help="scenario TOML file")
-    plan.add_argument("--wind-seed", type=_non_negative_int, default=None, help="seed of the wind scenario (default: the file's)")
+    plan.add_argument("--wind-seed", type=exits.non_negative_int, default=None, help="seed of the wind scenario (default: the file's)")
     plan.add_argument("--json", action="store_true", help="print the plan as JSON")
     plan.add_argument("--plot", metavar="FILE.png", help="draw wind, obstacles and paths (like the paper's Figure 3)")
     plan.set_defaults(func=cmd_plan)
 
     wind = sub.add_parser("wind", help="generate successive wind scenarios with the influence model")
     wind.add_argument("scenario", help="scenario TOML file")
-    wind.add_argument("--count", type=_positive_int, default=100, help="number of snapshots (default 100)")
+    wind.add_argument("--count", type=exits.positive_int, default=100, help="number of snapshots (default 100)")
     wind.add_argument("--out", required=True, help="output directory")
-    wind.add_argument("--wind-seed", type=_non_negative_int, default=None)
+    wind.add_argument("--wind-seed", type=exits.non_negative_int, default=None)
     wind.set_defaults(func=cmd_wind)
 
     scenario = sub.add_parser("scenario", help="scenario files: generate large ones")
@@ -269,13 +255,13 @@ def build_parser() -> argparse.ArgumentParser:
     gen = scenario_sub.add_parser("generate", help="a city on a street grid with the paper's wind model and many missions")
     gen.add_argument("--out", required=True, metavar="FILE.toml")
     gen.add_argument("--size", type=float, default=3000.0, help="side of the square world in metres (default 3000)")
-    gen.add_argument("--regions", type=_positive_int, default=30, help="wind regions per side (default 30)")
-    gen.add_argument("--uavs", type=_positive_int, default=250, help="number of UAVs (default 250)")
+    gen.add_argument("--regions", type=exits.positive_int, default=30, help="wind regions per side (default 30)")
+    gen.add_argument("--uavs", type=exits.positive_int, default=250, help="number of UAVs (default 250)")
     gen.add_argument("--block", type=float, default=100.0, help="street-grid block in metres (default 100)")
     gen.add_argument("--street", type=float, default=30.0, help="street width in metres (default 30)")
     gen.add_argument("--density", type=float, default=0.5, help="share of blocks with a building (default 0.5)")
     gen.add_argument("--spacing", type=float, default=20.0, help="least distance between two starts, or two goals (m, default 20)")
-    gen.add_argument("--seed", type=_non_negative_int, default=0)
+    gen.add_argument("--seed", type=exits.non_negative_int, default=0)
     gen.set_defaults(func=cmd_scenario_generate)
 
     db = sub.add_parser("db", help="the historical database: build (offline), query (online), stats")
@@ -284,10 +270,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     build = dbsub.add_parser("build", help="offline phase (IV.A): wind scenarios and A* paths for every UAV")
     build.add_argument("scenario")
-    build.add_argument("--count", type=_positive_int, default=100, help="number of wind scenarios (default 100)")
+    build.add_argument("--count", type=exits.positive_int, default=100, help="number of wind scenarios (default 100)")
     build.add_argument("--db", default=None, help=db_help)
-    build.add_argument("--workers", type=_positive_int, default=max(1, os.cpu_count() or 1), help="planning processes (default: one per core)")
-    build.add_argument("--wind-seed", type=_non_negative_int, default=None)
+    build.add_argument("--workers", type=exits.positive_int, default=max(1, os.cpu_count() or 1), help="planning processes (default: one per core)")
+    build.add_argument("--wind-seed", type=exits.non_negative_int, default=None)
     build.add_argument("--force", action="store_true", help="store every snapshot, even those the database already holds for this mission")
     build.add_argument("--dask", default=None, metavar="SCHEDULER", help="run the searches on this Dask cluster (tcp://HOST:8786) instead of local workers")
     build.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -298,10 +284,10 @@ def build_parser() -> argparse.ArgumentParser:
     query.add_argument("--db", default=None, help=db_help)
     source = query.add_mutually_exclusive_group()
     source.add_argument("--wind", metavar="FILE", help="current wind: .npy or .json speeds (e.g. from `planner wind`)")
-    source.add_argument("--wind-seed", type=_non_negative_int, default=None, help="current wind: the model's first snapshot for this seed")
-    query.add_argument("--wind-index", type=_non_negative_int, default=0, help="which scenario of a --wind file holding several")
+    source.add_argument("--wind-seed", type=exits.non_negative_int, default=None, help="current wind: the model's first snapshot for this seed")
+    query.add_argument("--wind-index", type=exits.non_negative_int, default=0, help="which scenario of a --wind file holding several")
     query.add_argument("--alpha", type=float, default=1.0, help="similarity weight decay alpha (default 1)")
-    query.add_argument("--z-max", type=_positive_int, default=8, help="largest similarity window z_max (default 8)")
+    query.add_argument("--z-max", type=exits.positive_int, default=8, help="largest similarity window z_max (default 8)")
     query.add_argument("--no-insert", action="store_true", help="do not store the corrected paths")
     query.add_argument("--json", action="store_true")
     query.add_argument("--plot", metavar="FILE.png", help="the four panels of the paper's Figures 4 and 5")

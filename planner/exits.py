@@ -77,3 +77,25 @@ def dispatch(parser: argparse.ArgumentParser, argv: list[str] | None = None) -> 
     """Parse the arguments and run the chosen subcommand (``func``) under `run`."""
     args = parser.parse_args(argv)
     return run(lambda: args.func(args))
+
+
+# argument types of the three commands: a bad value is an argparse error (exit 2, one line)
+def positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def non_negative_int(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+def positive_float(text: str) -> float:
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return value

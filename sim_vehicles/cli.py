@@ -32,23 +32,9 @@ COMMANDS = ("fly", "router", "avoider")
 CLOSE_TIMEOUT = 5.0  # s for the fleet's links to close at the end
 
 
-def _positive_float(text: str) -> float:
-    value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
-    return value
-
-
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
-    return value
-
-
 def add_fleet_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="scenario TOML file")
-    p.add_argument("--speedup", type=_positive_float, default=1.0, help="simulated seconds per wall second (default 1)")
+    p.add_argument("--speedup", type=exits.positive_float, default=1.0, help="simulated seconds per wall second (default 1)")
     p.add_argument("--base-port", type=int, default=None,
                    help="UDP layout base: API clients on P + i, ground stations on P + 10 (default PX4's 14540 / 14550)")
     p.add_argument("--avoider", default=DEFAULT_AVOIDER, choices=AVOIDER_NAMES, help=f"onboard avoider: {help_text()}")
@@ -68,7 +54,7 @@ def add_fleet_arguments(p: argparse.ArgumentParser) -> None:
                    help="where the ground station and API clients are (default 127.0.0.1); beyond loopback the vehicles "
                         "bind every interface and need --signing-key")
     p.add_argument("--stats", action="store_true", help="print the fleet's counters at the end (MAVLink traffic, rejected bus messages, separation losses)")
-    p.add_argument("--workers", type=_positive_int, default=None, metavar="N",
+    p.add_argument("--workers", type=exits.positive_int, default=None, metavar="N",
                    help="split the vehicles over N processes that share only zenoh (default: one per core, "
                         f"at most one per {workers.VEHICLES_PER_WORKER} vehicles)")
     add_zenoh_tls_arguments(p, "fleet")
