@@ -31,7 +31,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import machine  # noqa: E402
-from sim import free_base, run_irsim, start_missions  # noqa: E402
+from sim import free_base, run_irsim, scenario_for as sparse, start_missions  # noqa: E402
 
 from planner.scenario import parse_scenario  # noqa: E402
 from sim_vehicles import tracks  # noqa: E402
@@ -53,15 +53,6 @@ def dense(count: int):
             start, goal = (400.0 + 12.0 * i, 300.0 - 12.0 * j), (400.0 + 12.0 * i, 900.0 - 12.0 * j)
         uavs.append({"id": n + 1, "start": list(start), "goal": list(goal), "radius": 0.6, "max_speed": 5.0})
     return _scenario(f"dense-{count}", uavs)
-
-
-def sparse(count: int):
-    side = int(np.ceil(np.sqrt(count)))
-    uavs = []
-    for i in range(count):
-        x, y = 100 + (i % side) * 800 / max(side - 1, 1), 100 + (i // side) * 800 / max(side - 1, 1)
-        uavs.append({"id": i + 1, "start": [x, y], "goal": [min(x + 600, 990.0), y], "radius": 0.6, "max_speed": 5.0})
-    return _scenario(f"sparse-{count}", uavs)
 
 
 def _scenario(name: str, uavs: list[dict]):

@@ -55,8 +55,7 @@ def fly(scenario: Scenario, args: argparse.Namespace, say=print) -> int:
     fleet = None
     secrets = flight_secrets(args)
     if not is_loopback(args.gcs_listen) and secrets.signing_key is None:
-        if secrets.ephemeral is not None:
-            shutil.rmtree(secrets.ephemeral, ignore_errors=True)
+        secrets.discard()
         raise exits.CliError(f"--gcs-listen {args.gcs_listen} is beyond loopback: that needs MAVLink signing "
                              "(--signing-key, or `gcs keys init`; not --no-signing)")
     options = StationOptions(db=args.db, out=Path(args.out), speedup=args.speedup, live=not args.quiet,
@@ -79,8 +78,7 @@ def fly(scenario: Scenario, args: argparse.Namespace, say=print) -> int:
         finally:
             station.close()
     finally:
-        if secrets.ephemeral is not None:
-            shutil.rmtree(secrets.ephemeral, ignore_errors=True)  # this flight's own keys go with it
+        secrets.discard()  # this flight's own keys go with it
         if fleet is not None:
             for failure in fleet.failures():
                 print(f"error: {failure}", file=sys.stderr)
@@ -99,6 +97,11 @@ class FlightSecrets:
     zenoh: Credentials | None  # the station's zenoh credentials (None: plain loopback TCP)
     zenoh_directory: Path | None  # where they are, for spawned vehicles
     ephemeral: Path | None  # a directory made for this flight alone, removed after it
+
+    def discard(self) -> None:
+        """Remove the keys made for this flight alone (none else)."""
+        if self.ephemeral is not None:
+            shutil.rmtree(self.ephemeral, ignore_errors=True)
 
 
 def flight_secrets(args: argparse.Namespace) -> FlightSecrets:

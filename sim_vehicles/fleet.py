@@ -32,10 +32,10 @@ from sim_vehicles.clock import SimClock
 from sim_vehicles.dynamics import Status
 from sim_vehicles.endpoint import Endpoint, convert_positions
 from sim_vehicles.obstacles import Mover
+from sim_vehicles.tracks import MAX_AHEAD_S
 from sim_vehicles.vehicle import Vehicle
 from utm_protocol.bus import DEFAULT_ENDPOINT, Bus, make_config
 from utm_protocol.credentials import Credentials
-from sim_vehicles.tracks import MAX_AHEAD_S
 from utm_protocol.messages import Forecast, Mission, State, implausible
 from utm_protocol.ports import Ports
 
