@@ -304,12 +304,22 @@ class Endpoint:
 
     def tick(self, wall: float) -> None:
         """Send what is due: mission re-requests, the vehicle's events, heartbeat and streams (these only
-        on links a peer has spoken on lately: encoding telemetry nobody reads is most of a fleet's cost).
+        on links a peer has spoken on lately: encoding telemetry nobody reads is most of a fleet's cost),
+        as few datagrams per link as they fit in.
 
         Events go first: a streamed MISSION_CURRENT that already shows the mission complete must
         not overtake the MISSION_ITEM_REACHED of its last item (MAVSDK then reports the mission
         finished before it counts the item reached).
         """
+        for link in self.links:
+            link.start_batch()
+        try:
+            self._send_due(wall)
+        finally:
+            for link in self.links:
+                link.flush()
+
+    def _send_due(self, wall: float) -> None:
         for peer, msg in self.missions.poll(wall):
             peer.send(msg)
         self._check_datalink()

@@ -1,7 +1,9 @@
 """A software-in-the-loop fleet: a scenario's vehicles and dynamic obstacles in one process.
 
 One loop steps everything at the scenario's control rate in simulated time. Between steps it
-serves the vehicles' MAVLink links; at every step it drains the states heard on the zenoh bus
+serves the vehicles' MAVLink links, and during a step it answers the requests that arrived (every
+``ANSWER_EVERY`` vehicles handled), as PX4's MAVLink thread does beside its controllers, so that a
+mission upload's round trip never waits for a whole step of a large fleet; at every step it drains the states heard on the zenoh bus
 into the vehicles' tracks and the movers, steps them, and publishes their new states. Vehicles
 in one process still hear each other only over zenoh. The fleet also provides the world side
 of the bus: the wind.
@@ -18,7 +20,7 @@ and the announced one.
 from __future__ import annotations
 
 import collections
-import select
+import selectors
 import sys
 import threading
 import time
@@ -41,6 +43,7 @@ from utm_protocol.ports import Ports
 
 
 TICK_S = 0.01  # telemetry is sent at most 50 Hz (SET_MESSAGE_INTERVAL's cap): sending checked every 10 ms
+ANSWER_EVERY = 4  # vehicles handled between two looks for MAVLink requests during a step (a look costs microseconds)
 
 
 @dataclass
@@ -105,9 +108,12 @@ class Fleet:
         self.stop_event = threading.Event()
         self._next_mission_publish = 0.0
         self._published_mission: dict[int, int] = {}
-        self._sockets = [link.sock for e in self.endpoints for link in e.links]
-        self._endpoint_of = {link.sock.fileno(): e for e in self.endpoints for link in e.links}
+        self._selector = selectors.DefaultSelector()  # epoll on Linux: no limit of 1024 sockets, a look costs the same for 10 or 3000
+        for e in self.endpoints:
+            for link in e.links:
+                self._selector.register(link.sock, selectors.EVENT_READ, e)
         self._next_tick = 0.0
+        self._answered_s = 0.0  # wall s of MAVLink answered inside the part of a step being timed
 
     def _forecast(self, seq: int, t_effective: float, speeds: np.ndarray) -> Forecast:
         w = self.scenario.wind
@@ -141,6 +147,7 @@ class Fleet:
                     v.set_wind(self.wind)
 
     def close(self) -> None:
+        self._selector.close()
         for e in self.endpoints:
             e.close()
         self.bus.close()
@@ -154,10 +161,7 @@ class Fleet:
         as soon as it arrives; telemetry, heartbeats and re-requests go out every ``TICK_S``."""
         timeout = 0.0
         while True:
-            ready = select.select(self._sockets, [], [], timeout)[0] if self._sockets else []
-            wall = time.time()
-            for endpoint in {self._endpoint_of[sock.fileno()] for sock in ready}:
-                self._guarded(endpoint, endpoint.poll, wall)
+            wall = self._answer(timeout)
             if wall >= self._next_tick:
                 self._next_tick = wall + TICK_S
                 convert_positions(self.endpoints, wall)
@@ -167,8 +171,27 @@ class Fleet:
             if remaining <= 0:
                 return
             timeout = max(min(remaining, self._next_tick - time.time()), 0.0)
-            if not self._sockets:
+            if not self.endpoints:
                 time.sleep(timeout)
+
+    def _answer(self, timeout: float = 0.0) -> float:
+        """Handle what arrived on the links (waiting up to `timeout` for something); the wall time."""
+        ready = self._selector.select(timeout) if self.endpoints else []
+        wall = time.time()
+        for endpoint in {key.data for key, _ in ready}:
+            self._guarded(endpoint, endpoint.poll, wall)
+        return wall
+
+    def _answering(self, items: list):
+        """`items`, handling the MAVLink requests that arrived every ``ANSWER_EVERY`` of them."""
+        for k, item in enumerate(items, 1):
+            yield item
+            if k % ANSWER_EVERY == 0:
+                began = time.perf_counter()
+                self._answer()
+                spent = time.perf_counter() - began
+                self.profile["mavlink"] += spent
+                self._answered_s += spent
 
     def _guarded(self, endpoint: Endpoint, work, wall: float) -> None:
         """One vehicle's MAVLink work; a failure of its own is said once and never takes the other vehicles down."""
@@ -199,13 +222,13 @@ class Fleet:
         lap = self._lap("other", lap)
         self._deliver(heard, t)
         lap = self._lap("tracks", lap)
-        for v in self.vehicles:
+        for v in self._answering(self.vehicles):
             v.step(t, self.dt)
         lap = self._lap("vehicles", lap)
         for m in self.movers:
             m.step(t, self.dt)
         lap = self._lap("other", lap)
-        for v in self.vehicles:
+        for v in self._answering(self.vehicles):
             self.bus.publish_state(v.state())
         for m in self.movers:
             self.bus.publish_state(m.state())
@@ -220,9 +243,11 @@ class Fleet:
         self._lap("bus", lap)
 
     def _lap(self, part: str, since: float) -> float:
-        """Add the time since `since` to `part` of the step's cost (``profile``); the time now."""
+        """Add the time since `since` to `part` of the step's cost (``profile``), less the requests
+        answered meanwhile (counted as MAVLink's); the time now."""
         now = time.perf_counter()
-        self.profile[part] += now - since
+        self.profile[part] += now - since - self._answered_s
+        self._answered_s = 0.0
         return now
 
     def _deliver(self, heard: list[State], t: float) -> None:
@@ -235,7 +260,7 @@ class Fleet:
         where = np.array([s.position for s in heard])
         reach = np.array([s.radius for s in heard])
         believable = [implausible(s, t, MAX_AHEAD_S) is None for s in heard]  # the same for every vehicle here
-        for v in self.vehicles:
+        for v in self._answering(self.vehicles):
             gap = np.hypot(where[:, 0] - v.body.x, where[:, 1] - v.body.y)
             chosen = set(np.flatnonzero(gap <= v.tracks.sensing_range + reach).tolist())
             chosen.update(index[key] for key in v.tracks.keys if key in index)

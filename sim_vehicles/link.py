@@ -5,6 +5,11 @@ streams telemetry while someone is on the other end (``live``: a packet heard in
 ``PEER_TIMEOUT_S``); heartbeats always go out, so that a tool listening can find the vehicle. Every
 datagram is parsed robustly: garbage, truncated packets and bad checksums are counted and
 skipped, never raised.
+
+What a vehicle sends at one instant (its telemetry of a tick) can go as one datagram of several
+MAVLink packets, whole packets only and at most ``MAX_DATAGRAM`` bytes, as ArduPilot's packetised
+UDP does; MAVSDK, pymavlink (MAVProxy) and QGroundControl parse every packet of a datagram. A
+datagram costs a system call on each side, a packet only its encoding.
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 from utm_protocol import signing  # noqa: E402
 
 PEER_TIMEOUT_S = 5.0  # wall seconds: MAVSDK and QGroundControl heartbeat at 1 Hz
+MAX_DATAGRAM = 1200  # bytes of MAVLink packets in one datagram: under the MTU of any path, never fragmented
 
 
 class UdpLink:
@@ -37,7 +43,10 @@ class UdpLink:
         if secret is not None:
             signing.sign(self.mav, secret, link_id)
         self.bad_packets = 0
-        self.sent = 0
+        self.sent = 0  # MAVLink packets
+        self.datagrams = 0
+        self._batch: list[bytes] | None = None  # packets held for one datagram (``start_batch``)
+        self._batch_bytes = 0
         self.heard_at: float | None = None  # wall time of the last packet that parsed: someone is on the other end
 
     def live(self, wall: float) -> bool:
@@ -75,9 +84,30 @@ class UdpLink:
     def send(self, msg: Any) -> None:
         buf = msg.pack(self.mav)
         self.mav.seq = (self.mav.seq + 1) % 256
+        self.sent += 1
+        if self._batch is None:
+            self._sendto(buf)
+            return
+        if self._batch and self._batch_bytes + len(buf) > MAX_DATAGRAM:
+            self._sendto(b"".join(self._batch))
+            self._batch, self._batch_bytes = [], 0
+        self._batch.append(buf)
+        self._batch_bytes += len(buf)
+
+    def start_batch(self) -> None:
+        """Hold what is sent until ``flush``: it goes out in as few datagrams as fit."""
+        if self._batch is None:
+            self._batch, self._batch_bytes = [], 0
+
+    def flush(self) -> None:
+        batch, self._batch = self._batch, None
+        if batch:
+            self._sendto(b"".join(batch))
+
+    def _sendto(self, data: bytes) -> None:
         try:
-            self.sock.sendto(buf, self.remote)
-            self.sent += 1
+            self.sock.sendto(data, self.remote)
+            self.datagrams += 1
         except OSError:
             pass  # nobody listening (ECONNREFUSED on loopback): telemetry is fire-and-forget
 
