@@ -41,5 +41,5 @@ def test_a_batch_goes_as_few_datagrams_of_whole_packets_in_order():
     parser = mavlink.MAVLink(None)
     messages = [m for d in datagrams for m in parser.parse_buffer(d) or []]  # each datagram parses on its own
     assert [m.time_boot_ms for m in messages[:-1]] == list(range(60))
-    assert messages[-1].get_type() == "HEARTBEAT" and len(parser.parse_buffer(datagrams[-1]) or []) == 0  # already parsed
+    assert messages[-1].get_type() == "HEARTBEAT" and len(mavlink.MAVLink(None).parse_buffer(datagrams[-1])) == 1  # alone
     assert link.sent == 61 and link.datagrams == len(datagrams)
