@@ -3,6 +3,7 @@
   gcs demo                       the paper's IV.C experiment on embedded defaults
   gcs fly SCENARIO [--db URL] [--spawn-sitl] [--speedup X] [--out DIR] [--direct] [--time-limit S]
   gcs plan SCENARIO [--db URL] [--out DIR]
+  gcs replay OUT_DIR [--map PORT] [--speed X]   a finished flight again, on the live map
   gcs keys init | issue NAME --role R  the fleet's MAVLink signing key and zenoh credentials
 
 Exit statuses: `planner.exits` (0 every UAV reached its target, 1 a UAV did not, 2 bad input,
@@ -52,6 +53,8 @@ def fly(scenario: Scenario, args: argparse.Namespace, say=print) -> int:
     from utm_protocol.bus import default_endpoint
     from utm_protocol.ports import is_loopback
 
+    from gcs.mapview import StationFeed
+
     fleet = None
     secrets = flight_secrets(args)
     if not is_loopback(args.gcs_listen) and secrets.signing_key is None:
@@ -72,10 +75,15 @@ def fly(scenario: Scenario, args: argparse.Namespace, say=print) -> int:
             options.gcs_port, options.gcs_listen = args.gcs_port, args.gcs_listen
             options.zenoh_connect = args.zenoh_connect or [default_endpoint(secrets.zenoh)]
         station = GroundStation(scenario, options, say)
+        live_map = None
         try:
+            if args.map is not None:
+                live_map = serve_map(StationFeed(station), args.map, say)
             station.connect()
             data = station.run(direct=args.direct, time_limit=args.time_limit)
         finally:
+            if live_map is not None:
+                live_map.stop()
             station.close()
     finally:
         secrets.discard()  # this flight's own keys go with it
@@ -89,6 +97,15 @@ def fly(scenario: Scenario, args: argparse.Namespace, say=print) -> int:
     if data["interrupted"]:
         return exits.INTERRUPTED
     return exits.OK if data["all_reached"] and not any(u["separation_violations"] for u in data["uavs"]) else exits.MISSION_FAILED
+
+
+def serve_map(source, port: int, say):
+    """The live map of `source` on 127.0.0.1:`port` (``gcs.livemap``), started."""
+    from gcs.livemap import MapServer
+
+    live_map = MapServer(source, port).start()
+    say(f"live map: {live_map.url} (open it in a browser; it needs no internet)")
+    return live_map
 
 
 @dataclass
@@ -203,6 +220,30 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return fly(scenario, args)
 
 
+def cmd_replay(args: argparse.Namespace) -> int:
+    import time
+
+    from gcs.replay import ReplaySource, load_flight
+
+    flight = load_flight(Path(args.out_dir))
+    source = ReplaySource(flight, args.speed, loop=args.loop)
+    live_map = serve_map(source, args.map if args.map is not None else 5006, print)
+    print(f"replaying {flight.scenario.name}: {flight.duration:.1f} s of flight at {args.speed:g}x "
+          f"({flight.duration / args.speed:.1f} s){', looped' if args.loop else ''}; Ctrl-C stops")
+    said = False
+    try:
+        while True:
+            if source.finished() and not said:
+                said = True
+                print("replay finished: the map shows the end of the flight until Ctrl-C")
+            time.sleep(0.2)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        live_map.stop()
+    return 0
+
+
 def cmd_plan(args: argparse.Namespace) -> int:
     from gcs.mission import write_plans
 
@@ -245,6 +286,11 @@ def build_parser() -> argparse.ArgumentParser:
                        help="fly the first plan whatever the wind forecasts say (the baseline of the dynamic-wind experiment)")
         p.add_argument("--direct", action="store_true",
                        help="no path planning: each mission is the goal alone, the avoider steers straight at it (paper IV.D)")
+        map_option(p)
+
+    def map_option(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--map", nargs="?", type=exits.port_number, const=5006, default=None, metavar="PORT",
+                       help="serve the live traffic map on http://127.0.0.1:PORT/ (default port 5006)")
 
     demo = sub.add_parser("demo", help="the paper's IV.C experiment on embedded defaults")
     flight_options(demo, 50.0)
@@ -283,6 +329,13 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--wind-seed", type=int, default=None)
     plan.add_argument("--out", default="gcs-output")
     plan.set_defaults(func=cmd_plan)
+
+    replay = sub.add_parser("replay", help="replay a finished flight from its output directory on the live map")
+    replay.add_argument("out_dir", help="the flight's output directory (report.json, scenario.toml, uav*.tlog)")
+    map_option(replay)
+    replay.add_argument("--speed", type=exits.positive_float, default=10.0, help="flight seconds per wall second (default 10)")
+    replay.add_argument("--loop", action="store_true", help="start over at the end (default: the last instant stays on the map)")
+    replay.set_defaults(func=cmd_replay)
     return parser
 
 

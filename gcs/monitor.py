@@ -63,6 +63,21 @@ class UavRecord:
     expected: np.ndarray | None = None  # a mission being uploaded by this station (a replan), not yet its plan
     foreign: set = field(default_factory=set)  # what others changed that was reported already
     hold_seconds: float = 0.0
+    status_log: list[tuple[float, str]] = field(default_factory=list)  # (flight time, ``activity``) at each change
+    plan_log: list[tuple[float, np.ndarray]] = field(default_factory=list)  # (flight time, plan) at each (re)plan
+
+    @property
+    def activity(self) -> str:
+        """What the UAV is doing, as the map and the replay say it: on ground, flying, holding, arrived, crashed or lost."""
+        if self.crash_confirmed or self.status == "crashed":
+            return "crashed"
+        if self.lost:
+            return "lost"
+        if self.finished is not None or self.status == "done":
+            return "arrived"
+        if self.holding_since is not None:
+            return "holding"
+        return "flying" if self.started is not None and self.status in ("flying", "armed") else "on ground"
 
     @property
     def outcome(self) -> str:
@@ -87,6 +102,9 @@ class Monitor:
                  speedup: float = 1.0) -> None:
         self.scenario, self.client, self.wind, self.lost_after = scenario, client, wind, lost_after
         self.uavs = {u.id: UavRecord(u.id, u.radius, np.asarray(plans[u.id])) for u in scenario.uavs if u.id in plans}
+        for record in self.uavs.values():
+            record.plan_log.append((0.0, record.planned))
+            record.status_log.append((0.0, record.activity))
         self.winds: list[tuple[float, np.ndarray]] = [(0.0, np.asarray(wind, dtype=float))]  # (simulated t it takes effect, speeds)
         self.obstacles: dict[int, list[tuple[float, float, float]]] = {}
         self._latest: dict[tuple[str, int], State] = {}
@@ -120,6 +138,7 @@ class Monitor:
             record.superseded.append(record.planned)
             record.planned = np.asarray(waypoints, dtype=float)
             record.replans += 1
+            record.plan_log.append((round(self.flight_time(), 2), record.planned))
 
     def expect_mission(self, uav_id: int, waypoints: np.ndarray | None) -> None:
         """This station is about to upload `waypoints` to the UAV (a replan): that mission is not someone else's."""
@@ -160,6 +179,13 @@ class Monitor:
             elif not holding and record.holding_since is not None:
                 record.hold_seconds += now - record.holding_since
                 record.holding_since = None
+            self._log_activity(record)
+
+    def _log_activity(self, record: UavRecord) -> None:
+        """Keep the UAV's activity when it changes (the replay's statuses)."""
+        activity = record.activity
+        if record.status_log[-1][1] != activity:
+            record.status_log.append((round(self.flight_time(), 2), activity))
 
     def hold_seconds(self, uav_id: int) -> float:
         record = self.uavs[uav_id]
@@ -220,6 +246,7 @@ class Monitor:
             if s.status == "crashed" and not record.crash_reason:
                 record.crash_reason = BUS_CRASH  # not an outcome until the vehicle's own MAVLink confirms it
             record.status = s.status
+            self._log_activity(record)
             self._separations(s)
 
     def _clearances(self, record: UavRecord, s: State) -> None:
@@ -275,6 +302,7 @@ class Monitor:
                 elif record.lost and silent <= limit:
                     record.lost = False  # its heartbeat is back: the flight goes on for it
                     self.note(f"UAV {uav_id} back: its heartbeat came again after {now - record.lost_at:.1f} s")
+                self._log_activity(record)
 
     def finished(self) -> bool:
         return all(r.outcome != "unfinished" for r in self.uavs.values())

@@ -76,6 +76,33 @@ def report(monitor: Monitor, scenario: Scenario, planning: dict) -> dict:
     }
 
 
+TIMELINE_STEP_S = 0.5  # a dynamic obstacle's track in the timeline: one point per this many flight seconds
+
+
+def timeline(monitor: Monitor) -> dict:
+    """What a replay needs beyond the telemetry logs (``gcs replay``): the vehicles' clock at flight
+    time 0 (a tlog's ``time_boot_ms`` / 1000 minus it is flight time), the wind snapshots, each UAV's
+    activities and plans as they changed, and the dynamic obstacles' tracks. Times are flight time."""
+    began = monitor.began if monitor.began is not None else 0.0
+    obstacles = {}
+    for ident, track in monitor.obstacles.items():
+        kept, last = [], -math.inf
+        for t, x, y in track:
+            if t - last >= TIMELINE_STEP_S:
+                kept.append([round(t - began, 2), round(x, 2), round(y, 2)])
+                last = t
+        obstacles[str(ident)] = kept
+    return {
+        "flight_start_vehicle_s": began,
+        "flight_end_s": round(monitor.flight_time(), 2),
+        "winds": [{"t": round(max(t - began, 0.0), 2) if t > 0 else 0.0, "speeds": np.round(speeds, 3).tolist()} for t, speeds in monitor.winds],
+        "uavs": {str(uav_id): {"activity": [[t, a] for t, a in r.status_log],
+                               "plans": [{"t": t, "waypoints": np.round(np.asarray(w), 2).tolist()} for t, w in r.plan_log]}
+                 for uav_id, r in sorted(monitor.uavs.items())},
+        "obstacles": obstacles,
+    }
+
+
 def write_report(out: Path, data: dict) -> Path:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(strict(data), indent=2, allow_nan=False))

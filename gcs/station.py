@@ -11,6 +11,7 @@ straight at it (the "DRL alone" runs of paper IV.D, Figures 7 and 8).
 
 from __future__ import annotations
 
+import shutil
 import struct
 import threading
 import time
@@ -28,7 +29,7 @@ from gcs.link import LinkError, MavlinkClient
 from gcs.mission import mission_items, same_mission, write_plans
 from gcs.monitor import Monitor
 from gcs.replanning import Replanner
-from gcs.report import report, trajectory_figure, write_report
+from gcs.report import report, timeline, trajectory_figure, write_report
 from planner import exits
 from planner.database import open_store
 from planner.exits import CliError
@@ -36,6 +37,7 @@ from planner.outputs import say_created
 from planner.geometry import polyline_length
 from planner.scenario import Scenario
 from planner.service import PlanningService, PlanResult
+from planner.world import Raster
 from utm_protocol.bus import DEFAULT_ENDPOINT, Bus, make_config, zenoh_error
 from utm_protocol.credentials import Credentials
 from utm_protocol.liveness import heartbeat_period
@@ -108,6 +110,7 @@ class GroundStation:
         self.client: MavlinkClient | None = None
         self.bus: Bus | None = None
         self.monitor: Monitor | None = None
+        self.planned_wind: np.ndarray | None = None  # the field the first plan was made for (the live map shows it before take-off)
         self._pending: list = []
         self._forecasts: list[Forecast] = []  # heard before the flight; the replanner takes them at the start
         self.replanner: Replanner | None = None
@@ -282,6 +285,7 @@ class GroundStation:
         (default `flight_time_limit`), when the unfinished ones are reported so.
         """
         wind, source = self.current_wind()
+        self.planned_wind = wind
         self.say(f"wind: {source}; {len(self.scenario.world.strong_regions(wind))} regions above zeta = {self.scenario.wind.zeta:g} m/s")
         if direct:
             paths = direct_paths(self.scenario)
@@ -378,6 +382,20 @@ class GroundStation:
         for e in self.history.dropped:
             self.monitor.note(f"history: plan {e['plan_id']} ({e['what']}) taken out: forecast {e['forecast_seq']} proved false")
 
+    def _copy_scenario(self, out: Path) -> Path:
+        """The scenario (and the rasters it names) beside the report: with the tlogs, all that `gcs replay` needs."""
+        copy = out / "scenario.toml"
+        source = self.scenario.path
+        if not source.is_file() or source.resolve() == copy.resolve():
+            return copy
+        out.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(source, copy)
+        for raster in (o for o in self.scenario.obstacles if isinstance(o, Raster)):
+            if raster.source and not Path(raster.source).is_absolute() and (source.parent / raster.source).is_file():
+                (out / raster.source).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(source.parent / raster.source, out / raster.source)
+        return copy
+
     def outputs(self, monitor: Monitor, wind: np.ndarray, paths: dict[int, np.ndarray], planning: dict, direct: bool = False) -> dict:
         out = self.options.out
         data = report(monitor, self.scenario, planning)
@@ -392,8 +410,11 @@ class GroundStation:
         title = "flown trajectories, no path planning (direct)" if direct else "flown trajectories (planned dashed)"
         if monitor.interrupted:
             title += ", interrupted"
+        data["timeline"] = timeline(monitor)
+        scenario_copy = self._copy_scenario(out)
         data["files"] = {
             "report": str(out / "report.json"),
+            "scenario": str(scenario_copy),
             "figure": str(trajectory_figure(out / "trajectories.png", monitor, self.scenario, wind, title)),
             "plans": [str(p) for p in write_plans(out, self.scenario, paths)],
             "tlogs": [str(out / f"uav{i}.tlog") for i in sorted(self._tlogs)],

@@ -36,6 +36,12 @@ class LocalFrame:
         e, n, u = pymap3d.geodetic2enu(lat, lon, self.alt0 if alt is None else alt, self.lat0, self.lon0, self.alt0)
         return float(e), float(n), float(u)
 
+    def to_local_many(self, lat: np.ndarray, lon: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(x east, y north) of arrays of geodetic points at the origin's altitude, in one pymap3d call."""
+        lat = np.asarray(lat, float)
+        e, n, _ = pymap3d.geodetic2enu(lat, np.asarray(lon, float), np.full_like(lat, self.alt0), self.lat0, self.lon0, self.alt0)
+        return np.atleast_1d(e), np.atleast_1d(n)
+
     def to_int(self, x: float, y: float) -> tuple[int, int]:
         """MAVLink's lat/lon x 1e7 of local (x, y)."""
         lat, lon, _ = self.to_geodetic(x, y)

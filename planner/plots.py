@@ -12,18 +12,10 @@ import matplotlib.patches as mpatches  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from planner.colours import OBSTACLE_COLOUR, WIND_COLOUR_MAP, uav_colour  # noqa: E402,F401 (the figures' scheme)
 from planner.scenario import Scenario  # noqa: E402
 from planner.world import Circle, Polygon, Raster, Rectangle, region_rectangles  # noqa: E402
 
-WIND_COLOUR_MAP = "Blues"
-# one colour per UAV, kept apart from the wind's blues (no blue or cyan among them)
-UAV_COLOURS = ("#d62728", "#ff7f0e", "#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#bcbd22", "#7f7f7f")
-OBSTACLE_COLOUR = "black"
-
-
-def uav_colour(index: int) -> str:
-    """The colour of the scenario's index-th UAV, in every picture."""
-    return UAV_COLOURS[index % len(UAV_COLOURS)]
 
 
 def strong_wind_handle(scenario: Scenario) -> mpatches.Patch:

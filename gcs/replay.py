@@ -1,0 +1,151 @@
+"""Replays of finished flights on the live map (issue: live map; ``gcs replay OUT_DIR``).
+
+A flight's output directory holds all a replay needs: ``scenario.toml`` (the world), the station's
+telemetry logs ``uav<N>.tlog`` (MAVProxy's format: each UAV's GLOBAL_POSITION_INT, whose
+``time_boot_ms`` is the vehicles' clock) and ``report.json``, whose ``timeline`` gives the
+vehicles' clock at flight time 0, the wind snapshots, each UAV's activities and plans as they
+changed and the dynamic obstacles' tracks, and whose ``events`` the events. ``ReplaySource`` plays
+them back as ``gcs.mapview`` frames at a chosen speed.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from gcs.mapview import FlightFrame, UavView, world_view
+from gcs.mission import frame_of
+from planner.exits import CliError
+from planner.scenario import Scenario, ScenarioError, load_scenario
+
+
+class ReplayError(CliError):
+    """The directory does not hold a finished flight."""
+
+
+@dataclass
+class Flight:
+    scenario: Scenario
+    report: dict
+    tracks: dict[int, np.ndarray]  # per UAV, rows (flight time, x, y, heading) from its tlog
+    duration: float  # flight seconds
+
+    @property
+    def timeline(self) -> dict:
+        return self.report["timeline"]
+
+
+def read_tlog(path: Path, scenario: Scenario, start_vehicle_s: float) -> np.ndarray:
+    """A UAV's positions from its tlog: rows (flight time, x, y, heading in ENU rad)."""
+    from pymavlink import mavutil
+
+    frame = frame_of(scenario)
+    rows = []
+    log = mavutil.mavlink_connection(str(path), dialect="common", robust_parsing=True)
+    try:
+        while (msg := log.recv_match(type="GLOBAL_POSITION_INT")) is not None:
+            heading = math.radians(90.0 - msg.hdg / 100.0) if msg.hdg != 65535 else 0.0
+            rows.append((msg.time_boot_ms / 1000.0 - start_vehicle_s, msg.lat / 1e7, msg.lon / 1e7, heading))
+    finally:
+        log.close()
+    track = np.array(rows, dtype=float).reshape(-1, 4)
+    if len(track):
+        track[:, 1], track[:, 2] = frame.to_local_many(track[:, 1], track[:, 2])
+    return track[np.argsort(track[:, 0], kind="stable")]
+
+
+def load_flight(out_dir: Path) -> Flight:
+    """The finished flight in `out_dir`; ``ReplayError`` naming what is missing or unreadable."""
+    if not out_dir.is_dir():
+        raise ReplayError(f"{out_dir}: no such directory (give a flight's --out directory)")
+    report_path, scenario_path = out_dir / "report.json", out_dir / "scenario.toml"
+    for needed in (report_path, scenario_path):
+        if not needed.is_file():
+            raise ReplayError(f"{out_dir}: no {needed.name}; is it the output directory of a finished `gcs fly` or `gcs demo`?")
+    try:
+        report = json.loads(report_path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ReplayError(f"{report_path}: not a readable report ({exc})") from None
+    if not isinstance(report, dict) or not isinstance(report.get("timeline"), dict):
+        raise ReplayError(f"{report_path}: no timeline (a report of an earlier release, or not a flight report)")
+    try:
+        scenario = load_scenario(scenario_path)
+    except ScenarioError as exc:
+        raise ReplayError(str(exc)) from None
+    start = float(report["timeline"].get("flight_start_vehicle_s") or 0.0)
+    tracks = {}
+    for uav in scenario.uavs:
+        tlog = out_dir / f"uav{uav.id}.tlog"
+        if tlog.is_file():
+            tracks[uav.id] = read_tlog(tlog, scenario, start)
+    if not tracks:
+        raise ReplayError(f"{out_dir}: no telemetry log (uav<N>.tlog) of any UAV of {scenario.name}")
+    end = report["timeline"].get("flight_end_s")
+    if not isinstance(end, (int, float)):  # the telemetry goes on after the flight while the station writes its outputs
+        end = max([float(t[-1, 0]) for t in tracks.values() if len(t)] + [0.0])
+    return Flight(scenario, report, tracks, float(end))
+
+
+def _last_at(entries: list, t: float, key=lambda e: e[0]):
+    """The last of time-ordered `entries` at or before t (None if none)."""
+    chosen = None
+    for entry in entries:
+        if key(entry) > t + 1e-9:
+            break
+        chosen = entry
+    return chosen
+
+
+class ReplaySource:
+    """``gcs.mapview`` frames of a finished flight, `speed` flight seconds per wall second."""
+
+    def __init__(self, flight: Flight, speed: float = 10.0, loop: bool = False) -> None:
+        self.flight, self.speed, self.loop = flight, speed, loop
+        self.world = world_view(flight.scenario)
+        self.began = time.time()
+        timeline = flight.timeline
+        self.winds = [(float(w["t"]), np.asarray(w["speeds"], dtype=float)) for w in timeline.get("winds", [])]
+        self.uavs = timeline.get("uavs", {})
+        self.obstacles = {int(k): np.asarray(v, dtype=float).reshape(-1, 3) for k, v in timeline.get("obstacles", {}).items()}
+        self.events = sorted((e for e in flight.report.get("events", []) if isinstance(e.get("flight_time_s"), (int, float))),
+                             key=lambda e: e["flight_time_s"])
+
+    def now(self) -> float:
+        t = (time.time() - self.began) * self.speed
+        duration = max(self.flight.duration, 1e-6)
+        return t % duration if self.loop else min(t, duration)
+
+    def finished(self) -> bool:
+        return not self.loop and (time.time() - self.began) * self.speed >= self.flight.duration
+
+    def frame(self) -> FlightFrame:
+        return self.frame_at(self.now())
+
+    def frame_at(self, t: float) -> FlightFrame:
+        frame = FlightFrame(t, winds=[w for w in self.winds if w[0] <= t + 1e-9] or self.winds[:1],
+                            events=[e for e in self.events if e["flight_time_s"] <= t])
+        for uav_id, track in self.flight.tracks.items():
+            k = int(np.searchsorted(track[:, 0], t, side="right"))
+            entry = self.uavs.get(str(uav_id), {})
+            plans = [p for p in entry.get("plans", []) if p["t"] <= t + 1e-9]
+            if plans:
+                frame.plans[uav_id] = np.asarray(plans[-1]["waypoints"], dtype=float)
+                frame.superseded[uav_id] = [np.asarray(p["waypoints"], dtype=float) for p in plans[:-1]]
+                frame.plan_version += len(plans) - 1
+            frame.trails[uav_id] = track[:k, :3]
+            if k == 0:
+                continue
+            _, x, y, heading = track[k - 1]
+            activity = _last_at(entry.get("activity", []), t)
+            frame.uavs.append(UavView(uav_id, float(x), float(y), float(heading), activity[1] if activity else "flying"))
+        for ident, points in sorted(self.obstacles.items()):
+            k = int(np.searchsorted(points[:, 0], t, side="right"))
+            if k:
+                radius = next((o.radius for o in self.flight.scenario.dynamic_obstacles if o.id == ident), 1.0)
+                frame.obstacles.append((ident, float(points[k - 1, 1]), float(points[k - 1, 2]), float(radius)))
+        return frame

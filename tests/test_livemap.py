@@ -1,0 +1,155 @@
+"""The live traffic map in a real browser (headless Chromium), during a spawned flight and in its replay."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gcs.livemap import MapServer
+from gcs.mapview import FlightFrame, UavView, world_view
+from planner.colours import uav_colour
+from planner.scenario import load_scenario
+from tests.helpers.browser import chromium, loaded_from_elsewhere, open_page, page_data, page_text, wait_page_data
+from tests.helpers.paths import ROOT, SCENARIOS
+from tests.helpers.processes import free_port, stop_process
+
+
+def _positions(data: dict) -> dict[int, tuple[float, float]]:
+    return {int(i): (x, y) for i, x, y in zip(data["id"], data["x"], data["y"])}
+
+
+def _moved(first: dict, second: dict) -> dict[int, float]:
+    a, b = _positions(first), _positions(second)
+    return {i: math.dist(a[i], b[i]) for i in a if i in b}
+
+
+def _screenshot(driver, tmp_path: Path, name: str) -> Path:
+    """Saved in the test's directory, or where UTM_MAP_SCREENSHOTS says (the README's pictures are made so)."""
+    folder = Path(os.environ.get("UTM_MAP_SCREENSHOTS", tmp_path))
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / name
+    driver.save_screenshot(str(path))
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    return path
+
+
+@pytest.mark.fleet
+def test_the_map_follows_a_spawned_flight_and_replays_it(tmp_path):
+    port, out = free_port(), tmp_path / "out"
+    flight = subprocess.Popen(
+        [sys.executable, "-m", "gcs", "fly", str(SCENARIOS / "paper.toml"), "--spawn-sitl", "--speedup", "10", "--quiet",
+         "--db", str(tmp_path / "history.sqlite"), "--build-db", "12", "--out", str(out), "--map", str(port)],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    origin = f"http://127.0.0.1:{port}/"
+    try:
+        with chromium() as browser:
+            open_page(browser, origin, timeout=120)
+            regions = wait_page_data(browser, "regions", lambda d: "x" in d["hatch"], 60, "a strong-wind region")
+            strong = [i for i, h in enumerate(regions["hatch"]) if h == "x"]
+            assert all(regions["speed"][i] > 7.0 for i in strong)  # paper.toml: zeta = 7 m/s
+            plans = wait_page_data(browser, "plans", lambda d: len(d["xs"]) == 3, 120, "the three planned paths")
+            assert all(len(xs) >= 2 for xs in plans["xs"]) and sorted(plans["uav"]) == [1, 2, 3]
+            first = wait_page_data(browser, "uavs", lambda d: d["status"].count("flying") == 3, 120, "three UAVs flying")
+            time.sleep(2.0)
+            second = page_data(browser, "uavs")
+            assert all(d > 5.0 for d in _moved(first, second).values()), (first, second)  # 2 s at 10x: tens of metres
+            assert len(page_data(browser, "trails")["x"]) > 3
+            assert loaded_from_elsewhere(browser, origin) == []
+            _screenshot(browser, tmp_path, "live-map.png")
+        output, _ = flight.communicate(timeout=300)
+        assert flight.returncode == 0, output
+        assert "live map: " + origin in output
+    finally:
+        stop_process(flight)
+
+    replay_port = free_port()
+    replay = subprocess.Popen([sys.executable, "-m", "gcs", "replay", str(out), "--map", str(replay_port), "--speed", "30"],
+                              cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        with chromium() as browser:
+            open_page(browser, f"http://127.0.0.1:{replay_port}/")
+            first = wait_page_data(browser, "uavs", lambda d: d["status"].count("flying") == 3, 60, "the replay's three UAVs flying")
+            time.sleep(1.5)
+            assert all(d > 5.0 for d in _moved(first, page_data(browser, "uavs")).values())
+            assert len(page_data(browser, "plans")["xs"]) == 3
+            wait_page_data(browser, "uavs", lambda d: d["status"].count("arrived") == 3, 60, "every UAV arrived at the end")
+            assert "reached its target" in page_text(browser, "events")
+    finally:
+        stop_process(replay)
+
+
+class Swarm:
+    """250 UAVs on circles, a frame whenever the page asks; `t` is wall seconds since `t0` (the latency probe)."""
+
+    def __init__(self, count: int = 250) -> None:
+        self.scenario = load_scenario(SCENARIOS / "paper.toml")
+        self.count, self.t0 = count, time.time()
+        angles = np.linspace(0, 2 * math.pi, count, endpoint=False)
+        self.centres = np.c_[500 + 350 * np.cos(angles), 500 + 350 * np.sin(angles)]
+        ids = list(range(1, count + 1))
+        spots = {i: (float(x), float(y)) for i, (x, y) in zip(ids, self.centres)}
+        self.world = dataclasses.replace(world_view(self.scenario), uav_ids=ids, colours={i: uav_colour(i - 1) for i in ids},
+                                         starts=spots, goals=spots)
+        self.trails: dict[int, list] = {i: [] for i in self.world.uav_ids}
+
+    def frame(self) -> FlightFrame:
+        t = time.time() - self.t0
+        frame = FlightFrame(round(t, 1), winds=[(0.0, self.scenario.current_wind())])
+        phase = t * 0.2
+        for k, (cx, cy) in enumerate(self.centres):
+            x, y = cx + 40 * math.cos(phase + k), cy + 40 * math.sin(phase + k)
+            self.trails[k + 1].append((t, x, y))
+            frame.uavs.append(UavView(k + 1, x, y, phase + k + math.pi / 2, "flying"))
+            frame.trails[k + 1] = self.trails[k + 1]
+        return frame
+
+
+MEASURE = """
+const [T0, seconds] = [arguments[0], arguments[1]];
+const done = arguments[arguments.length - 1];
+const status = Bokeh.documents[0].get_model_by_name('status');
+let frames = 0, updates = 0, last = status.text;
+const latencies = [];
+const began = performance.now();
+function tick() {
+  frames++;
+  if (status.text !== last) {
+    last = status.text;
+    updates++;
+    const m = /flight time ([0-9.]+) s/.exec(last);
+    if (m) latencies.push(Date.now() / 1000 - (T0 + parseFloat(m[1])));
+  }
+  if (performance.now() - began < seconds * 1000) requestAnimationFrame(tick);
+  else done({frames: frames, updates: updates, seconds: (performance.now() - began) / 1000, latencies: latencies});
+}
+requestAnimationFrame(tick);
+"""
+
+
+def test_a_page_of_250_uavs_keeps_up(tmp_path):
+    swarm = Swarm(250)
+    server = MapServer(swarm, free_port()).start()
+    try:
+        with chromium() as browser:
+            open_page(browser, server.url)
+            wait_page_data(browser, "uavs", lambda d: len(d["id"]) == 250, 30, "250 UAVs")
+            browser.set_script_timeout(60)
+            got = browser.execute_async_script(MEASURE, swarm.t0, 6.0)
+            _screenshot(browser, tmp_path, "live-map-250.png")
+    finally:
+        server.stop()
+    fps, rate = got["frames"] / got["seconds"], got["updates"] / got["seconds"]
+    latency = np.percentile(got["latencies"], [50, 90]) if got["latencies"] else [math.inf, math.inf]
+    print(f"\n250 UAVs in headless Chromium: {fps:.1f} frames/s, {rate:.1f} updates/s, "
+          f"update latency p50 {latency[0] * 1e3:.0f} ms, p90 {latency[1] * 1e3:.0f} ms")
+    assert rate >= 2.0  # a frame every UPDATE_S = 0.25 s is 4/s
+    assert fps >= 10.0
+    assert latency[0] < 0.5
