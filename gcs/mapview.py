@@ -12,6 +12,7 @@ station in flight; ``gcs.replay`` makes them from a finished flight's files. No 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Protocol, Sequence
@@ -63,6 +64,24 @@ class FlightFrame:
     winds: list[tuple[float, np.ndarray]] = field(default_factory=list)  # (flight time it takes effect, speeds)
     events: list[dict] = field(default_factory=list)  # {"flight_time_s", "text"}
     plan_version: int = 0  # changes whenever a plan does
+
+
+def replan_events(replans: list[dict]) -> list[dict]:
+    """The replanning report's answers (``ReplanRecord`` as dicts) as events of the map's list."""
+    events = []
+    for r in replans:
+        latency = f", {r['latency_s'] * 1e3:.0f} ms" if isinstance(r.get("latency_s"), (int, float)) else ""
+        length = f", {r['length_m']:g} m" if r.get("length_m") else ""
+        detail = f" ({r['detail']})" if r.get("detail") else ""
+        events.append({"flight_time_s": r.get("flight_time_s"),
+                       "text": f"UAV {r.get('uav')} for forecast {r.get('forecast_seq')}: {r.get('source')}{latency}{length}{detail}"})
+    return events
+
+
+def merged(*event_lists: list[dict]) -> list[dict]:
+    """Events of several lists in flight-time order (those without a time first)."""
+    return sorted((e for events in event_lists for e in events),
+                  key=lambda e: e["flight_time_s"] if isinstance(e.get("flight_time_s"), (int, float)) else -math.inf)
 
 
 class FrameSource(Protocol):
@@ -125,6 +144,9 @@ class StationFeed:
             winds = [(max(t - began, 0.0) if t > 0 else 0.0, speeds) for t, speeds in monitor.winds]
             events = list(monitor.events)
             t = monitor.flight_time()
+        replanner = getattr(self.station, "replanner", None)
+        if replanner is not None:
+            events = merged(events, replan_events([dataclasses.asdict(r) for r in list(replanner.records)]))
         frame = FlightFrame(t, winds=winds, events=events)
         for uav_id, record in records:
             frame.plans[uav_id] = record.planned

@@ -115,6 +115,7 @@ class Monitor:
         self.interrupted = False
         self.speedup = speedup
         self._clock: tuple[float, float] | None = None  # (simulated t, wall time) of the latest state believed
+        self._overlapping: set[frozenset] = set()  # pairs whose discs overlap now (``_alert``)
         self.disbelieved = 0  # states claiming a time ahead of the vehicles' clock, or an impossible speed
 
     def add_wind(self, t_effective: float, speeds: np.ndarray) -> None:
@@ -273,6 +274,19 @@ class Monitor:
                     record.min_separation_obstacle = min(record.min_separation_obstacle, gap)
                 if gap < 0 and a.status in ("flying", "armed") and record.started is not None:
                     record.separation_violations += 1  # holding and loitering in the air count as flying
+            self._alert(s, key, other, gap)
+
+    def _alert(self, s: State, key: tuple[str, int], other: State, gap: float) -> None:
+        """An event when two objects in the air begin to overlap (once per encounter)."""
+        pair = frozenset(((s.kind, s.id), key))
+        if gap >= 0:
+            self._overlapping.discard(pair)
+            return
+        flying = [x for x in (s, other) if x.kind == "vehicle" and x.id in self.uavs and x.status in ("flying", "armed")]
+        if flying and pair not in self._overlapping:
+            self._overlapping.add(pair)
+            names = " and ".join(f"{'UAV' if x.kind == 'vehicle' else 'obstacle'} {x.id}" for x in sorted((s, other), key=lambda x: (x.kind, x.id)))
+            self.note(f"separation lost: {names} overlap by {-gap:.2f} m", s.t)
 
     def check_links(self) -> None:
         """Mark silent vehicles lost; note crashes the vehicles reported over MAVLink."""

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gcs.mapview import FlightFrame, UavView, world_view
+from gcs.mapview import FlightFrame, UavView, merged, replan_events, world_view
 from gcs.mission import frame_of
 from planner.exits import CliError
 from planner.scenario import Scenario, ScenarioError, load_scenario
@@ -112,8 +112,8 @@ class ReplaySource:
         self.winds = [(float(w["t"]), np.asarray(w["speeds"], dtype=float)) for w in timeline.get("winds", [])]
         self.uavs = timeline.get("uavs", {})
         self.obstacles = {int(k): np.asarray(v, dtype=float).reshape(-1, 3) for k, v in timeline.get("obstacles", {}).items()}
-        self.events = sorted((e for e in flight.report.get("events", []) if isinstance(e.get("flight_time_s"), (int, float))),
-                             key=lambda e: e["flight_time_s"])
+        replans = replan_events((flight.report.get("replanning") or {}).get("replans", []))
+        self.events = [e for e in merged(flight.report.get("events", []), replans) if isinstance(e.get("flight_time_s"), (int, float))]
 
     def now(self) -> float:
         t = (time.time() - self.began) * self.speed

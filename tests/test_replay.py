@@ -50,7 +50,9 @@ def _flown(tmp_path):
                 monitor.set_holding(1, True)
                 monitor.note("UAV 1 holds where it is")
     monitor.add_wind(START_S + 15.0, np.full(100, 9.0))
-    write_report(out / "report.json", {"uavs": [], "events": monitor.events, "timeline": timeline(monitor)})
+    replans = [{"uav": 1, "forecast_seq": 3, "flight_time_s": 10.0, "cause": "forecast 3", "source": "database + tuning",
+                "latency_s": 0.021, "length_m": 1234.5, "detail": ""}]
+    write_report(out / "report.json", {"uavs": [], "events": monitor.events, "timeline": timeline(monitor), "replanning": {"replans": replans}})
     shutil.copyfile(SCENARIO, out / "scenario.toml")
     return out
 
@@ -69,7 +71,8 @@ def test_a_replay_shows_the_flight_as_it_was_at_each_instant(tmp_path):
     assert len(late.plans[1]) == 3 and len(late.superseded[1]) == 1 and late.plan_version > early.plan_version
     assert len(early.trails[1]) == 21 and len(late.trails[1]) == 91
     assert [t for t, _ in early.winds] == [0.0] and [t for t, _ in late.winds] == [0.0, 15.0]
-    assert not early.events and "holds" in late.events[-1]["text"]
+    assert not early.events and [e["text"] for e in late.events] == ["UAV 1 for forecast 3: database + tuning, 21 ms, 1234.5 m",
+                                                                      "UAV 1 holds where it is"]
     assert {u.id for u in early.uavs} == {1}  # the others have no telemetry log: not drawn
 
 
@@ -101,3 +104,16 @@ def test_a_taken_port_is_said_so(tmp_path):
         taken.listen()
         with pytest.raises(MapError, match="cannot serve the map on 127.0.0.1:.*in use"):
             MapServer(ReplaySource(flight), taken.getsockname()[1]).start()
+
+
+def test_a_loss_of_separation_is_an_event_once_per_encounter():
+    scenario = load_scenario(SCENARIO)
+    client = types.SimpleNamespace(vehicles={u.id: VehicleState(u.id) for u in scenario.uavs})
+    monitor = Monitor(scenario, {u.id: np.array([u.start, u.goal], float) for u in scenario.uavs}, client, scenario.current_wind())
+    gaps = [5.0, 0.8, 0.7, 0.9, 3.0, 1.0]  # centre distances; the discs (0.6 m each) overlap below 1.2 m
+    for k, distance in enumerate(gaps):
+        t = 10.0 + 0.05 * k
+        monitor.on_state(State("vehicle", 1, t, np.array([100.0, 100.0]), np.zeros(2), 0.6, "flying"))
+        monitor.on_state(State("vehicle", 2, t, np.array([100.0 + distance, 100.0]), np.zeros(2), 0.6, "flying"))
+    alerts = [e["text"] for e in monitor.events if e["text"].startswith("separation lost")]
+    assert alerts == ["separation lost: UAV 1 and UAV 2 overlap by 0.40 m", "separation lost: UAV 1 and UAV 2 overlap by 0.20 m"]
