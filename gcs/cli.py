@@ -81,6 +81,8 @@ def fly(scenario: Scenario, args: argparse.Namespace, say=print) -> int:
                 live_map = serve_map(StationFeed(station), args.map, say)
             station.connect()
             data = station.run(direct=args.direct, time_limit=args.time_limit)
+            if live_map is not None:
+                keep_map_open(live_map, data["files"]["report"], say)
         finally:
             if live_map is not None:
                 live_map.stop()
@@ -106,6 +108,18 @@ def serve_map(source, port: int, say):
     live_map = MapServer(source, port).start()
     say(f"live map: {live_map.url} (open it in a browser; it needs no internet)")
     return live_map
+
+
+def keep_map_open(live_map, report: str, say) -> None:
+    """At a terminal, the map shows the end of the flight until Enter or Ctrl-C; in a script it closes at once."""
+    if not sys.stdin.isatty():
+        return
+    say(f"the flight is over; {live_map.url} shows its end: press Enter to close it "
+        f"(`gcs replay {Path(report).parent}` plays it again)")
+    try:
+        input()
+    except (EOFError, KeyboardInterrupt):
+        pass
 
 
 @dataclass
