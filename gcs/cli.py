@@ -51,7 +51,7 @@ def fly(scenario: Scenario, args: argparse.Namespace, say=print) -> int:
     from gcs.sitl import SpawnedFleet
     from gcs.station import GroundStation, StationOptions, summary_table
     from utm_protocol.bus import default_endpoint
-    from utm_protocol.ports import is_loopback
+    from utm_protocol.ports import is_loopback, networks_for
 
     from gcs.mapview import StationFeed
 
@@ -67,6 +67,7 @@ def fly(scenario: Scenario, args: argparse.Namespace, say=print) -> int:
     try:
         if args.spawn_sitl:
             fleet = SpawnedFleet(scenario.path, args.speedup, count=len(scenario.uavs), avoider=args.avoider,
+                                 networks=networks_for(u.id for u in scenario.uavs),
                                  signing_key=secrets.signing_key, zenoh_tls=secrets.zenoh_directory).start()
             options.gcs_port, options.zenoh_connect = fleet.gcs_port, [fleet.zenoh]
             say(f"spawned sim-vehicles ({len(scenario.uavs)} UAVs, speed-up {args.speedup:g}x) on UDP {fleet.base}+ and {fleet.zenoh}"
@@ -314,7 +315,7 @@ def build_parser() -> argparse.ArgumentParser:
     fly_p.add_argument("scenario")
     flight_options(fly_p, 1.0)
     fly_p.add_argument("--spawn-sitl", action="store_true", help="start the scenario's vehicles (sim-vehicles) on free local ports")
-    fly_p.add_argument("--gcs-port", type=int, default=14550, help="UDP port the vehicles send to (default 14550)")
+    fly_p.add_argument("--gcs-port", type=int, default=14550, help="UDP port the vehicles send to (default 14550; over 250 UAVs, MAVLink network n on this port + n)")
     fly_p.add_argument("--gcs-listen", default="127.0.0.1", metavar="ADDR",
                        help="address to bind that port on (default 127.0.0.1; beyond loopback only with MAVLink signing)")
     fly_p.add_argument("--zenoh-connect", action="append", default=None, metavar="ENDPOINT", help="the vehicles' zenoh (default tcp/127.0.0.1:7447)")

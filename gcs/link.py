@@ -1,4 +1,8 @@
-"""The ground station's MAVLink 2 client: one UDP port for all vehicles, told apart by system id.
+"""The ground station's MAVLink 2 client: one UDP port per MAVLink network, vehicles told apart by system id.
+
+A fleet of more than 250 vehicles is several networks (``utm_protocol.ports``): network n on the
+first port plus n. Every method names a vehicle by its UAV id; the client sends on that UAV's
+network with its system id there as the target, and keys what it hears by UAV id again.
 
 A receiver thread parses every datagram (one parser per sender, so interleaved streams cannot
 corrupt each other), remembers each vehicle's address from its traffic, keeps its latest state
@@ -27,6 +31,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from utm_protocol import modes, signing  # noqa: E402
+from utm_protocol.ports import SYSTEMS_PER_NETWORK, network_of, system_id_of, uav_id_of  # noqa: E402
 
 MAX_TEXTS = 200  # STATUSTEXTs kept per vehicle
 MAX_WIND_MPS = 200.0  # a WIND_COV above this is no measurement
@@ -75,11 +80,21 @@ class _Waiter:
 
 class MavlinkClient:
     def __init__(self, port: int = 14550, host: str = "127.0.0.1", system_id: int = 255, component_id: int = 190,
-                 secret: bytes | None = None) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # no SO_REUSEADDR: another process cannot share the port
-        self.sock.bind((host, port))
-        self.sock.settimeout(0.1)
+                 secret: bytes | None = None, networks: int = 1) -> None:
+        self.socks = []
+        try:
+            for n in range(networks):
+                sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # no SO_REUSEADDR: another process cannot share the port
+                self.socks.append(sock)
+                sock.bind((host, port + n if port else 0))
+                sock.settimeout(0.1)
+        except OSError:
+            for sock in self.socks:
+                sock.close()
+            raise
+        self.sock = self.socks[0]
         self.port = self.sock.getsockname()[1]
+        self.ports = [sock.getsockname()[1] for sock in self.socks]
         self.system_id, self.component_id = system_id, component_id
         self.encoder = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self.secret = secret  # MAVLink 2 signing: what is sent is signed, and only signed vehicle traffic is believed
@@ -94,8 +109,10 @@ class MavlinkClient:
         self._send_lock = threading.Lock()
         self._listeners: list[Callable[[int, Any], None]] = []
         self._running = True
-        self._thread = threading.Thread(target=self._receive_loop, name="mavlink-rx", daemon=True)
-        self._thread.start()
+        self._threads = [threading.Thread(target=self._receive_loop, args=(sock, n), name=f"mavlink-rx-{n}", daemon=True)
+                         for n, sock in enumerate(self.socks)]
+        for thread in self._threads:
+            thread.start()
         self.heartbeating = True  # a ground station's HEARTBEAT to every vehicle it knows (their datalink check)
         self.heartbeat_period = 1.0  # wall s; the station sets liveness.heartbeat_period(speed-up): 1 Hz on the vehicles' clock
         self._beat = threading.Thread(target=self._heartbeat_loop, name="mavlink-hb", daemon=True)
@@ -103,9 +120,11 @@ class MavlinkClient:
 
     def close(self) -> None:
         self._running = False
-        self._thread.join(timeout=2)
+        for thread in self._threads:
+            thread.join(timeout=2)
         self._beat.join(timeout=2)
-        self.sock.close()
+        for sock in self.socks:
+            sock.close()
 
     def __enter__(self) -> "MavlinkClient":
         return self
@@ -118,10 +137,10 @@ class MavlinkClient:
         self._listeners.append(listener)
 
     # -- receiving -----------------------------------------------------------------------
-    def _receive_loop(self) -> None:
+    def _receive_loop(self, sock: socket.socket, network: int) -> None:
         while self._running:
             try:
-                data, address = self.sock.recvfrom(65535)
+                data, address = sock.recvfrom(65535)
             except TimeoutError:
                 continue
             except OSError:
@@ -143,12 +162,13 @@ class MavlinkClient:
                 continue
             for msg in messages:
                 if msg.get_type() != "BAD_DATA":
-                    self._handle(msg, address)
+                    self._handle(msg, address, network)
 
-    def _handle(self, msg: Any, address: tuple[str, int]) -> None:
-        sysid = msg.get_srcSystem()
-        if sysid == self.system_id:
-            return
+    def _handle(self, msg: Any, address: tuple[str, int], network: int = 0) -> None:
+        source = msg.get_srcSystem()
+        if source == self.system_id or not 1 <= source <= SYSTEMS_PER_NETWORK:
+            return  # ourselves, or a station or tool (251-255): not a vehicle
+        sysid = uav_id_of(network, source)
         if self.secret is not None and not getattr(msg, "_signed", False):
             self.unsigned_dropped += 1  # a forged STATUSTEXT or heartbeat from "a vehicle": not believed
             return
@@ -210,13 +230,19 @@ class MavlinkClient:
 
     # -- sending -------------------------------------------------------------------------
     def send(self, system_id: int, msg: Any) -> None:
+        """Send `msg` to UAV `system_id` (its UAV id: the target is set to its system id on its network)."""
         state = self.vehicles.get(system_id)
         if state is None or state.address is None:
             raise LinkError(f"vehicle {system_id}: no heartbeat heard yet")
+        network = network_of(system_id)
+        if network >= len(self.socks):
+            raise LinkError(f"vehicle {system_id}: on MAVLink network {network}, which this station does not serve")
+        if hasattr(msg, "target_system"):
+            msg.target_system = system_id_of(system_id)
         with self._send_lock:
             buf = msg.pack(self.encoder)
             self.encoder.seq = (self.encoder.seq + 1) % 256
-            self.sock.sendto(buf, state.address)
+            self.socks[network].sendto(buf, state.address)
 
     def _exchange(self, system_id: int, msg: Any, match: Callable[[Any], bool], timeout: float, retries: int, what: str) -> Any:
         """Send `msg` and wait for a matching answer, re-sending up to `retries` times."""
@@ -248,7 +274,9 @@ class MavlinkClient:
                 on_wait([s for s in system_ids if s not in self.vehicles], deadline - time.time())
             time.sleep(0.05)
         missing = [s for s in system_ids if s not in self.vehicles]
-        raise LinkError(f"no heartbeat from vehicle(s) {missing} within {timeout:g} s on UDP port {self.port}")
+        shown = str(missing) if len(missing) <= 12 else f"{missing[:12]}... ({len(missing)} in all)"
+        where = f"UDP port {self.port}" if len(self.ports) == 1 else f"UDP ports {self.ports[0]}-{self.ports[-1]}"
+        raise LinkError(f"no heartbeat from vehicle(s) {shown} within {timeout:g} s on {where}")
 
     # -- commands ------------------------------------------------------------------------
     def command(self, system_id: int, command: int, *params: float, timeout: float = TIMEOUT, retries: int = RETRIES) -> int:

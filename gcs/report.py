@@ -18,6 +18,7 @@ import numpy as np
 from gcs.monitor import Monitor
 from planner.geometry import polyline_length
 from planner.scenario import Scenario
+from utm_protocol.ports import network_of, system_id_of
 
 DEFINITIONS = {
     "separation": "gap between two discs: centre distance minus both radii (m; negative = overlap)",
@@ -46,6 +47,7 @@ def report(monitor: Monitor, scenario: Scenario, planning: dict) -> dict:
     for uav_id, r in sorted(monitor.uavs.items()):
         uavs.append({
             "id": uav_id,
+            "mavlink": {"network": network_of(uav_id), "system_id": system_id_of(uav_id)},
             "outcome": r.outcome,
             "crash_reason": r.crash_reason,
             "flight_time_s": _finite(r.flight_time),

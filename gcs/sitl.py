@@ -52,7 +52,7 @@ def _live_layouts() -> dict[Path, set[int]]:
     return layouts
 
 
-def free_layout(count: int, keep=_HELD.append) -> int:
+def free_layout(count: int, keep=_HELD.append, networks: int = 1) -> int:
     """A base port whose whole vehicle layout (``Ports.from_base``) is free: no port of it bound by anyone, and
     none among the ports of another live fleet's layout (a port a fleet only sends to is not bound, so
     binding alone cannot tell). The reservation is a locked file in ``REGISTRY``, held by this process
@@ -61,7 +61,7 @@ def free_layout(count: int, keep=_HELD.append) -> int:
     rng = random.Random()
     for _ in range(500):
         base = rng.randrange(20000, 45000, 10)
-        ports = Ports.from_base(base, count).all_ports(count)
+        ports = Ports.from_base(base, count).all_ports(count, networks)
         if any(ports & taken for taken in _live_layouts().values()) or not all(_udp_free(p) for p in ports):
             continue
         mine = REGISTRY / f"{base}-{os.getpid()}-{rng.randrange(10**9)}.ports"
@@ -105,6 +105,7 @@ class SpawnedFleet:
     processes: dict[int, subprocess.Popen] = field(default_factory=dict)  # UAV id (0: the whole fleet) -> process
     base: int = 0
     zenoh: str = ""
+    networks: int = 1  # MAVLink networks of 250 UAV ids the fleet spans (``utm_protocol.ports``)
 
     @property
     def ports(self) -> Ports:
@@ -122,7 +123,7 @@ class SpawnedFleet:
         return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_die_with_parent)
 
     def start(self) -> "SpawnedFleet":
-        self.base = free_layout(self.count)
+        self.base = free_layout(self.count, networks=self.networks)
         scheme = "tls" if self.zenoh_tls else "tcp"
         self.zenoh = f"{scheme}/127.0.0.1:{free_tcp_port()}"
         if not self.separate:

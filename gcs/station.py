@@ -42,6 +42,7 @@ from utm_protocol.bus import DEFAULT_ENDPOINT, Bus, make_config, zenoh_error
 from utm_protocol.credentials import Credentials
 from utm_protocol.liveness import heartbeat_period
 from utm_protocol.messages import Forecast, Mission, State
+from utm_protocol.ports import SYSTEMS_PER_NETWORK, networks_for
 from utm_protocol.signing import read_key
 
 
@@ -60,6 +61,11 @@ class StationOptions:
     signing_key: Path | None = None  # the fleet key file: MAVLink 2 signing (None: unsigned)
     zenoh_credentials: Credentials | None = None  # zenoh TLS + access control as this member (None: plain TCP)
     replan: bool = True  # answer forecasts of new wind in flight (False: `--no-replan`, fly the first plan regardless)
+
+
+def id_list(ids: list[int], shown: int = 12) -> str:
+    """UAV ids for a message: all of a few, or how many and the range of many."""
+    return str(list(ids)) if len(ids) <= shown else f"{len(ids)} UAVs, ids {min(ids)}-{max(ids)}"
 
 
 class StationError(CliError):
@@ -123,7 +129,8 @@ class GroundStation:
     def connect(self) -> None:
         try:
             secret = read_key(self.options.signing_key) if self.options.signing_key is not None else None
-            self.client = MavlinkClient(self.options.gcs_port, self.options.gcs_listen, secret=secret)
+            self.client = MavlinkClient(self.options.gcs_port, self.options.gcs_listen, secret=secret,
+                                        networks=networks_for(u.id for u in self.scenario.uavs))
             self.client.heartbeat_period = heartbeat_period(self.options.speedup)  # 1 Hz on the vehicles' clock
         except ValueError as exc:  # the key file
             raise CliError(f"--signing-key {exc}") from None
@@ -141,17 +148,25 @@ class GroundStation:
         self.bus.on_forecasts(self._on_forecast)
         self.bus.on_missions(self._on_mission)
         ids = [u.id for u in self.scenario.uavs]
-        self.say(f"waiting up to {self.options.heartbeat_timeout:g} s for the heartbeats of vehicle(s) {ids} on UDP {self.client.port}")
+        self.say(f"waiting up to {self.options.heartbeat_timeout:g} s for the heartbeats of vehicle(s) {id_list(ids)} on {self.udp_ports()}")
         try:
             self.client.wait_heartbeats(ids, self.options.heartbeat_timeout,
-                                        lambda missing, left: self.say(f"  still waiting for the heartbeat of vehicle(s) {missing}: {left:.0f} s left"))
+                                        lambda missing, left: self.say(f"  still waiting for the heartbeat of vehicle(s) {id_list(missing)}: {left:.0f} s left"))
         except LinkError as exc:
             raise NoVehiclesError(str(exc)) from None
         self._wait_for_states(ids)
         forecast = self.bus.get_wind_forecast(timeout=3.0)
         if forecast is not None and (differences := scenario_mismatch(self.scenario, forecast)):
             raise ScenarioMismatchError(f"the vehicles fly another world than {self.scenario.path}: theirs has {'; '.join(differences)}")
-        self.say(f"connected to {len(ids)} vehicles on UDP {self.client.port} (system ids {ids}) and on zenoh")
+        networks = len(self.client.ports)
+        naming = f"system ids {id_list(ids)}" if networks == 1 else (
+            f"{networks} MAVLink networks of {SYSTEMS_PER_NETWORK}: UAV k is system (k - 1) % {SYSTEMS_PER_NETWORK} + 1 "
+            f"of network (k - 1) // {SYSTEMS_PER_NETWORK}")
+        self.say(f"connected to {len(ids)} vehicles on {self.udp_ports()} ({naming}) and on zenoh")
+
+    def udp_ports(self) -> str:
+        ports = self.client.ports
+        return f"UDP {ports[0]}" if len(ports) == 1 else f"UDP {ports[0]}-{ports[-1]} (one per MAVLink network)"
 
     def _wait_for_states(self, ids: list[int]) -> None:
         where = ", ".join(self.options.zenoh_connect)

@@ -32,7 +32,7 @@ from sim_vehicles.vehicle import Vehicle
 from utm_protocol import modes, signing
 from utm_protocol.avoiders import avoider_of_code
 from utm_protocol.liveness import heartbeat_period, silence_limit
-from utm_protocol.ports import Ports
+from utm_protocol.ports import Ports, network_of, system_id_of
 
 DEFAULT_RATES_HZ = {
     mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
@@ -74,9 +74,9 @@ class Endpoint:
     def __init__(self, vehicle: Vehicle, instance: int, clock: SimClock, ports: Ports = Ports(), secret: bytes | None = None) -> None:
         self.vehicle = vehicle
         self.clock = clock
-        self.system_id = vehicle.id
+        self.system_id = system_id_of(vehicle.id)  # on its network: UAV 251 is system 1 of network 1 (``utm_protocol.ports``)
         self.links = [UdpLink(name, ports.host, local, remote, self.system_id, secret=secret, link_id=k, bind=ports.bind)
-                      for k, (name, local, remote) in enumerate(ports.for_instance(instance))]
+                      for k, (name, local, remote) in enumerate(ports.for_instance(instance, network_of(vehicle.id)))]
         self.signed = secret is not None
         self.unsigned_refused = 0  # commands, missions and parameter writes refused for want of a good signature
         self._unsigned_sources: set[tuple[int, int]] = set()
@@ -351,13 +351,13 @@ class Endpoint:
         if source not in self._unsigned_sources and len(self._unsigned_sources) < 64:
             self._unsigned_sources.add(source)
             self.vehicle.events.messages.append(
-                (mavlink.MAV_SEVERITY_WARNING, f"UAV {self.system_id}: unsigned {msg.get_type()[:14]} from {source[0]}/{source[1]}"))
+                (mavlink.MAV_SEVERITY_WARNING, f"UAV {self.vehicle.id}: unsigned {msg.get_type()[:14]} from {source[0]}/{source[1]}"))
 
     def _station_heartbeat(self) -> None:
         self.station_heard = time.time()
         if self.datalink_lost:
             self.datalink_lost = False
-            self.vehicle.events.messages.append((mavlink.MAV_SEVERITY_INFO, f"UAV {self.system_id} datalink regained"))
+            self.vehicle.events.messages.append((mavlink.MAV_SEVERITY_INFO, f"UAV {self.vehicle.id} datalink regained"))
 
     def _check_datalink(self) -> None:
         """PX4's datalink-loss failsafe: no station heartbeat for COM_DL_LOSS_T (simulated s, ``liveness``) in the air -> NAV_DLL_ACT."""
@@ -374,7 +374,7 @@ class Endpoint:
         else:
             v.reposition(v.home)
             what = "returning home"
-        v.events.messages.append((mavlink.MAV_SEVERITY_CRITICAL, f"UAV {self.system_id} datalink lost: {what}"))
+        v.events.messages.append((mavlink.MAV_SEVERITY_CRITICAL, f"UAV {self.vehicle.id} datalink lost: {what}"))
 
     def _heartbeat(self) -> Any:
         v = self.vehicle
@@ -397,7 +397,7 @@ class Endpoint:
         return self.mav.mission_current_encode(seq, total, v.mission_state(), mode)
 
     def _autopilot_version(self) -> Any:
-        uid = 0x5554_4D00 + self.system_id
+        uid = 0x5554_4D00 + self.vehicle.id
         return self.mav.autopilot_version_encode(
             CAPABILITIES, (1 << 24) | (15 << 16), 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, uid
         )

@@ -39,7 +39,7 @@ from sim_vehicles.vehicle import Vehicle
 from utm_protocol.bus import DEFAULT_ENDPOINT, Bus, make_config
 from utm_protocol.credentials import Credentials
 from utm_protocol.messages import Forecast, Mission, State, implausible
-from utm_protocol.ports import Ports
+from utm_protocol.ports import Ports, networks_for
 
 
 TICK_S = 0.01  # telemetry is sent at most 50 Hz (SET_MESSAGE_INTERVAL's cap): sending checked every 10 ms
@@ -86,7 +86,7 @@ class Fleet:
         self.clock = SimClock(options.speedup, options.epoch if options.epoch is not None else time.time())
         self.dt = 1.0 / scenario.vehicles.control_rate_hz
         chosen = [(i, u) for i, u in enumerate(scenario.uavs) if options.only is None or u.id in options.only]
-        options.ports.check(max((i for i, _ in chosen), default=0) + 1)
+        options.ports.check(max((i for i, _ in chosen), default=0) + 1, networks_for([u.id for _, u in chosen]))
         self.bus = Bus(make_config(options.listen, options.connect, credentials=options.credentials))
         self.vehicles = [Vehicle(scenario, uav, self.wind, options.avoider) for _, uav in chosen]
         self.endpoints = [Endpoint(v, i, self.clock, options.ports, options.signing_secret) for (i, _), v in zip(chosen, self.vehicles)]
@@ -199,9 +199,9 @@ class Fleet:
             work(wall)
         except Exception as exc:
             self.stats.endpoint_failures += 1
-            if endpoint.system_id not in self._failed_endpoints:
-                self._failed_endpoints.add(endpoint.system_id)
-                print(f"warning: UAV {endpoint.system_id}'s MAVLink endpoint failed ({exc.__class__.__name__}: {exc}); "
+            if endpoint.vehicle.id not in self._failed_endpoints:
+                self._failed_endpoints.add(endpoint.vehicle.id)
+                print(f"warning: UAV {endpoint.vehicle.id}'s MAVLink endpoint failed ({exc.__class__.__name__}: {exc}); "
                       "the fleet flies on", file=sys.stderr, flush=True)
 
     def step(self, t: float) -> None:

@@ -114,8 +114,8 @@ def _member(path: Path, name: str, entry: object) -> Member:
     if vehicles is not None:
         if entry["role"] != "fleet":
             raise ValueError(f"{path}: members.{name}.vehicles: only a fleet speaks for vehicles")
-        if not isinstance(vehicles, list) or not all(isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 255 for v in vehicles):
-            raise ValueError(f"{path}: members.{name}.vehicles must be a list of UAV ids 1-255")
+        if not isinstance(vehicles, list) or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in vehicles):
+            raise ValueError(f"{path}: members.{name}.vehicles must be a list of UAV ids (1 or more)")
         vehicles = tuple(sorted(set(vehicles)))
     return Member(name, entry["role"], vehicles)
 
@@ -168,8 +168,8 @@ def issue(directory: str | Path, name: str, role: str, vehicles: list[int] | Non
         raise ValueError(f"role {role!r} must be one of {', '.join(ROLES)}")
     if vehicles is not None and role != "fleet":
         raise ValueError("--vehicles: only a fleet speaks for vehicles")
-    if vehicles is not None and not all(1 <= v <= 255 for v in vehicles):
-        raise ValueError("--vehicles: UAV ids are 1-255")
+    if vehicles is not None and not all(v >= 1 for v in vehicles):
+        raise ValueError("--vehicles: UAV ids are 1 or more")
     try:
         ca_key = serialization.load_pem_private_key((directory / "ca.key").read_bytes(), None)
         ca = x509.load_pem_x509_certificate((directory / "ca.pem").read_bytes())
