@@ -5,7 +5,8 @@ carrying every state at the control rate, flat out (a speed-up the fleet cannot 
 wall seconds once all are in the air. Dense: two groups of vehicles 12 m apart, one flying east
 and one flying north, crossing in one square (every vehicle meets the other group). Sparse: a
 grid about 90 m apart flying east (as bench/sim.py). A station process listens on the ground-station
-port and heartbeats, so every vehicle streams its telemetry to it. In the same run, the same fleet with the
+port and heartbeats, so every vehicle streams its telemetry to it, and turns off the streams it
+does not read, as `gcs` does (``gcs.station.quiet_streams``). In the same run, the same fleet with the
 previous release's tracks (one filterpy ``KalmanFilter`` object per neighbour, the peer) and
 IR-SIM stepping as many robots with no I/O. Then where a dense step's time goes (tracks, the
 vehicles' avoider and dynamics, the bus, MAVLink).
@@ -115,7 +116,10 @@ class FilterpyTracks(tracks.TrackTable):
 STATION = """
 import sys, time
 from gcs.link import MavlinkClient
+from gcs.station import quiet_streams
 with MavlinkClient(int(sys.argv[1])) as client:  # heartbeats to every vehicle it hears: their telemetry flows to it
+    time.sleep(2.0)
+    quiet_streams(client, sorted(client.vehicles))  # as `gcs` does: only the streams a station reads
     time.sleep(float(sys.argv[2]))
 """
 
@@ -132,7 +136,7 @@ def run(scenario, seconds: float, peer_tracks: bool = False) -> tuple[float, dic
             v.tracks = FilterpyTracks(*old.own, old.sensing_range)
             v.tracks.filters = {}
     start_missions(fleet)
-    _run_for(fleet, 1.0)  # take-off and the first encounters, not timed
+    _run_for(fleet, 3.0)  # take-off, the first encounters and the station's stream settings, not timed
     fleet.profile.clear()
     steps_before = fleet.stats.steps
     stats = _run_for(fleet, seconds)

@@ -25,7 +25,7 @@ import numpy as np
 import zenoh
 
 from gcs.history import FIRST_PLAN, History
-from gcs.link import LinkError, MavlinkClient
+from gcs.link import LinkError, MavlinkClient, mavlink
 from gcs.mission import mission_items, same_mission, write_plans
 from gcs.monitor import Monitor
 from gcs.replanning import Replanner
@@ -66,6 +66,31 @@ class StationOptions:
 def id_list(ids: list[int], shown: int = 12) -> str:
     """UAV ids for a message: all of a few, or how many and the range of many."""
     return str(list(ids)) if len(ids) <= shown else f"{len(ids)} UAVs, ids {min(ids)}-{max(ids)}"
+
+
+PARALLEL_LINKS = 32  # vehicles served at once when uploading or setting up (threads waiting on their answers)
+UNREAD_STREAMS = (  # telemetry a UTM station does not read: positions come from the zenoh bus, progress from MISSION_CURRENT
+    mavlink.MAVLINK_MSG_ID_SYS_STATUS, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE,
+    mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, mavlink.MAVLINK_MSG_ID_HOME_POSITION,
+    mavlink.MAVLINK_MSG_ID_VFR_HUD,
+)
+
+
+def quiet_streams(client: MavlinkClient, ids: list[int]) -> int:
+    """Turn off, on this station's link only, the streams it does not read (SET_MESSAGE_INTERVAL -1, as
+    QGroundControl sets the ones it wants): about 9 messages a second per vehicle instead of 25, on both
+    sides. Best effort: a vehicle that refuses keeps streaming. The number of settings refused."""
+    def one(uav_id: int) -> int:
+        refused = 0
+        for msg_id in UNREAD_STREAMS:
+            try:
+                refused += client.command(uav_id, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, -1) != mavlink.MAV_RESULT_ACCEPTED
+            except LinkError:
+                refused += 1
+        return refused
+
+    with ThreadPoolExecutor(max_workers=max(min(len(ids), PARALLEL_LINKS), 1)) as pool:
+        return sum(pool.map(one, ids))
 
 
 class StationError(CliError):
@@ -155,6 +180,7 @@ class GroundStation:
         except LinkError as exc:
             raise NoVehiclesError(str(exc)) from None
         self._wait_for_states(ids)
+        self._quiet_streams(ids)
         forecast = self.bus.get_wind_forecast(timeout=3.0)
         if forecast is not None and (differences := scenario_mismatch(self.scenario, forecast)):
             raise ScenarioMismatchError(f"the vehicles fly another world than {self.scenario.path}: theirs has {'; '.join(differences)}")
@@ -167,6 +193,11 @@ class GroundStation:
     def udp_ports(self) -> str:
         ports = self.client.ports
         return f"UDP {ports[0]}" if len(ports) == 1 else f"UDP {ports[0]}-{ports[-1]} (one per MAVLink network)"
+
+    def _quiet_streams(self, ids: list[int]) -> None:
+        refusals = quiet_streams(self.client, ids)
+        if refusals:
+            self.say(f"{refusals} stream settings were refused or not answered: those vehicles stream all their telemetry")
 
     def _wait_for_states(self, ids: list[int]) -> None:
         where = ", ".join(self.options.zenoh_connect)
@@ -270,7 +301,7 @@ class GroundStation:
             if not same_mission(items, back):
                 raise LinkError(f"vehicle {uav_id}: the mission read back differs from the one uploaded")
 
-        with ThreadPoolExecutor(max_workers=len(paths)) as pool:
+        with ThreadPoolExecutor(max_workers=min(len(paths), PARALLEL_LINKS)) as pool:
             futures = {uav_id: pool.submit(one, uav_id) for uav_id in paths}
             errors = []
             for uav_id, future in futures.items():

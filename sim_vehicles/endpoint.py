@@ -87,8 +87,10 @@ class Endpoint:
                            vehicle.scenario.vehicles.sensing_range, vehicle.avoider.name),
             self._on_param,
         )
-        self.rates = dict(DEFAULT_RATES_HZ)
-        self.next_due: dict[int, float] = {}
+        # stream rates per link, as PX4 keeps them per MAVLink instance: a station that turns a stream off
+        # turns it off for itself, not for the MAVSDK on the API link
+        self.rates: dict[str, dict[int, float]] = {link.name: dict(DEFAULT_RATES_HZ) for link in self.links}
+        self.next_due: dict[str, dict[int, float]] = {link.name: {} for link in self.links}
         self.next_heartbeat = 0.0
         self.mission_changed = True
         self.handled = 0
@@ -191,8 +193,9 @@ class Endpoint:
             link.send(self._ftp_nak(msg))
         elif kind == "REQUEST_DATA_STREAM":
             if msg.start_stop and msg.req_message_rate > 0:
-                for msg_id in self.rates:
-                    self.rates[msg_id] = min(float(msg.req_message_rate), MAX_STREAM_HZ)
+                rates = self.rates[link.name]
+                for msg_id in rates:
+                    rates[msg_id] = min(float(msg.req_message_rate), MAX_STREAM_HZ)
 
     # -- commands ------------------------------------------------------------------------
     def _command(self, msg: Any, link: Any) -> None:
@@ -200,7 +203,7 @@ class Endpoint:
         p = [msg.param1, msg.param2, msg.param3, msg.param4]
         after: list[Any] = []
         try:
-            result = self._run_command(c, p, msg, after)
+            result = self._run_command(c, p, msg, after, link.name)
         except (ValueError, OverflowError):  # a parameter it uses is not a number it can take (NaN, inf, huge)
             result, after = mavlink.MAV_RESULT_DENIED, []
             self.refused += 1
@@ -208,8 +211,8 @@ class Endpoint:
         for reply in after:
             link.send(reply)
 
-    def _run_command(self, c: int, p: list[float], msg: Any, after: list[Any]) -> int:
-        """One command's result (MAV_RESULT); replies to send after its COMMAND_ACK go to `after`."""
+    def _run_command(self, c: int, p: list[float], msg: Any, after: list[Any], link: str) -> int:
+        """One command's result (MAV_RESULT) on `link`; replies to send after its COMMAND_ACK go to `after`."""
         result = mavlink.MAV_RESULT_UNSUPPORTED
         v = self.vehicle
         if c == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
@@ -251,12 +254,12 @@ class Endpoint:
             result = mavlink.MAV_RESULT_ACCEPTED
             after.append(self._autopilot_version())
         elif c == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-            result = self._set_interval(int(p[0]), p[1]) if 0 <= p[0] <= 65535 else mavlink.MAV_RESULT_DENIED
+            result = self._set_interval(link, int(p[0]), p[1]) if 0 <= p[0] <= 65535 else mavlink.MAV_RESULT_DENIED
         elif c == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
             msg_id = int(p[0]) if 0 <= p[0] <= 65535 else -1
-            if msg_id in self.rates:
+            if msg_id in self.rates[link]:
                 result = mavlink.MAV_RESULT_ACCEPTED
-                rate = self.rates[msg_id]
+                rate = self.rates[link][msg_id]
                 after.append(self.mav.message_interval_encode(msg_id, int(1e6 / rate) if rate > 0 else -1))
         return result
 
@@ -273,18 +276,19 @@ class Endpoint:
         x_min, x_max, y_min, y_max = self.vehicle.scenario.bounds
         return np.array([x, y]) if x_min <= x <= x_max and y_min <= y <= y_max else None
 
-    def _set_interval(self, msg_id: int, interval_us: float) -> int:
+    def _set_interval(self, link: str, msg_id: int, interval_us: float) -> int:
         if not math.isfinite(interval_us):
             raise ValueError("SET_MESSAGE_INTERVAL needs an interval")
         if msg_id not in DEFAULT_RATES_HZ:
             return mavlink.MAV_RESULT_UNSUPPORTED
+        rates = self.rates[link]
         if interval_us == 0:
-            self.rates[msg_id] = DEFAULT_RATES_HZ[msg_id]
+            rates[msg_id] = DEFAULT_RATES_HZ[msg_id]
         elif interval_us < 0:
-            self.rates[msg_id] = 0.0
+            rates[msg_id] = 0.0
         else:
-            self.rates[msg_id] = min(1e6 / interval_us, MAX_STREAM_HZ)
-        self.next_due.pop(msg_id, None)
+            rates[msg_id] = min(1e6 / interval_us, MAX_STREAM_HZ)
+        self.next_due[link].pop(msg_id, None)
         return mavlink.MAV_RESULT_ACCEPTED
 
     def _ftp_nak(self, msg: Any) -> Any:
@@ -335,14 +339,19 @@ class Endpoint:
         if wall >= self.next_heartbeat:
             self.broadcast(self._heartbeat())
             self.next_heartbeat = wall + heartbeat_period(self.clock.speedup)
-        live = [link for link in self.links if link.live(wall)]
-        for msg_id, rate in self.rates.items():
-            if rate <= 0 or wall < self.next_due.get(msg_id, 0.0):
+        made: dict[int, Any] = {}  # each stream's message of this tick, encoded once for every link it is due on
+        for link in self.links:
+            if not link.live(wall):
                 continue
-            self.next_due[msg_id] = wall + 1.0 / rate
-            msg = self._message(msg_id) if live else None
-            for link in live if msg is not None else ():
-                link.send(msg)
+            due = self.next_due[link.name]
+            for msg_id, rate in self.rates[link.name].items():
+                if rate <= 0 or wall < due.get(msg_id, 0.0):
+                    continue
+                due[msg_id] = wall + 1.0 / rate
+                if msg_id not in made:
+                    made[msg_id] = self._message(msg_id)
+                if made[msg_id] is not None:
+                    link.send(made[msg_id])
 
     def _refuse_unsigned(self, msg: Any) -> None:
         """Drop a message that would change something and is not signed with the fleet key; say so once per source."""
@@ -409,8 +418,9 @@ class Endpoint:
 
     def geodetic_due(self, wall: float) -> bool:
         """Whether this tick sends a message with a geodetic position converted from a new local one."""
-        return (self._geo_key != self.geodetic_key() and any(self.rates.get(m, 0) > 0 and wall >= self.next_due.get(m, 0.0)
-                                                             for m in GEODETIC_MESSAGES) and any(link.live(wall) for link in self.links))
+        return self._geo_key != self.geodetic_key() and any(
+            self.rates[link.name].get(m, 0) > 0 and wall >= self.next_due[link.name].get(m, 0.0)
+            for link in self.links if link.live(wall) for m in GEODETIC_MESSAGES)
 
     def prime_geodetic(self, key: tuple[float, float, float], geodetic: tuple[float, float, float]) -> None:
         """The conversion of `key`, done for many vehicles at once by the fleet."""

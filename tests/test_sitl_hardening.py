@@ -188,3 +188,24 @@ def test_a_vehicle_that_loses_its_station_holds_and_says_so(sitl):
         client.heartbeating = True
         wait_for(lambda: any("datalink regained" in t for _, t in tuple(client.vehicles[1].texts)), 10, "the datalink regained")
     assert math.isfinite(fleet.base)
+
+
+def test_a_stream_turned_off_on_the_station_link_still_flows_to_the_api_link(sitl):
+    fleet = sitl(SMALL, speedup=2.0)
+    with MavlinkClient(fleet.gcs_port) as station, MavlinkClient(fleet.api_port(0)) as tool:
+        for client in (station, tool):
+            client.wait_heartbeats([1], timeout=20)
+        counts = {"station": 0, "tool": 0}
+        for name, client in (("station", station), ("tool", tool)):
+            client.on_message(lambda sysid, msg, name=name: counts.__setitem__(name, counts[name] + 1)
+                              if sysid == 1 and msg.get_type() == "ATTITUDE" else None)
+        assert station.command(1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE, -1) == mavlink.MAV_RESULT_ACCEPTED
+        time.sleep(0.5)
+        counts.update(station=0, tool=0)
+        time.sleep(2.0)
+        assert counts["station"] == 0 and counts["tool"] >= 6  # 5 Hz on the API link, as before
+        answer = []
+        tool.on_message(lambda sysid, msg: answer.append(msg.interval_us) if msg.get_type() == "MESSAGE_INTERVAL" else None)
+        assert tool.command(1, mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE) == mavlink.MAV_RESULT_ACCEPTED
+        wait_for(lambda: answer, 5, "MESSAGE_INTERVAL")
+        assert answer[0] == 200000
