@@ -115,7 +115,11 @@ class Monitor:
         self.interrupted = False
         self.speedup = speedup
         self._clock: tuple[float, float] | None = None  # (simulated t, wall time) of the latest state believed
-        self._overlapping: set[frozenset] = set()  # pairs whose discs overlap now (``_alert``)
+        self._overlapping: set[frozenset] = set()  # pairs whose discs overlap now (``_clear_alerts``)
+        self._rows: dict[tuple[str, int], int] = {}  # each object's row in the arrays below (``_separations``)
+        self._keys: list = []
+        self._xy, self._t, self._radius = np.zeros((0, 2)), np.zeros(0), np.zeros(0)
+        self._vehicle = np.zeros(0, bool)
         self.disbelieved = 0  # states claiming a time ahead of the vehicles' clock, or an impossible speed
 
     def add_wind(self, t_effective: float, speeds: np.ndarray) -> None:
@@ -221,6 +225,7 @@ class Monitor:
                 return
             self._clock = (max(s.t, self._clock[0]) if self._clock else s.t, time.time())
             self._latest[key] = s
+            self._row(s)
             self.sim_time = max(self.sim_time, s.t)
             if self.began is None:
                 self.began = s.t
@@ -230,6 +235,7 @@ class Monitor:
                 return
             record = self.uavs.get(s.id)
             if record is None:
+                self._separations(s)  # another flight's UAV: a neighbour to keep separation from, whenever its state comes
                 return
             if s.status == "flying" and record.started is None:
                 record.started = s.t
@@ -259,34 +265,81 @@ class Monitor:
         record.min_clearance_static = min(record.min_clearance_static, world.obstacle_distance(x, y) - record.radius)
         record.min_clearance_strong_wind = min(record.min_clearance_strong_wind, world.strong_wind_distance(x, y, wind) - record.radius)
 
-    def _separations(self, s: State) -> None:
-        for key, other in self._latest.items():
-            if key == (s.kind, s.id) or abs(other.t - s.t) > 1e-6 or (s.kind == "obstacle" and key[0] == "obstacle"):
-                continue
-            gap = float(np.hypot(*(np.asarray(s.position) - other.position))) - s.radius - other.radius
-            for a, b in ((s, other), (other, s)):
-                if a.kind != "vehicle" or a.id not in self.uavs or a.status in ("crashed", "idle"):
-                    continue  # a wreck on the ground keeps no separation
-                record = self.uavs[a.id]
-                if b.kind == "vehicle":
-                    record.min_separation_uav = min(record.min_separation_uav, gap)
-                else:
-                    record.min_separation_obstacle = min(record.min_separation_obstacle, gap)
-                if gap < 0 and a.status in ("flying", "armed") and record.started is not None:
-                    record.separation_violations += 1  # holding and loitering in the air count as flying
-            self._alert(s, key, other, gap)
+    def _row(self, s: State) -> int:
+        """The row of `s`'s object in the position arrays (``_separations``), its latest state written in."""
+        key = (s.kind, s.id)
+        row = self._rows.get(key)
+        if row is None:
+            row = self._rows[key] = len(self._rows)
+            if row == len(self._t):
+                grow = max(16, len(self._t))
+                self._xy = np.vstack([self._xy, np.zeros((grow, 2))])
+                self._t, self._radius = np.append(self._t, np.full(grow, np.nan)), np.append(self._radius, np.zeros(grow))
+                self._vehicle, self._keys = np.append(self._vehicle, np.zeros(grow, bool)), self._keys + [None] * grow
+            self._vehicle[row], self._keys[row] = s.kind == "vehicle", key
+        self._xy[row] = s.position
+        self._t[row], self._radius[row] = s.t, s.radius
+        return row
 
-    def _alert(self, s: State, key: tuple[str, int], other: State, gap: float) -> None:
-        """An event when two objects in the air begin to overlap (once per encounter)."""
-        pair = frozenset(((s.kind, s.id), key))
-        if gap >= 0:
-            self._overlapping.discard(pair)
+    def _separations(self, s: State) -> None:
+        """Gaps between `s` and every object heard at the same instant, in one numpy pass (linear in the
+        objects, not a Python loop over them): each UAV's minimum separations, losses of separation, alerts."""
+        me = self._rows[(s.kind, s.id)]
+        n = len(self._rows)
+        same = np.abs(self._t[:n] - s.t) <= 1e-6
+        same[me] = False
+        if s.kind == "obstacle":
+            same &= self._vehicle[:n]  # two obstacles keep no separation
+        rows = np.flatnonzero(same)
+        if not len(rows):
+            self._clear_alerts(s, {})
             return
-        flying = [x for x in (s, other) if x.kind == "vehicle" and x.id in self.uavs and x.status in ("flying", "armed")]
-        if flying and pair not in self._overlapping:
-            self._overlapping.add(pair)
-            names = " and ".join(f"{'UAV' if x.kind == 'vehicle' else 'obstacle'} {x.id}" for x in sorted((s, other), key=lambda x: (x.kind, x.id)))
-            self.note(f"separation lost: {names} overlap by {-gap:.2f} m", s.t)
+        gaps = np.hypot(self._xy[rows, 0] - s.position[0], self._xy[rows, 1] - s.position[1]) - s.radius - self._radius[rows]
+        mine = self._tracked(s)
+        if mine is not None:  # `s` against everyone
+            for is_vehicle, name in ((True, "min_separation_uav"), (False, "min_separation_obstacle")):
+                chosen = gaps[self._vehicle[rows] == is_vehicle]
+                if len(chosen):
+                    setattr(mine, name, min(getattr(mine, name), float(chosen.min())))
+            if s.status in ("flying", "armed") and mine.started is not None:
+                mine.separation_violations += int((gaps < 0).sum())
+        name = "min_separation_uav" if s.kind == "vehicle" else "min_separation_obstacle"
+        for row, gap in zip(rows.tolist(), gaps.tolist()):  # everyone against `s`: only the few it comes close to do work
+            key = self._keys[row]
+            if key[0] != "vehicle":
+                continue
+            record = self.uavs.get(key[1])
+            if record is None or (gap >= getattr(record, name) and gap >= 0):
+                continue
+            other = self._latest[key]
+            if other.status in ("crashed", "idle"):
+                continue  # a wreck on the ground keeps no separation
+            setattr(record, name, min(getattr(record, name), gap))
+            if gap < 0 and other.status in ("flying", "armed") and record.started is not None:
+                record.separation_violations += 1  # holding and loitering in the air count as flying
+        self._clear_alerts(s, dict(zip((self._keys[r] for r in rows.tolist()), gaps.tolist())))
+
+    def _tracked(self, s: State) -> UavRecord | None:
+        """The record of a UAV of this flight that keeps separation now (not a wreck on the ground)."""
+        if s.kind != "vehicle" or s.status in ("crashed", "idle"):
+            return None
+        return self.uavs.get(s.id)
+
+    def _clear_alerts(self, s: State, gaps: dict) -> None:
+        """An event when two objects in the air begin to overlap (once per encounter)."""
+        me = (s.kind, s.id)
+        for key, gap in gaps.items():
+            pair = frozenset((me, key))
+            if gap >= 0:
+                self._overlapping.discard(pair)
+                continue
+            other = self._latest[key]
+            flying = [x for x in (s, other) if x.kind == "vehicle" and x.id in self.uavs and x.status in ("flying", "armed")]
+            if flying and pair not in self._overlapping:
+                self._overlapping.add(pair)
+                names = " and ".join(f"{'UAV' if x.kind == 'vehicle' else 'obstacle'} {x.id}"
+                                     for x in sorted((s, other), key=lambda x: (x.kind, x.id)))
+                self.note(f"separation lost: {names} overlap by {-gap:.2f} m", s.t)
 
     def check_links(self) -> None:
         """Mark silent vehicles lost; note crashes the vehicles reported over MAVLink."""

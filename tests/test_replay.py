@@ -105,15 +105,3 @@ def test_a_taken_port_is_said_so(tmp_path):
         with pytest.raises(MapError, match="cannot serve the map on 127.0.0.1:.*in use"):
             MapServer(ReplaySource(flight), taken.getsockname()[1]).start()
 
-
-def test_a_loss_of_separation_is_an_event_once_per_encounter():
-    scenario = load_scenario(SCENARIO)
-    client = types.SimpleNamespace(vehicles={u.id: VehicleState(u.id) for u in scenario.uavs})
-    monitor = Monitor(scenario, {u.id: np.array([u.start, u.goal], float) for u in scenario.uavs}, client, scenario.current_wind())
-    gaps = [5.0, 0.8, 0.7, 0.9, 3.0, 1.0]  # centre distances; the discs (0.6 m each) overlap below 1.2 m
-    for k, distance in enumerate(gaps):
-        t = 10.0 + 0.05 * k
-        monitor.on_state(State("vehicle", 1, t, np.array([100.0, 100.0]), np.zeros(2), 0.6, "flying"))
-        monitor.on_state(State("vehicle", 2, t, np.array([100.0 + distance, 100.0]), np.zeros(2), 0.6, "flying"))
-    alerts = [e["text"] for e in monitor.events if e["text"].startswith("separation lost")]
-    assert alerts == ["separation lost: UAV 1 and UAV 2 overlap by 0.40 m", "separation lost: UAV 1 and UAV 2 overlap by 0.20 m"]

@@ -1,0 +1,69 @@
+"""The station's monitor: separations of every pair of one instant, and the alerts when two discs overlap."""
+
+from __future__ import annotations
+
+import types
+
+import numpy as np
+import pytest
+
+from gcs.link import VehicleState
+from gcs.monitor import Monitor
+from planner.scenario import load_scenario
+from tests.helpers.paths import SCENARIOS
+from utm_protocol.messages import State
+
+SCENARIO = SCENARIOS / "paper.toml"
+
+
+def test_a_loss_of_separation_is_an_event_once_per_encounter():
+    scenario = load_scenario(SCENARIO)
+    client = types.SimpleNamespace(vehicles={u.id: VehicleState(u.id) for u in scenario.uavs})
+    monitor = Monitor(scenario, {u.id: np.array([u.start, u.goal], float) for u in scenario.uavs}, client, scenario.current_wind())
+    gaps = [5.0, 0.8, 0.7, 0.9, 3.0, 1.0]  # centre distances; the discs (0.6 m each) overlap below 1.2 m
+    for k, distance in enumerate(gaps):
+        t = 10.0 + 0.05 * k
+        monitor.on_state(State("vehicle", 1, t, np.array([100.0, 100.0]), np.zeros(2), 0.6, "flying"))
+        monitor.on_state(State("vehicle", 2, t, np.array([100.0 + distance, 100.0]), np.zeros(2), 0.6, "flying"))
+    alerts = [e["text"] for e in monitor.events if e["text"].startswith("separation lost")]
+    assert alerts == ["separation lost: UAV 1 and UAV 2 overlap by 0.40 m", "separation lost: UAV 1 and UAV 2 overlap by 0.20 m"]
+
+
+def _separations_by_pairs(states_by_tick, uavs):
+    """The minimum separations as the station computed them before: every pair of one instant, in Python."""
+    best = {u: [np.inf, np.inf, 0] for u in uavs}
+    for states in states_by_tick:
+        for i, a in enumerate(states):
+            for b in states[i + 1:]:
+                if a.kind == b.kind == "obstacle":
+                    continue
+                gap = float(np.hypot(*(a.position - b.position))) - a.radius - b.radius
+                for x, y in ((a, b), (b, a)):
+                    if x.kind == "vehicle" and x.id in best:
+                        slot = 0 if y.kind == "vehicle" else 1
+                        best[x.id][slot] = min(best[x.id][slot], gap)
+                        best[x.id][2] += gap < 0
+    return best
+
+
+def test_the_separations_in_one_numpy_pass_equal_every_pair_of_the_instant():
+    scenario = load_scenario(SCENARIO)
+    uavs = [u.id for u in scenario.uavs]
+    client = types.SimpleNamespace(vehicles={u: VehicleState(u) for u in uavs})
+    monitor = Monitor(scenario, {u.id: np.array([u.start, u.goal], float) for u in scenario.uavs}, client, scenario.current_wind())
+    rng = np.random.default_rng(5)
+    ticks = []
+    for k in range(40):
+        t = 1.0 + 0.05 * k
+        states = [State("vehicle", u, t, rng.uniform(0, 4, 2), np.zeros(2), 0.6, "flying") for u in uavs]
+        states += [State("vehicle", 99, t, rng.uniform(0, 4, 2), np.zeros(2), 0.5, "flying"),  # another flight's UAV: counted as a neighbour
+                   State("obstacle", 1, t, rng.uniform(0, 4, 2), np.zeros(2), 1.0, "moving"),
+                   State("obstacle", 2, t, rng.uniform(0, 4, 2), np.zeros(2), 1.0, "moving")]
+        for s in rng.permutation(len(states)):
+            monitor.on_state(states[s])
+        ticks.append(states)
+    expected = _separations_by_pairs(ticks, uavs)
+    for u in uavs:
+        r = monitor.uavs[u]
+        assert (r.min_separation_uav, r.min_separation_obstacle) == pytest.approx(tuple(expected[u][:2]))
+        assert r.separation_violations == expected[u][2] > 0
