@@ -93,7 +93,7 @@ class MapPage:
         fig.add_tools(HoverTool(renderers=[drawn], tooltips=[("UAV", "@id"), ("status", "@status"), ("at", "(@x{0.0}, @y{0.0})")]))
         self.uavs.selected.on_change("indices", self._tapped)
         self.choice = Select(title="selected UAV (its sensing range and what it tracks)", value="none",
-                             options=["none"] + [str(i) for i in ids], width=300)
+                             options=["none"] + [str(i) for i in ids], width=300, name="selected")
         self.choice.on_change("value", lambda _a, _o, _n: self._refresh_selection())
         self.slider = Slider(start=0, end=1, value=0, step=1, title="wind snapshot", width=420, disabled=True)
         self.slider.on_change("value_throttled", self._slid)

@@ -107,7 +107,8 @@ class Swarm:
         for k, (cx, cy) in enumerate(self.centres):
             x, y = cx + 40 * math.cos(phase + k), cy + 40 * math.sin(phase + k)
             self.trails[k + 1].append((t, x, y))
-            frame.uavs.append(UavView(k + 1, x, y, phase + k + math.pi / 2, "flying"))
+            tracked = (("vehicle", k), ("vehicle", k + 2)) if 1 < k + 1 < self.count else ()  # its neighbours on the ring
+            frame.uavs.append(UavView(k + 1, x, y, phase + k + math.pi / 2, "flying", tracked))
             frame.trails[k + 1] = self.trails[k + 1]
         return frame
 
@@ -143,6 +144,12 @@ def test_a_page_of_250_uavs_keeps_up(tmp_path):
             wait_page_data(browser, "uavs", lambda d: len(d["id"]) == 250, 30, "250 UAVs")
             browser.set_script_timeout(60)
             got = browser.execute_async_script(MEASURE, swarm.t0, 6.0)
+            browser.execute_script("Bokeh.documents[0].get_model_by_name('selected').value = '5'")  # as choosing it in the list
+            sensing = wait_page_data(browser, "sensing", lambda d: len(d["x"]) == 1, 10, "UAV 5's sensing range")
+            tracked = wait_page_data(browser, "tracked", lambda d: len(d["x"]) == 2, 10, "the two UAVs UAV 5 tracks")
+            uavs = _positions(page_data(browser, "uavs"))
+            assert sensing["r"] == [swarm.world.sensing_range]
+            assert all(min(math.dist((x, y), uavs[i]) for i in (4, 6)) < 5.0 for x, y in zip(tracked["x"], tracked["y"]))
             _screenshot(browser, tmp_path, "live-map-250.png")
     finally:
         server.stop()
