@@ -221,7 +221,7 @@ def cmd_scenario_generate(args: argparse.Namespace) -> int:
         raise CliError(f"--out {out}: a scenario file ends in .toml")
     writable_directory(out.parent if str(out.parent) else ".")
     spec = CitySpec(size=args.size, regions=args.regions, uavs=args.uavs, block=args.block, street=args.street,
-                    density=args.density, spacing=args.spacing, seed=args.seed)
+                    density=args.density, spacing=args.spacing, seed=args.seed, max_trip=args.max_trip)
     try:
         data = generate(spec)
     except ValueError as exc:
@@ -261,6 +261,8 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--street", type=float, default=30.0, help="street width in metres (default 30)")
     gen.add_argument("--density", type=float, default=0.5, help="share of blocks with a building (default 0.5)")
     gen.add_argument("--spacing", type=float, default=20.0, help="least distance between two starts, or two goals (m, default 20)")
+    gen.add_argument("--max-trip", type=exits.positive_float, default=None, metavar="M",
+                     help="each goal between M/2 and M metres from its start (default: anywhere)")
     gen.add_argument("--seed", type=exits.non_negative_int, default=0)
     gen.set_defaults(func=cmd_scenario_generate)
 

@@ -6,7 +6,9 @@ as the paper's IV.A); a street grid of `block` metres leaves `street` metres bet
 and each block holds a rectangular building with probability `density`, shrunk by a seeded
 random margin (so streets vary in width). Starts and goals are drawn in free space (outside
 buildings, outside the first snapshot's strong wind, a clearance from both), at least `spacing`
-metres from every other start and every other goal. Everything is drawn from one seed.
+metres from every other start and every other goal. With ``max_trip`` each goal is drawn
+between half that and that far from its start (short missions, for a large fleet's test flight).
+Everything is drawn from one seed.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ class CitySpec:
     seed: int = 0
     max_speed: float = 5.0
     radius: float = 0.6
+    max_trip: float | None = None  # each goal between half this and this far from its start (None: anywhere)
 
     def check(self) -> None:
         if not (self.size > 0 and self.regions >= 1 and self.uavs >= 1):
@@ -41,6 +44,8 @@ class CitySpec:
             raise ValueError(f"street ({self.street:g} m) must be between 0 and the block ({self.block:g} m)")
         if not 0 <= self.density <= 1:
             raise ValueError(f"density must be within 0..1, got {self.density:g}")
+        if self.max_trip is not None and not self.max_trip > 2 * self.spacing:
+            raise ValueError(f"max trip ({self.max_trip:g} m) must be over twice the spacing ({self.spacing:g} m)")
 
 
 def buildings(spec: CitySpec, rng: np.random.Generator) -> list[dict]:
@@ -84,8 +89,15 @@ def generate(spec: CitySpec) -> dict:
     for _ in range(200 * spec.uavs):
         if len(goals) == spec.uavs:
             break
-        p = rng.uniform(spec.radius + 5.0, spec.size - spec.radius - 5.0, 2)
         taken = starts if len(starts) == len(goals) else goals
+        low, high = spec.radius + 5.0, spec.size - spec.radius - 5.0
+        if taken is goals and spec.max_trip is not None:  # near its start
+            angle, trip = rng.uniform(0, 2 * np.pi), rng.uniform(spec.max_trip / 2, spec.max_trip)
+            p = starts[-1] + trip * np.array([np.cos(angle), np.sin(angle)])
+            if not (low <= p[0] <= high and low <= p[1] <= high):
+                continue
+        else:
+            p = rng.uniform(low, high, 2)
         if space.point_is_free(*p) and all(np.hypot(*(p - q)) >= spec.spacing for q in taken):
             taken.append(p)
     if len(goals) < spec.uavs:

@@ -75,6 +75,15 @@ class FleetStats:
         return self.sim_time / self.wall_time if self.wall_time > 0 else 0.0
 
 
+def _enough_files(wanted: int) -> None:
+    """Raise this process's soft limit of open files towards `wanted` (many desktops start at 1024), up to the hard limit."""
+    import resource
+
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if soft != resource.RLIM_INFINITY and soft < wanted:
+        resource.setrlimit(resource.RLIMIT_NOFILE, (wanted if hard == resource.RLIM_INFINITY else min(wanted, hard), hard))
+
+
 class Fleet:
     def __init__(self, scenario: Scenario, options: FleetOptions = FleetOptions()) -> None:
         self.scenario, self.options = scenario, options
@@ -87,6 +96,7 @@ class Fleet:
         self.dt = 1.0 / scenario.vehicles.control_rate_hz
         chosen = [(i, u) for i, u in enumerate(scenario.uavs) if options.only is None or u.id in options.only]
         options.ports.check(max((i for i, _ in chosen), default=0) + 1, networks_for([u.id for _, u in chosen]))
+        _enough_files(2 * len(chosen) + 256)  # two UDP sockets a vehicle, and zenoh's
         self.bus = Bus(make_config(options.listen, options.connect, credentials=options.credentials))
         self.vehicles = [Vehicle(scenario, uav, self.wind, options.avoider) for _, uav in chosen]
         self.endpoints = [Endpoint(v, i, self.clock, options.ports, options.signing_secret) for (i, _), v in zip(chosen, self.vehicles)]

@@ -76,3 +76,9 @@ def test_scenario_generate_writes_a_reproducible_city_with_missions_in_free_spac
     assert all(space.point_is_free(*u.start) and space.point_is_free(*u.goal) for u in scenario.uavs)
     crowded = run("scenario", "generate", "--out", str(tmp_path / "d.toml"), "--size", "150", "--uavs", "400")
     assert crowded.returncode == 2 and "free points for only" in crowded.stderr and not (tmp_path / "d.toml").exists()
+    short = tmp_path / "e.toml"
+    assert run("scenario", "generate", "--out", str(short), "--size", "500", "--regions", "5", "--uavs", "12", "--max-trip", "80").returncode == 0
+    trips = [float(np.hypot(*np.subtract(u.goal, u.start))) for u in load_scenario(short).uavs]
+    assert all(40.0 <= t <= 80.0 for t in trips)
+    bad = run("scenario", "generate", "--out", str(tmp_path / "f.toml"), "--max-trip", "30")
+    assert bad.returncode == 2 and "max trip" in bad.stderr
