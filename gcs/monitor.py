@@ -14,6 +14,7 @@ state heard after the missions started, the clock of the report's table.
 
 from __future__ import annotations
 
+import collections
 import math
 import threading
 import time
@@ -374,7 +375,13 @@ class Monitor:
     def finished(self) -> bool:
         return all(r.outcome != "unfinished" for r in self.uavs.values())
 
-    def live_line(self) -> str:
+    def live_line(self, shown: int = 12) -> str:
+        """The live view's line: each UAV of a few, or counts of what many are doing."""
+        if len(self.uavs) > shown:
+            counts = collections.Counter(r.activity for r in self.uavs.values())
+            closest = min((r.min_separation_uav for r in self.uavs.values()), default=math.inf)
+            return (f"t {self.flight_time():6.1f} s: " + ", ".join(f"{n} {what}" for what, n in sorted(counts.items()))
+                    + (f"; closest approach {closest:.1f} m" if math.isfinite(closest) else ""))
         parts = []
         for uav_id, r in sorted(self.uavs.items()):
             state = self.client.vehicles.get(uav_id)
