@@ -102,7 +102,7 @@ class MavlinkClient:
             signing.sign(self.encoder, secret)
         self.unsigned_dropped = 0
         self.commanded_mode: dict[int, int] = {}  # the custom mode this station last asked each vehicle for
-        self._parsers: collections.OrderedDict[tuple[str, int], Any] = collections.OrderedDict()  # per sender, the latest MAX_SOURCES
+        self.receive_failures = 0  # datagrams whose handling raised (a bug: counted, and the receiver goes on)
         self.vehicles: dict[int, VehicleState] = {}
         self._waiters: list[_Waiter] = []
         self._lock = threading.Lock()
@@ -138,6 +138,8 @@ class MavlinkClient:
 
     # -- receiving -----------------------------------------------------------------------
     def _receive_loop(self, sock: socket.socket, network: int) -> None:
+        """One network's receiver: its own parsers (one per sender, the latest MAX_SOURCES), shared with no other thread."""
+        parsers: collections.OrderedDict[tuple[str, int], Any] = collections.OrderedDict()
         while self._running:
             try:
                 data, address = sock.recvfrom(65535)
@@ -145,24 +147,30 @@ class MavlinkClient:
                 continue
             except OSError:
                 return
-            parser = self._parsers.get(address)
-            if parser is None:
-                parser = self._parsers[address] = mavlink.MAVLink(None)
-                parser.robust_parsing = True
-                if self.secret is not None:
-                    signing.sign(parser, self.secret)
-                if len(self._parsers) > MAX_SOURCES:
-                    self._parsers.popitem(last=False)
-            else:
-                self._parsers.move_to_end(address)
             try:
-                messages = parser.parse_buffer(data) or []
-            except Exception:
-                parser.buf, parser.buf_index = bytearray(), 0
-                continue
-            for msg in messages:
-                if msg.get_type() != "BAD_DATA":
-                    self._handle(msg, address, network)
+                self._receive(parsers, data, address, network)
+            except Exception:  # one datagram never takes the receiver down
+                self.receive_failures += 1
+
+    def _receive(self, parsers: collections.OrderedDict, data: bytes, address: tuple[str, int], network: int) -> None:
+        parser = parsers.get(address)
+        if parser is None:
+            parser = parsers[address] = mavlink.MAVLink(None)
+            parser.robust_parsing = True
+            if self.secret is not None:
+                signing.sign(parser, self.secret)
+            if len(parsers) > MAX_SOURCES:
+                parsers.popitem(last=False)
+        else:
+            parsers.move_to_end(address)
+        try:
+            messages = parser.parse_buffer(data) or []
+        except Exception:
+            parser.buf, parser.buf_index = bytearray(), 0
+            return
+        for msg in messages:
+            if msg.get_type() != "BAD_DATA":
+                self._handle(msg, address, network)
 
     def _handle(self, msg: Any, address: tuple[str, int], network: int = 0) -> None:
         source = msg.get_srcSystem()

@@ -310,7 +310,8 @@ class GroundStation:
                 except LinkError as exc:
                     errors.append(str(exc))
         if errors:
-            raise StationError("; ".join(errors))
+            shown = "; ".join(errors[:5]) + (f"; and {len(errors) - 5} more vehicles" if len(errors) > 5 else "")
+            raise StationError(f"{len(errors)} of {len(paths)} missions not uploaded: {shown}")
         self.say(f"missions uploaded and verified on {len(paths)} vehicles")
 
     def start(self) -> None:
