@@ -522,6 +522,7 @@ class World:
     zeta: float
     _static: dict[float, np.ndarray] = field(default_factory=dict, repr=False)
     _region_bounds: np.ndarray | None = field(default=None, repr=False)
+    _obstacle_parts: tuple[np.ndarray, tuple] | None = field(default=None, repr=False)
 
     @property
     def grid(self) -> Grid:
@@ -563,8 +564,15 @@ class World:
         return space_for
 
     def obstacle_distance(self, x: float, y: float) -> float:
-        """From (x, y) to the nearest static obstacle (0 inside one, inf with none)."""
-        return min((obstacle.distance(x, y) for obstacle in self.obstacles), default=math.inf)
+        """From (x, y) to the nearest static obstacle (0 inside one, inf with none): the rectangles (a city's
+        buildings) in one numpy call, the other shapes one by one."""
+        if self._obstacle_parts is None:
+            rects = [o for o in self.obstacles if isinstance(o, Rectangle)]
+            self._obstacle_parts = (np.array([[r.x_min, r.y_min, r.x_max, r.y_max] for r in rects]).reshape(-1, 4),
+                                    tuple(o for o in self.obstacles if not isinstance(o, Rectangle)))
+        rects, others = self._obstacle_parts
+        nearest = float(rectangle_distance(np.array([x, y]), rects).min()) if len(rects) else math.inf
+        return min([nearest] + [o.distance(x, y) for o in others])
 
     def strong_wind_distance(self, x: float, y: float, wind: np.ndarray) -> float:
         """From (x, y) to the nearest region whose wind exceeds zeta (0 inside one, inf with none)."""
