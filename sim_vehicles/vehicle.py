@@ -277,8 +277,10 @@ class Vehicle:
         p = self.body.position
         reach = self.tracks.sensing_range
         points = []
-        if len(rects):
-            points += [q for q in nearest_on_rectangles(p, rects) if 0 < math.dist(q, p) <= reach]
+        if len(rects):  # every rectangle in one pass: a city has hundreds
+            nearest = nearest_on_rectangles(p, rects)
+            gap = np.hypot(nearest[:, 0] - p[0], nearest[:, 1] - p[1])
+            points += list(nearest[(gap > 0) & (gap <= reach)])
         for cx, cy, r in circles:
             d = math.hypot(p[0] - cx, p[1] - cy)
             if r < d <= r + reach:
