@@ -8,6 +8,7 @@ region of wind above zeta. Event times are flight time, as in the table.
 
 from __future__ import annotations
 
+import collections
 import json
 import math
 from pathlib import Path
@@ -78,6 +79,7 @@ def report(monitor: Monitor, scenario: Scenario, planning: dict) -> dict:
     }
 
 
+LEGEND_UAVS = 20  # more UAVs than this: the legend counts outcomes instead of naming each UAV
 TIMELINE_STEP_S = 0.5  # a dynamic obstacle's track in the timeline: one point per this many flight seconds
 
 
@@ -138,11 +140,15 @@ def trajectory_figure(out: Path, monitor: Monitor, scenario: Scenario, wind: np.
         ax.plot(record.planned[:, 0], record.planned[:, 1], "--", color=colour, linewidth=1.0, alpha=0.8, zorder=5)
         if record.trajectory:
             points = np.asarray(record.trajectory)[:, 1:]
-            handles += ax.plot(points[:, 0], points[:, 1], "-", color=colour, linewidth=1.6, zorder=6,
-                               label=f"UAV {uav.id} ({record.outcome})")
+            drawn = ax.plot(points[:, 0], points[:, 1], "-", color=colour, linewidth=1.6, zorder=6, label=f"UAV {uav.id} ({record.outcome})")
+            handles += drawn if len(scenario.uavs) <= LEGEND_UAVS else []
             if record.outcome == "crashed":
                 handles += ax.plot(*points[-1], "X", color=colour, markeredgecolor="black", markersize=11, zorder=9,
                                    label=f"UAV {uav.id} crashed: {record.crash_reason}"[:60])
+    if len(scenario.uavs) > LEGEND_UAVS:
+        outcomes = collections.Counter(r.outcome for r in monitor.uavs.values())
+        handles += ax.plot([], [], "-", color="grey", linewidth=1.6,
+                           label=f"{len(monitor.uavs)} UAVs flown: " + ", ".join(f"{n} {o}" for o, n in sorted(outcomes.items())))
     handles += ax.plot([], [], "--", color="grey", linewidth=1.0, label="planned path" + (" (last)" if superseded else ""))
     if superseded:
         handles += ax.plot([], [], ":", color="grey", linewidth=1.0, label="superseded plan (replanned in flight)")
