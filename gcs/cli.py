@@ -113,7 +113,7 @@ def serve_map(source, port: int, say):
 
 def keep_map_open(live_map, report: str, say) -> None:
     """At a terminal, the map shows the end of the flight until Enter or Ctrl-C; in a script it closes at once."""
-    if not sys.stdin.isatty():
+    if not (sys.stdin.isatty() and sys.stdout.isatty()):  # a script, or output read by another program
         return
     say(f"the flight is over; {live_map.url} shows its end: press Enter to close it "
         f"(`gcs replay {Path(report).parent}` plays it again)")

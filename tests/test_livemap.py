@@ -47,7 +47,7 @@ def test_the_map_follows_a_spawned_flight_and_replays_it(tmp_path):
     flight = subprocess.Popen(
         [sys.executable, "-m", "gcs", "fly", str(SCENARIOS / "paper.toml"), "--spawn-sitl", "--speedup", "10", "--quiet",
          "--db", str(tmp_path / "history.sqlite"), "--build-db", "12", "--out", str(out), "--map", str(port)],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     origin = f"http://127.0.0.1:{port}/"
     try:
         with chromium() as browser:
@@ -72,7 +72,7 @@ def test_the_map_follows_a_spawned_flight_and_replays_it(tmp_path):
 
     replay_port = free_port()
     replay = subprocess.Popen([sys.executable, "-m", "gcs", "replay", str(out), "--map", str(replay_port), "--speed", "30"],
-                              cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                              cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         with chromium() as browser:
             open_page(browser, f"http://127.0.0.1:{replay_port}/")
