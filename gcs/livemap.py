@@ -150,11 +150,14 @@ class MapPage:
             self.slider.disabled = False
             self.slider.end = count - 1
         if self.follow.active:
-            in_force = [i for i, (t, _) in enumerate(self._winds) if t <= frame.t + 1e-6]
-            wanted = in_force[-1] if in_force else 0
+            wanted = self._in_force(frame.t)
             if self.slider.value != wanted:
                 self.slider.value = wanted
         self._show_wind(int(self.slider.value))
+
+    def _in_force(self, t: float) -> int:
+        """The index of the wind snapshot in force at flight time t (the first before any)."""
+        return max((i for i, (since, _) in enumerate(self._winds) if since <= t + 1e-6), default=0)
 
     def _show_wind(self, index: int) -> None:
         if not self._winds:
@@ -173,8 +176,7 @@ class MapPage:
 
     def _slid(self, _attr, _old, new) -> None:
         if self._frame is not None:
-            in_force = [i for i, (t, _) in enumerate(self._winds) if t <= self._frame.t + 1e-6]
-            if new != (in_force[-1] if in_force else 0):
+            if new != self._in_force(self._frame.t):
                 self.follow.active = []  # the user looks at another snapshot: stop following
         self._show_wind(int(new))
 

@@ -140,8 +140,7 @@ class StationFeed:
         with monitor._lock:
             latest = dict(monitor._latest)
             records = list(monitor.uavs.items())
-            began = monitor.began if monitor.began is not None else 0.0
-            winds = [(max(t - began, 0.0) if t > 0 else 0.0, speeds) for t, speeds in monitor.winds]
+            winds = monitor.flight_winds()
             events = list(monitor.events)
             t = monitor.flight_time()
         replanner = getattr(self.station, "replanner", None)

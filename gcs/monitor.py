@@ -129,6 +129,11 @@ class Monitor:
             self.winds.append((t_effective, np.asarray(speeds, dtype=float)))
             self.winds.sort(key=lambda pair: pair[0])
 
+    def flight_winds(self) -> list[tuple[float, np.ndarray]]:
+        """The wind snapshots with the flight time each takes effect (the first one, and any before take-off, at 0)."""
+        began = self.began if self.began is not None else 0.0
+        return [(max(t - began, 0.0) if t > 0 else 0.0, speeds) for t, speeds in self.winds]
+
     def wind_at(self, t: float) -> np.ndarray:
         """The field in force at simulated time t, as the station knows it."""
         return next((speeds for since, speeds in reversed(self.winds) if since <= t), self.winds[0][1])

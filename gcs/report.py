@@ -99,7 +99,7 @@ def timeline(monitor: Monitor) -> dict:
     return {
         "flight_start_vehicle_s": began,
         "flight_end_s": round(monitor.flight_time(), 2),
-        "winds": [{"t": round(max(t - began, 0.0), 2) if t > 0 else 0.0, "speeds": np.round(speeds, 3).tolist()} for t, speeds in monitor.winds],
+        "winds": [{"t": round(t, 2), "speeds": np.round(speeds, 3).tolist()} for t, speeds in monitor.flight_winds()],
         "uavs": {str(uav_id): {"activity": [[t, a] for t, a in r.status_log],
                                "plans": [{"t": t, "waypoints": np.round(np.asarray(w), 2).tolist()} for t, w in r.plan_log]}
                  for uav_id, r in sorted(monitor.uavs.items())},
