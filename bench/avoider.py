@@ -27,7 +27,7 @@ from common import machine, median_seconds  # noqa: E402
 
 from sim_vehicles.avoider.base import Neighbour, Observation  # noqa: E402
 from sim_vehicles.avoider.drl import WEIGHTS, load_policy, make_drl  # noqa: E402
-from sim_vehicles.avoider.network import PolicyNetwork  # noqa: E402
+from sim_vehicles.avoider.network import PolicyNetwork, load_parameters  # noqa: E402
 
 
 def onboard_decision(policy, others: np.ndarray, calls: int, rounds: int) -> tuple[float, float]:
@@ -55,7 +55,7 @@ def main() -> None:
     torch.set_num_threads(1)
     ours = load_policy()
     net = PolicyNetwork()
-    net.load_state_dict(torch.load(WEIGHTS.with_suffix(".pt"), weights_only=True))
+    load_parameters(net, torch.load(WEIGHTS.with_suffix(".pt"), weights_only=True))
     net.eval()
     rng = np.random.default_rng(0)
     print(f"machine: {machine()}")

@@ -34,9 +34,10 @@ def distance_to_polyline(point: np.ndarray, polyline: np.ndarray) -> float:
     return float(nearest_on_segments(np.asarray(point, dtype=float), polyline[:-1], polyline[1:])[1].min())
 
 
-def nearest_on_rectangles(point: np.ndarray, rects: np.ndarray) -> np.ndarray:
-    """The point of each rectangle (M, 4) nearest to `point` (the point itself when inside): (M, 2)."""
-    return np.column_stack([np.clip(point[0], rects[:, 0], rects[:, 2]), np.clip(point[1], rects[:, 1], rects[:, 3])])
+def nearest_on_rectangles(points: np.ndarray, rects: np.ndarray) -> np.ndarray:
+    """The point of each rectangle (M, 4) nearest to each point (..., 2) (the point itself when inside): (..., M, 2)."""
+    points = np.asarray(points, dtype=float)
+    return np.stack([np.clip(points[..., 0, None], rects[:, 0], rects[:, 2]), np.clip(points[..., 1, None], rects[:, 1], rects[:, 3])], axis=-1)
 
 
 def rectangle_distance(points: np.ndarray, rects: np.ndarray) -> np.ndarray:

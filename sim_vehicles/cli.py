@@ -232,6 +232,7 @@ def add_avoider_commands(p: argparse.ArgumentParser) -> None:
     train_p.add_argument("--course", action="store_true",
                          help="train behind the conflict detection the drl avoider flies with: the policy learns the encounters with movers")
     train_p.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
+    add_regime_options(train_p, "train for")
     train_p.add_argument("--quiet", action="store_true")
     eval_p = sub.add_parser("eval", help="evaluate a policy on a case file")
     eval_p.add_argument("--cases", required=True, help="JSON {\"cases\": [[[sx, sy, gx, gy, pref_speed, radius], ...], ...]}")
@@ -254,12 +255,32 @@ def add_avoider_commands(p: argparse.ArgumentParser) -> None:
     cases_p.add_argument("--count", type=int, default=300)
     cases_p.add_argument("--seed", type=int, default=0)
     cases_p.add_argument("--out", required=True, help="the JSON file to write")
+    add_regime_options(cases_p, "cases of")
     select_p = sub.add_parser("select", help="fly training snapshots as the drl avoider on validation cases and keep the best")
     select_p.add_argument("snapshots", nargs="+", help="weights files, e.g. DIR/snapshots/iteration-*.pt")
     select_p.add_argument("--cases", action="append", required=True, help="a case file to score on (repeatable)")
     select_p.add_argument("--weights", default=None, help="copy the best snapshot here, with the scores beside it")
+    select_p.add_argument("--scenario", default=None, metavar="FILE",
+                          help="fly as this scenario's vehicles: its sensing_range and control rate (default 8 m, 20 Hz)")
     select_p.add_argument("--json", action="store_true")
     p.set_defaults(func=run_avoider)
+
+
+def add_regime_options(p: argparse.ArgumentParser, what: str) -> None:
+    from sim_vehicles.avoider.regime import REGIMES
+
+    p.add_argument("--regime", default="ga3c", choices=REGIMES,
+                   help=f"the vehicles to {what}: ga3c (GA3C-CADRL's agents: 0.5-1.5 m/s, 0.2-0.8 m, 10 Hz; default) or uav "
+                        "(the --scenario's vehicles, by default ours: 1-5 m/s, 0.6 m, 8 m sensing, 20 Hz, with movers, "
+                        "mixed speeds and static rectangles)")
+    if not any(a.dest == "scenario" for a in p._actions):
+        p.add_argument("--scenario", default=None, metavar="FILE", help="the scenario whose vehicles the uav regime takes")
+
+
+def _regime(args: argparse.Namespace):
+    from sim_vehicles.avoider.regime import regime_named
+
+    return regime_named(args.regime, load_scenario(args.scenario) if args.scenario else None)
 
 
 def run_avoider(args: argparse.Namespace) -> int:
@@ -283,7 +304,8 @@ def _train(args: argparse.Namespace, argv: list[str]) -> int:
     from sim_vehicles.avoider.train import TrainConfig, train
 
     cfg = TrainConfig(iterations=args.iterations, seed=args.seed, warm_start=args.warm_start, threads=args.threads,
-                      agents=args.agents, course=args.course)
+                      agents=args.agents, course=args.course, regime=args.regime, scenario=args.scenario)
+    cfg.vehicles()  # a bad --scenario is refused before anything is written
     if args.init and not Path(args.init).is_file():
         raise ValueError(f"--init {args.init}: no such weights file")
     checkpoint = train(Path(args.out), cfg, not args.quiet, Path(args.weights) if args.weights else None, _provenance(argv),
@@ -312,8 +334,11 @@ def _write_cases(args: argparse.Namespace, argv: list[str]) -> int:
 
     if not 2 <= args.agents <= 10 or args.count < 1:
         raise ValueError(f"needs 2 <= --agents <= 10 and --count >= 1 (got {args.agents} and {args.count})")
-    cases = encounter_cases(args.agents, args.count, args.seed)
-    Path(args.out).write_text(json.dumps({"generator": _provenance(argv), "cases": [c.tolist() for c in cases]}))
+    from sim_vehicles.avoider.evaluate import case_to_json
+
+    regime = _regime(args)
+    cases = encounter_cases(args.agents, args.count, args.seed, regime.decision_period if regime.name != "ga3c" else 0.05, regime)
+    Path(args.out).write_text(json.dumps({"generator": _provenance(argv), "regime": regime.name, "cases": [case_to_json(c) for c in cases]}))
     print(f"{len(cases)} cases of {args.agents} agents -> {args.out}")
     return 0
 
@@ -332,7 +357,9 @@ def _select(args: argparse.Namespace, argv: list[str]) -> int:
     if missing:
         raise ValueError(f"no such snapshot: {', '.join(missing)}")
     show = None if args.json else (lambda s: print(f"{s.snapshot}: failed {s.failed}, extra {s.extra:.3f} s {list(s.detail)}", flush=True))
-    scores = select(snapshots, case_sets, progress=show)
+    vehicles = load_scenario(args.scenario).vehicles if args.scenario else None
+    dt, sensing = (1.0 / vehicles.control_rate_hz, vehicles.sensing_range) if vehicles else (0.05, 8.0)
+    scores = select(snapshots, case_sets, dt, progress=show, sensing_range=sensing)
     table = [{"snapshot": str(s.snapshot), "failed": s.failed, "extra_s": round(s.extra, 3), "per_file": list(s.detail)} for s in scores]
     if args.weights:
         from sim_vehicles.avoider import weights

@@ -11,7 +11,9 @@ import numpy as np
 import pytest
 import torch
 
+from planner.geometry import rectangle_distance
 from sim_vehicles.avoider.env import LEARNER, STATIC, MultiAgentEnv, sample_case
+from sim_vehicles.avoider.regime import GA3C, uav_regime
 from sim_vehicles.avoider.evaluate import evaluate_file, load_cases, run_case
 from sim_vehicles.avoider.inference import ACTIONS, NumpyPolicy
 from sim_vehicles.avoider.network import PolicyNetwork
@@ -64,14 +66,19 @@ def test_numpy_forward_pass_equals_torch():
         np.testing.assert_allclose(ours.logits(host, others), logits[0].numpy(), rtol=1e-4, atol=1e-5)
 
 
-def test_cases_start_apart_and_statics_stay_put():
+@pytest.mark.parametrize("regime", [GA3C, uav_regime()], ids=["ga3c", "uav"])
+def test_cases_start_apart_and_statics_stay_put(regime):
     rng = np.random.default_rng(0)
-    for n in (1, 2, 4, 10):
-        start, goal, speed, radius, kind = sample_case(rng, n)
-        gaps = np.hypot(*(start[:, None] - start[None]).transpose(2, 0, 1)) - (radius[:, None] + radius[None])
+    for n in (1, 2, 4, 10) * 10:
+        case = sample_case(rng, n, regime)
+        gaps = np.hypot(*(case.start[:, None] - case.start[None]).transpose(2, 0, 1)) - (case.radius[:, None] + case.radius[None])
         np.fill_diagonal(gaps, 1.0)
-        assert (gaps > 0).all() and kind[0] == LEARNER
-        assert np.allclose(start[kind == STATIC], goal[kind == STATIC])
+        assert (gaps > 0).all() and case.kind[0] == LEARNER
+        assert np.allclose(case.start[case.kind == STATIC], case.goal[case.kind == STATIC])
+        assert ((regime.speed[0] <= case.speed) & (case.speed <= max(regime.speed[1], (regime.mover_speed or regime.speed)[1]))).all()
+        if len(case.rects):  # clear of every start and goal
+            ends = np.concatenate([case.start, case.goal])
+            assert (rectangle_distance(ends, case.rects) > np.concatenate([case.radius, case.radius])[:, None]).all()
 
 
 def test_environment_rewards_arrival_and_punishes_collision():
@@ -246,10 +253,10 @@ def test_encounter_cases_collide_when_flown_straight_and_repeat_by_seed():
     from sim_vehicles.avoider.selection import encounter_cases
 
     cases = encounter_cases(3, 4, seed=5)
-    assert len(cases) == 4 and all(c.shape == (3, 6) for c in cases)
+    assert len(cases) == 4 and all(c.rows().shape == (3, 6) for c in cases)
     assert all(run_case(c, "straight", 0.05)["outcome"] == "collision" for c in cases)
-    assert all(np.array_equal(a, b) for a, b in zip(cases, encounter_cases(3, 4, seed=5)))
-    assert not np.array_equal(cases[0], encounter_cases(3, 1, seed=6)[0])
+    assert all(np.array_equal(a.rows(), b.rows()) for a, b in zip(cases, encounter_cases(3, 4, seed=5)))
+    assert not np.array_equal(cases[0].rows(), encounter_cases(3, 1, seed=6)[0].rows())
 
 
 def test_select_keeps_the_snapshot_that_flies_best(tmp_path):

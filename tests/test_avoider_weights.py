@@ -10,7 +10,7 @@ import torch
 
 from sim_vehicles.avoider.drl import ALONE_WEIGHTS, WEIGHTS, load_policy
 from sim_vehicles.avoider.evaluate import evaluate, load_cases
-from sim_vehicles.avoider.network import PolicyNetwork
+from sim_vehicles.avoider.network import PolicyNetwork, load_parameters
 from tests.helpers.paths import ROOT
 
 CASES = ROOT / "tests" / "data" / "two_agent_cases.json"  # 20 cases of our own generator (env.sample_case, seed 123)
@@ -19,7 +19,7 @@ CASES = ROOT / "tests" / "data" / "two_agent_cases.json"  # 20 cases of our own 
 @pytest.mark.parametrize("weights", [WEIGHTS, ALONE_WEIGHTS], ids=["drl", "drl-raw"])
 def test_weights_load_into_the_network_and_say_how_they_were_made(weights):
     net = PolicyNetwork()
-    net.load_state_dict(torch.load(weights.with_suffix(".pt"), weights_only=True))  # every tensor present, every shape right
+    load_parameters(net, torch.load(weights.with_suffix(".pt"), weights_only=True))  # every tensor present, every shape right
     provenance = json.loads(weights.with_suffix(".json").read_text())
     assert provenance["command"].startswith("sim-vehicles avoider train") and len(provenance["commit"]) == 40
     assert provenance["command"] == provenance["stages"][-1]["command"]

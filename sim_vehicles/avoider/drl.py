@@ -2,7 +2,8 @@
 (``course.ClearCourse``: a clear course is flown straight, things standing still are turned
 round, encounters with movers go to the policy), with a ``Detour`` and the safety filter around it.
 
-Every ``DECISION_PERIOD`` (0.1 s, the period it was trained at) the policy draws one of its 11
+Every decision period (the one it was trained at, stored with its weights: 0.1 s for
+GA3C-CADRL's regime, the control period for the UAV regime) the policy draws one of its 11
 actions from its softmax at ``TEMPERATURE`` (the stochastic policy pi of paper III.C, sharpened;
 each vehicle's draws are seeded, so runs repeat) given the GA3C-CADRL observation of the current waypoint and the
 tracked neighbours (static obstacles and strong-wind boundaries among them, as zero-velocity
@@ -35,12 +36,11 @@ from sim_vehicles.avoider import weights
 from sim_vehicles.avoider.base import Command, Observation
 from sim_vehicles.avoider.course import ClearCourse
 from sim_vehicles.avoider.inference import ACTIONS, NumpyPolicy
-from sim_vehicles.avoider.observation import build
+from sim_vehicles.avoider.observation import build, in_seconds
 from sim_vehicles.avoider.safety import SafetyFilter
 
 WEIGHTS = Path(__file__).resolve().parent / "weights" / "policy.npz"  # drl: trained behind the course (torch's copy: .pt)
 ALONE_WEIGHTS = WEIGHTS.with_name("policy-alone.npz")  # drl-raw: trained to fly alone
-DECISION_PERIOD = 0.1
 TEMPERATURE = 0.25  # the softmax is drawn at logits / TEMPERATURE; 0 takes the most probable action
 LOOKAHEAD = 10.0  # the policy was trained on goals up to ~20 m away: a farther waypoint is seen 10 m ahead on its leg
 
@@ -131,14 +131,15 @@ class DrlPolicy:
 
     def decide(self, observation: Observation) -> Command:
         self._since += observation.dt
-        if self._held is not None and self._since < DECISION_PERIOD - 1e-9:
+        period = self.policy.decision_period
+        if self._held is not None and self._since < period - 1e-9:
             return self._held
         target = observation.waypoint
         distance = math.hypot(*(target - observation.position))
         if distance > LOOKAHEAD:
             target = pursuit_target(observation.position, observation.leg_start, target)
         if self.detour is not None:
-            target = self.detour.target(observation.position, observation.waypoint, target, min(self._since, DECISION_PERIOD))
+            target = self.detour.target(observation.position, observation.waypoint, target, min(self._since, period))
         command = None if self.course is None else self.course.command(observation, target)
         if command is None:
             command = self._draw(observation, target, distance)
@@ -149,8 +150,9 @@ class DrlPolicy:
     def observe(self, observation: Observation, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The policy's input: the host vector and the others within its sensing range (GA3C-CADRL's observation)."""
         n = observation.arrays
-        return build(observation.position, observation.heading, target, observation.max_speed,
-                     observation.radius, n.position, n.velocity, n.radius, self.sensing_range)
+        host, others = build(observation.position, observation.heading, target, observation.max_speed,
+                             observation.radius, n.position, n.velocity, n.radius, self.sensing_range)
+        return in_seconds(host, others, observation.max_speed) if self.policy.speed_normalised else (host, others)
 
     def _draw(self, observation: Observation, target: np.ndarray, distance: float) -> Command:
         """The policy's command: one action drawn from its softmax at the temperature."""

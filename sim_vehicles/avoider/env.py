@@ -1,14 +1,16 @@
 """A vectorised multi-agent training environment in the style of GA3C-CADRL's (numpy).
 
-E environments of N agents each, with the vehicles' point-mass dynamics (eq. 2) at a decision
-period of ``dt`` (0.1 s). Cases are swaps, circles and random layouts with random preferred
-speeds (0.5-1.5 m/s) and radii (0.2-0.8 m); some agents are non-cooperative (they fly straight
-at their goals) and some are static. Random layouts put starts and goals in a square of half
-side 2.5 to 3.5 + 0.45 N m. Sensing is limited to ``sensing_range``.
+E environments of N agents each, with the vehicles' point-mass dynamics (eq. 2) at the
+regime's decision period (``regime.Regime``: GA3C-CADRL's 0.1 s, or a scenario's control
+period). Cases come from ``regime.sample_case``: swaps, circles and random layouts at the
+regime's speeds, radii and scale; some agents are non-cooperative (they fly straight at their
+goals) and some are static; in the UAV regime also mixed speeds and static rectangles, seen as
+their closest points (zero radius, zero velocity). Sensing is limited to the regime's range.
 
 Reward (after GA3C-CADRL): +1 on reaching the goal (within 0.2 m), -0.25 on a collision, and
 -0.1 + gap / 2 while the gap to another object is below 0.2 m; plus a small progress term
-(0.05 per metre towards the goal) to speed up learning on this CPU-only budget. An agent that
+(0.05 per metre towards the goal, per metre of the preferred speed in a speed-normalised
+regime) to speed up learning on this CPU-only budget. An agent that
 arrives or collides stops where it is and stays visible as a static object; an agent past 8x
 its straight-line time is stuck. An environment starts a new case when its learners are done.
 
@@ -22,61 +24,27 @@ from __future__ import annotations
 
 import numpy as np
 
-from planner.scenario import Vehicles
 from sim_vehicles.avoider.base import Neighbour, Observation
 from sim_vehicles.avoider.course import ClearCourse
 from sim_vehicles.avoider.inference import ACTIONS
-from sim_vehicles.avoider.observation import build_batch
+from sim_vehicles.avoider.observation import build_batch, in_seconds
+from sim_vehicles.avoider.regime import GA3C, LEARNER, NONCOOPERATIVE, STATIC, Regime, sample_case
 
-LEARNER, NONCOOPERATIVE, STATIC = 0, 1, 2
+__all__ = ["LEARNER", "NONCOOPERATIVE", "STATIC", "MultiAgentEnv", "sample_case"]
 GOAL_TOLERANCE = 0.2
+MAX_RECTS = 3
 SPEED_FRACTION = np.array([a[0] for a in ACTIONS])
 TURN = np.array([a[1] for a in ACTIONS])
 
 
-def sample_case(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(starts (n, 2), goals (n, 2), preferred speeds, radii, kinds) of one random case."""
-    radius = rng.uniform(0.2, 0.8, n)
-    speed = rng.uniform(0.5, 1.5, n)
-    layout = rng.choice(["swap", "circle", "random"], p=[0.2, 0.3, 0.5]) if n > 1 else "random"
-    for _ in range(100):
-        if layout == "circle":
-            r = rng.uniform(max(2.0, 0.6 * n), 2.0 + 0.8 * n)
-            angles = rng.uniform(0, 2 * np.pi) + np.arange(n) * 2 * np.pi / n + rng.normal(0, 0.1, n)
-            start = r * np.column_stack([np.cos(angles), np.sin(angles)])
-            goal = -start
-        elif layout == "swap":
-            half = rng.uniform(2.0, 6.0)
-            offsets = (np.arange(n) - (n - 1) / 2) * rng.uniform(1.8, 3.0)
-            start = np.column_stack([np.where(np.arange(n) % 2 == 0, -half, half), offsets])
-            goal = start * np.array([-1.0, 1.0])
-        else:
-            side = rng.uniform(2.5, 3.5 + 0.45 * n)  # as dense as GA3C-CADRL's random cases: ~4 m for 2-4 agents, ~8 m for 10
-            start = rng.uniform(-side, side, (n, 2))
-            goal = rng.uniform(-side, side, (n, 2))
-        gap = np.hypot(*(start[:, None] - start[None]).transpose(2, 0, 1)) - (radius[:, None] + radius[None]) - 0.2
-        gap_goal = np.hypot(*(goal[:, None] - goal[None]).transpose(2, 0, 1)) - (radius[:, None] + radius[None]) - 0.2
-        np.fill_diagonal(gap, 1.0)
-        np.fill_diagonal(gap_goal, 1.0)
-        if (gap > 0).all() and (gap_goal > 0).all():
-            break
-        radius = radius * 0.9
-    kind = np.full(n, LEARNER)
-    if n > 1:
-        others = rng.random(n)
-        kind[others < 0.1] = NONCOOPERATIVE
-        kind[(others >= 0.1) & (others < 0.18)] = STATIC
-        kind[0] = LEARNER
-    goal = np.where((kind == STATIC)[:, None], start, goal)
-    return start, goal, speed, radius, kind
-
-
 class MultiAgentEnv:
-    def __init__(self, envs: int, agents: int, rng: np.random.Generator, dt: float = 0.1, sensing_range: float = Vehicles.sensing_range,
+    def __init__(self, envs: int, agents: int, rng: np.random.Generator, regime: Regime = GA3C,
                  course: ClearCourse | None = None) -> None:
-        self.E, self.N, self.rng, self.dt, self.sensing_range = envs, agents, rng, dt, sensing_range
+        self.E, self.N, self.rng, self.regime = envs, agents, rng, regime
+        self.dt, self.sensing_range = regime.decision_period, regime.sensing_range
         self.course = course
         shape = (envs, agents)
+        self.rects = np.full((envs, MAX_RECTS, 4), np.nan)  # NaN rows: no rectangle
         self.position = np.zeros(shape + (2,))
         self.goal = np.zeros(shape + (2,))
         self.velocity = np.zeros(shape + (2,))
@@ -92,8 +60,11 @@ class MultiAgentEnv:
             self._reset(e)
 
     def _reset(self, e: int) -> None:
-        start, goal, speed, radius, kind = sample_case(self.rng, self.N)
-        self.position[e], self.goal[e], self.speed[e], self.radius[e], self.kind[e] = start, goal, speed, radius, kind
+        case = sample_case(self.rng, self.N, self.regime)
+        start, goal, speed, kind = case.start, case.goal, case.speed, case.kind
+        self.position[e], self.goal[e], self.speed[e], self.radius[e], self.kind[e] = start, goal, speed, case.radius, kind
+        self.rects[e] = np.nan
+        self.rects[e, :len(case.rects)] = case.rects[:MAX_RECTS]
         self.velocity[e] = 0.0
         to_goal = goal - start
         self.heading[e] = np.arctan2(to_goal[:, 1], to_goal[:, 0]) + self.rng.normal(0, 0.3, self.N)
@@ -102,10 +73,23 @@ class MultiAgentEnv:
         self.limit[e] = np.ceil(8 * np.maximum(straight, 1.0) / self.dt).astype(int)
         self.steps[e] = 0
 
-    def observe(self):
+    def rect_points(self) -> tuple[np.ndarray, np.ndarray]:
+        """(nearest points (E, N, R, 2), gaps (E, N, R)) of each agent to its environment's rectangles (NaN: none)."""
+        rects = self.rects[:, None, :, :]
+        x = np.clip(self.position[..., 0, None], rects[..., 0], rects[..., 2])
+        y = np.clip(self.position[..., 1, None], rects[..., 1], rects[..., 3])
+        points = np.stack([x, y], axis=-1)
+        gap = np.hypot(x - self.position[..., 0, None], y - self.position[..., 1, None])
+        return points, gap
+
+    def observe(self, speed_normalised: bool = False):
+        """The learners' observations (host, others, counts); `speed_normalised`: ``in_seconds``."""
         visible = np.ones((self.E, self.N), dtype=bool)
-        return build_batch(self.position, self.heading, self.goal, np.where(self.active, self.speed, 0.0), self.radius,
-                           self.velocity, visible, self.sensing_range)
+        host, others, counts = build_batch(self.position, self.heading, self.goal, np.where(self.active, self.speed, 0.0), self.radius,
+                                           self.velocity, visible, self.sensing_range, self.rect_points()[0])
+        if speed_normalised:
+            host, others = in_seconds(host, others, self.speed)
+        return host, others, counts
 
     def course_commands(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(steered, speed, heading), each (E, N): the learners the course steers and its commands."""
@@ -124,8 +108,11 @@ class MultiAgentEnv:
         gap = np.hypot(*(self.position[e] - self.position[e, i]).T) - self.radius[e]
         others = tuple(Neighbour(self.position[e, j], self.velocity[e, j], float(self.radius[e, j]))
                        for j in np.flatnonzero(gap <= self.sensing_range) if j != i)
+        points, rect_gap = self.rect_points()
+        near = np.flatnonzero(rect_gap[e, i] <= self.sensing_range)  # NaN rows compare false
+        others += tuple(Neighbour(points[e, i, k], np.zeros(2), 0.0, "static") for k in near if rect_gap[e, i, k] > 0)
         return Observation(self.position[e, i], self.velocity[e, i], float(self.radius[e, i]), float(self.speed[e, i]),
-                           float(self.heading[e, i]), self.goal[e, i], True, self.dt, others)
+                           float(self.heading[e, i]), self.goal[e, i], True, self.dt, others, blocked_rects=self.rects[e, near])
 
     def step(self, actions: np.ndarray, steered: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -135,7 +122,7 @@ class MultiAgentEnv:
         to_goal = self.goal - self.position
         dist_before = np.hypot(to_goal[..., 0], to_goal[..., 1])
         heading = np.where(learner, self.heading + TURN[actions], np.arctan2(to_goal[..., 1], to_goal[..., 0]))
-        speed = np.where(learner, SPEED_FRACTION[actions] * self.speed, np.minimum(self.speed, dist_before / self.dt))
+        speed = np.minimum(np.where(learner, SPEED_FRACTION[actions] * self.speed, self.speed), dist_before / self.dt)
         if steered is not None:
             mask, course_speed, course_heading = steered
             heading, speed = np.where(mask, course_heading, heading), np.where(mask, course_speed, speed)
@@ -151,7 +138,11 @@ class MultiAgentEnv:
         gap = np.hypot(rel[..., 0], rel[..., 1]) - (self.radius[:, :, None] + self.radius[:, None, :])
         gap[:, np.arange(self.N), np.arange(self.N)] = np.inf
         nearest = gap.min(axis=-1)
-        reward = 0.05 * (dist_before - dist_after)
+        if np.isfinite(self.rects).any():
+            rect_gap = self.rect_points()[1] - self.radius[..., None]
+            nearest = np.minimum(nearest, np.nan_to_num(rect_gap, nan=np.inf).min(axis=-1))
+        progress = (dist_before - dist_after) / (self.speed if self.regime.speed_normalised else 1.0)
+        reward = 0.05 * progress
         close = (nearest > 0) & (nearest < 0.2)
         reward = np.where(close, reward - 0.1 + nearest / 2, reward)
         collided = self.active & (nearest <= 0)

@@ -4,7 +4,11 @@ A case file holds ``{"cases": [[[start_x, start_y, goal_x, goal_y, pref_speed, r
 one row per agent. Every agent of a case runs the same policy at the control step ``dt``; an
 agent that reaches its goal (within 0.2 m) stops there. A case succeeds when every agent
 arrives without any collision before 8x the longest straight-line time; it is a collision if
-two agents come closer than the sum of their radii, and stuck otherwise. Policies: ``drl`` (the
+two agents come closer than the sum of their radii, and stuck otherwise. Cases of the UAV
+regime (``regime.sample_case``) may also give a row a seventh column, its kind (0: runs the
+policy, 1: a non-cooperative mover flying straight at its goal, 2: standing still), and be
+``{"agents": rows, "rects": [[x_min, y_min, x_max, y_max], ...]}`` with static rectangles that
+an agent running the policy must not touch (it sees their closest points). Policies: ``drl`` (the
 trained policy behind conflict detection, with its detour and the safety filter), ``drl-raw`` (the
 policy alone; "policy decides %" says how often `drl` left the decision to it), ``safe`` (straight with the
 filter), ``straight`` and ``orca`` (ORCA through pyrvo, all agents stepped jointly).
@@ -20,8 +24,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from planner.geometry import nearest_on_rectangles, rectangle_distance
 from sim_vehicles.avoider.base import Neighbour, Observation
 from sim_vehicles.avoider.factory import AvoiderSettings, make_avoider
+from sim_vehicles.avoider.regime import LEARNER, NONCOOPERATIVE, STATIC, Case
 
 if TYPE_CHECKING:
     from sim_vehicles.avoider.inference import NumpyPolicy
@@ -31,7 +37,7 @@ SENSING_RANGE = AvoiderSettings.sensing_range  # the scenario default; `eval --s
 POLICIES = ("drl", "drl-raw", "orca", "straight", "safe")  # what `run_case` can run
 
 
-def load_cases(path: str | Path) -> list[np.ndarray]:
+def load_cases(path: str | Path) -> list[Case]:
     try:
         data = json.loads(Path(path).read_text())
     except FileNotFoundError:
@@ -43,11 +49,37 @@ def load_cases(path: str | Path) -> list[np.ndarray]:
         raise ValueError(f"{path}: needs a non-empty list under 'cases'")
     out = []
     for i, case in enumerate(cases):
-        rows = np.asarray(case, dtype=float)
-        if rows.ndim != 2 or rows.shape[1] != 6 or len(rows) < 1 or np.any(rows[:, 4:] <= 0):
-            raise ValueError(f"{path}: case {i} must be rows of [start_x, start_y, goal_x, goal_y, pref_speed > 0, radius > 0]")
-        out.append(rows)
+        try:
+            out.append(case_from_json(case))
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{path}: case {i} {exc}") from None
     return out
+
+
+def case_from_json(case: object) -> Case:
+    """A case file's entry (rows, or {"agents": rows, "rects": rects}) as a checked ``Case``."""
+    agents, rects = (case.get("agents"), case.get("rects", [])) if isinstance(case, dict) else (case, [])
+    rows = np.asarray(agents, dtype=float)
+    if rows.ndim != 2 or rows.shape[1] not in (6, 7) or len(rows) < 1 or np.any(rows[:, 4:6] <= 0) or not np.isfinite(rows).all():
+        raise ValueError("must be rows of [start_x, start_y, goal_x, goal_y, pref_speed > 0, radius > 0(, kind)]")
+    kind = rows[:, 6].astype(int) if rows.shape[1] == 7 else np.full(len(rows), LEARNER)
+    if rows.shape[1] == 7 and (not np.isin(rows[:, 6], (LEARNER, NONCOOPERATIVE, STATIC)).all() or kind[0] != LEARNER):
+        raise ValueError(f"kinds must be {LEARNER} (policy), {NONCOOPERATIVE} (mover) or {STATIC} (still), the first {LEARNER}")
+    boxes = np.asarray(rects, dtype=float).reshape(-1, 4) if np.size(rects) else np.zeros((0, 4))
+    if not np.isfinite(boxes).all() or (boxes[:, 2] <= boxes[:, 0]).any() or (boxes[:, 3] <= boxes[:, 1]).any():
+        raise ValueError("rects must be [x_min, y_min, x_max, y_max] with x_min < x_max and y_min < y_max")
+    return Case(rows[:, 0:2].copy(), rows[:, 2:4].copy(), rows[:, 4].copy(), rows[:, 5].copy(), kind, boxes)
+
+
+def case_to_json(case: Case) -> list | dict:
+    """A case as a case file's entry: plain rows for GA3C-CADRL's kind of case."""
+    plain = (case.kind == LEARNER).all() and not len(case.rects)
+    rows = case.rows() if plain else np.column_stack([case.rows(), case.kind])
+    return rows.round(4).tolist() if plain else {"agents": rows.round(4).tolist(), "rects": case.rects.round(4).tolist()}
+
+
+def as_case(case: Case | np.ndarray) -> Case:
+    return case if isinstance(case, Case) else case_from_json(np.asarray(case))
 
 
 def load_network(name: str, weights: str | Path | None = None) -> "NumpyPolicy":
@@ -64,25 +96,26 @@ def _avoiders(name: str, n: int, network: "NumpyPolicy | None", sensing_range: f
     return [make_avoider(name, AvoiderSettings(sensing_range, seed=i), network) for i in range(n)]
 
 
-def run_case(rows: np.ndarray, policy: str, dt: float, network: "NumpyPolicy | None" = None,
+def run_case(case: Case | np.ndarray, policy: str, dt: float, network: "NumpyPolicy | None" = None,
              sensing_range: float = SENSING_RANGE) -> dict:
-    """Simulate one case; returns its outcome, each agent's arrival time and the decision time.
-    `network` is the learned policy's network for drl and drl-raw (default: their shipped weights);
-    each agent senses the others within `sensing_range`."""
-    n = len(rows)
-    position, goal = rows[:, 0:2].copy(), rows[:, 2:4].copy()
-    speed, radius = rows[:, 4], rows[:, 5]
+    """Simulate one case (a ``Case`` or case-file rows); returns its outcome, each agent's arrival time and
+    the decision time. `network` is the learned policy's network for drl and drl-raw (default: their
+    shipped weights); each agent senses the others, and the rectangles' closest points, within `sensing_range`."""
+    case = as_case(case)
+    n = len(case.start)
+    position, goal, speed, radius, rects = case.start.copy(), case.goal.copy(), case.speed, case.radius, case.rects
+    learner, mover = case.kind == LEARNER, case.kind == NONCOOPERATIVE
     straight = np.hypot(*(goal - position).T) / speed
-    limit = 8 * max(float(straight.max()), dt)
+    limit = 8 * max(float(straight[learner].max()), dt)
     velocity = np.zeros((n, 2))
     heading = np.arctan2(*(goal - position).T[::-1])
-    arrived = np.full(n, np.nan)
+    arrived = np.where(case.kind == STATIC, 0.0, np.nan)
     decision, decisions = 0.0, 0
-    orca = _orca_sim(rows, dt, sensing_range) if policy == "orca" else None
+    orca = _orca_sim(case, dt, sensing_range) if policy == "orca" else None
     avoiders = None if orca is not None else _avoiders(policy, n, network, sensing_range)
     t = 0.0
     outcome = "stuck"
-    filters = [a for a in (avoiders or []) if hasattr(a, "override_rate")]
+    filters = [a for i, a in enumerate(avoiders or []) if hasattr(a, "override_rate") and learner[i]]
     while t < limit:
         done = ~np.isnan(arrived)
         began = time.perf_counter()
@@ -90,43 +123,73 @@ def run_case(rows: np.ndarray, policy: str, dt: float, network: "NumpyPolicy | N
             new_velocity = _orca_step(orca, position, goal, speed, done, dt)
         else:
             new_velocity = np.zeros((n, 2))
-            for i in np.flatnonzero(~done):
-                others = [Neighbour(position[j], velocity[j], radius[j], "vehicle") for j in range(n)
-                          if j != i and math.dist(position[i], position[j]) - radius[j] <= sensing_range]
-                obs = Observation(position[i], velocity[i], radius[i], speed[i], heading[i], goal[i], True, dt, tuple(others))
+            for i in np.flatnonzero(~done & learner):
+                obs = _observation(i, position, velocity, radius, speed, heading, goal, rects, dt, sensing_range)
                 cmd = avoiders[i].decide(obs)
                 v = min(max(cmd.speed, 0.0), speed[i])
                 heading[i] = cmd.heading
                 new_velocity[i] = (v * math.cos(cmd.heading), v * math.sin(cmd.heading))
         decision += time.perf_counter() - began
-        decisions += int((~done).sum())
+        decisions += int((~done & learner).sum())
+        new_velocity[mover] = _straight_at_goal(position[mover], goal[mover], speed[mover], dt)
         velocity = np.where(done[:, None], 0.0, new_velocity)
         position = position + velocity * dt
         t += dt
-        gaps = np.hypot(*(position[:, None] - position[None]).transpose(2, 0, 1)) - (radius[:, None] + radius[None])
-        np.fill_diagonal(gaps, np.inf)
-        if (gaps < 0).any():
+        if _collided(position, radius, rects, learner):
             outcome = "collision"
             break
         reach = np.isnan(arrived) & (np.hypot(*(goal - position).T) <= GOAL_TOLERANCE)
         arrived[reach] = t
-        if not np.isnan(arrived).any():
+        if not np.isnan(arrived[learner]).any():
             outcome = "success"
             break
-    learned = [p for p in (getattr(a, "inner", a) for a in avoiders or []) if hasattr(p, "drawn")]
-    return {"outcome": outcome, "extra": (arrived - straight).tolist(), "decision_s": decision, "decisions": decisions,
+    learned = [p for i, p in enumerate(getattr(a, "inner", a) for a in avoiders or []) if hasattr(p, "drawn") and learner[i]]
+    extra = np.where(learner, arrived - straight, np.nan)
+    return {"outcome": outcome, "extra": extra[learner].tolist(), "decision_s": decision, "decisions": decisions,
             "filter_overrides": sum(f.overrides for f in filters), "filter_decisions": sum(f.decisions for f in filters),
             "policy_drawn": sum(p.drawn for p in learned), "policy_decisions": sum(p.decisions for p in learned)}
 
 
-def _orca_sim(rows: np.ndarray, dt: float, sensing_range: float):
+def _observation(i: int, position: np.ndarray, velocity: np.ndarray, radius: np.ndarray, speed: np.ndarray, heading: np.ndarray,
+                 goal: np.ndarray, rects: np.ndarray, dt: float, sensing_range: float) -> Observation:
+    """Agent i's view: the others within sensing range, and the closest points of the rectangles within it."""
+    others = [Neighbour(position[j], velocity[j], radius[j], "vehicle") for j in range(len(position))
+              if j != i and math.dist(position[i], position[j]) - radius[j] <= sensing_range]
+    near = rects[rectangle_distance(position[i], rects) <= sensing_range] if len(rects) else rects
+    if len(near):
+        points = nearest_on_rectangles(position[i], near)
+        gaps = np.hypot(*(points - position[i]).T)
+        others += [Neighbour(q, np.zeros(2), 0.0, "static") for q in points[gaps > 0]]
+    return Observation(position[i], velocity[i], radius[i], speed[i], heading[i], goal[i], True, dt, tuple(others), blocked_rects=near)
+
+
+def _straight_at_goal(position: np.ndarray, goal: np.ndarray, speed: np.ndarray, dt: float) -> np.ndarray:
+    gap = goal - position
+    distance = np.hypot(gap[:, 0], gap[:, 1])
+    return gap * (np.minimum(speed, distance / dt) / np.maximum(distance, 1e-9))[:, None]
+
+
+def _collided(position: np.ndarray, radius: np.ndarray, rects: np.ndarray, learner: np.ndarray) -> bool:
+    """Two agents overlap, or an agent running the policy touches a rectangle (movers are scripted through them)."""
+    gaps = np.hypot(*(position[:, None] - position[None]).transpose(2, 0, 1)) - (radius[:, None] + radius[None])
+    np.fill_diagonal(gaps, np.inf)
+    if (gaps < 0).any():
+        return True
+    return bool(len(rects) and (rectangle_distance(position[learner], rects) < radius[learner, None]).any())
+
+
+def _orca_sim(case: Case, dt: float, sensing_range: float):
     import pyrvo
 
     sim = pyrvo.RVOSimulator(dt, sensing_range, 10, 2.0, 2.0, 0.5, 1.0)
-    for x, y, _, _, v, r in rows:
+    for (x, y), v, r in zip(case.start, case.speed, case.radius):
         # a safety margin on the radius, as ORCA is usually run: agents that have arrived stop and do
         # not reciprocate, and the discrete step lets the others graze them
         sim.add_agent([float(x), float(y)], sensing_range, 10, 2.0, 2.0, float(r) * 1.1 + 0.05, float(v))
+    for x0, y0, x1, y1 in case.rects:  # counter-clockwise, as RVO2 wants its obstacles
+        sim.add_obstacle([[float(x0), float(y0)], [float(x1), float(y0)], [float(x1), float(y1)], [float(x0), float(y1)]])
+    if len(case.rects):
+        sim.process_obstacles()
     return sim
 
 
@@ -146,7 +209,7 @@ def _orca_step(sim, position: np.ndarray, goal: np.ndarray, speed: np.ndarray, d
     return out
 
 
-def evaluate(cases: list[np.ndarray], policy: str, dt: float, network: "NumpyPolicy | None" = None,
+def evaluate(cases: list[Case | np.ndarray], policy: str, dt: float, network: "NumpyPolicy | None" = None,
              sensing_range: float = SENSING_RANGE, progress: bool = False) -> dict:
     from tqdm import tqdm
 
@@ -156,7 +219,7 @@ def evaluate(cases: list[np.ndarray], policy: str, dt: float, network: "NumpyPol
     share = lambda k: 100.0 * sum(r["outcome"] == k for r in results) / count  # noqa: E731
     decisions = sum(r["decisions"] for r in results)
     return {
-        "policy": policy, "cases": count, "agents": int(np.median([len(c) for c in cases])),
+        "policy": policy, "cases": count, "agents": int(np.median([len(as_case(c).start) for c in cases])),
         "success_pct": share("success"), "collision_pct": share("collision"), "stuck_pct": share("stuck"),
         "decision_ms": 1e3 * sum(r["decision_s"] for r in results) / max(decisions, 1),
         "filter_override_pct": (100.0 * sum(r["filter_overrides"] for r in results) / checked

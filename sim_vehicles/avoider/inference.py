@@ -22,6 +22,8 @@ ACTIONS = [(1.0, d) for d in (-math.pi / 6, -math.pi / 12, 0.0, math.pi / 12, ma
           [(0.5, d) for d in (-math.pi / 6, 0.0, math.pi / 6)] + [(0.0, d) for d in (-math.pi / 6, 0.0, math.pi / 6)]
 HOST_SCALE = np.array([10.0, math.pi, 1.0, 1.0], dtype=np.float32)
 OTHER_SCALE = np.array([5.0, 5.0, 1.0, 1.0, 1.0, 1.0, 5.0], dtype=np.float32)
+# how the network was trained, stored with its weights (absent from the first weights: GA3C-CADRL's regime)
+SETTINGS = {"speed_normalised": 0.0, "decision_period": 0.1}
 PARAMETERS = ("lstm.weight_ih_l0", "lstm.weight_hh_l0", "lstm.bias_ih_l0", "lstm.bias_hh_l0", "body.0.weight", "body.0.bias",
               "body.2.weight", "body.2.bias", "policy.weight", "policy.bias", "value.weight", "value.bias")
 
@@ -39,6 +41,9 @@ class NumpyPolicy:
         self.b = (get("lstm.bias_ih_l0") + get("lstm.bias_hh_l0"))[order]
         self.layers = [(get("body.0.weight"), get("body.0.bias")), (get("body.2.weight"), get("body.2.bias"))]
         self.w_pi, self.b_pi = get("policy.weight"), get("policy.bias")
+        settings = {k: float(np.asarray(state.get(k, v)).reshape(-1)[0]) for k, v in SETTINGS.items()}
+        self.speed_normalised = settings["speed_normalised"] > 0.5  # it sees observation.in_seconds
+        self.decision_period = settings["decision_period"]  # s: how often it was asked in training
 
     def logits(self, host: np.ndarray, others: np.ndarray) -> np.ndarray:
         H = HIDDEN

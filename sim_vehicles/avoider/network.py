@@ -3,7 +3,9 @@
 The LSTM (hidden 64) reads the others' vectors farthest first; its state after the closest
 one is concatenated with the host vector and fed through two fully connected layers of 256
 (ReLU) to a softmax over the discrete actions and a value head. Inputs are scaled by fixed
-constants. Vehicles fly the same network without torch (``inference.NumpyPolicy``).
+constants. Vehicles fly the same network without torch (``inference.NumpyPolicy``). How it was
+trained (speed-normalised observations or not, its decision period) travels in its state as
+two buffers.
 """
 
 from __future__ import annotations
@@ -11,13 +13,16 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from sim_vehicles.avoider.inference import ACTIONS, HIDDEN, HOST_SCALE, OTHER_SCALE, WIDTH
+from sim_vehicles.avoider.inference import ACTIONS, HIDDEN, HOST_SCALE, OTHER_SCALE, SETTINGS, WIDTH
 from sim_vehicles.avoider.observation import HOST_SIZE, OTHER_SIZE
 
 
 class PolicyNetwork(nn.Module):
-    def __init__(self, actions: int = len(ACTIONS)) -> None:
+    def __init__(self, actions: int = len(ACTIONS), speed_normalised: bool = False,
+                 decision_period: float = SETTINGS["decision_period"]) -> None:
         super().__init__()
+        self.register_buffer("speed_normalised", torch.tensor([float(speed_normalised)]))
+        self.register_buffer("decision_period", torch.tensor([float(decision_period)]))
         self.lstm = nn.LSTM(OTHER_SIZE, HIDDEN, batch_first=True)
         self.body = nn.Sequential(nn.Linear(HIDDEN + HOST_SIZE, WIDTH), nn.ReLU(), nn.Linear(WIDTH, WIDTH), nn.ReLU())
         self.policy = nn.Linear(WIDTH, actions)
@@ -36,3 +41,12 @@ class PolicyNetwork(nn.Module):
             summary = torch.where((counts > 0)[:, None], last, summary)
         features = self.body(torch.cat([summary, host], dim=1))
         return self.policy(features), self.value(features).squeeze(-1)
+
+
+def load_parameters(net: PolicyNetwork, state: dict) -> None:
+    """Another network's learned parameters into `net`, keeping `net`'s settings (weights of any regime
+    start a run of another)."""
+    learned = {k: v for k, v in state.items() if k not in SETTINGS}
+    missing, unexpected = net.load_state_dict(learned, strict=False)
+    if set(missing) - set(SETTINGS) or unexpected:
+        raise ValueError(f"not the avoider network's weights (missing {missing}, unexpected {unexpected})")

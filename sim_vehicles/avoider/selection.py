@@ -19,24 +19,28 @@ from pathlib import Path
 
 import numpy as np
 
-from sim_vehicles.avoider.env import sample_case
 from sim_vehicles.avoider.evaluate import evaluate, run_case
+from sim_vehicles.avoider.regime import GA3C, STATIC, Case, Regime, sample_case
 
 MIN_TRIP = 1.0  # m: shorter trips meet nothing
 
 
-def encounter_cases(agents: int, count: int, seed: int, dt: float = 0.05) -> list[np.ndarray]:
-    """`count` cases of `agents` rows [start_x, start_y, goal_x, goal_y, pref_speed, radius] in which
-    flying straight at the goals collides (every agent runs the evaluated policy, static or not)."""
+def encounter_cases(agents: int, count: int, seed: int, dt: float = 0.05, regime: Regime = GA3C) -> list[Case]:
+    """`count` cases of `agents` in `regime` in which flying straight at the goals collides (in
+    GA3C-CADRL's regime every agent runs the evaluated policy, static or not; in the others the
+    movers and the still ones keep their kinds)."""
     rng = np.random.default_rng(seed)
-    cases: list[np.ndarray] = []
+    cases: list[Case] = []
     while len(cases) < count:
-        start, goal, speed, radius, _ = sample_case(rng, agents)
-        if np.hypot(*(goal - start).T).min() < MIN_TRIP:
+        case = sample_case(rng, agents, regime)
+        moving = case.kind != STATIC if regime != GA3C else slice(None)  # GA3C-CADRL's kept no still agents
+        if np.hypot(*(case.goal - case.start).T)[moving].min() < MIN_TRIP:
             continue
-        rows = np.column_stack([start, goal, speed, radius]).round(4)
-        if run_case(rows, "straight", dt)["outcome"] == "collision":
-            cases.append(rows)
+        rows = case.rows().round(4)
+        case = Case(rows[:, 0:2], rows[:, 2:4], rows[:, 4], rows[:, 5], case.kind if regime != GA3C else np.zeros(agents, int),
+                    case.rects.round(4))
+        if run_case(case, "straight", dt)["outcome"] == "collision":
+            cases.append(case)
     return cases
 
 
@@ -52,14 +56,14 @@ class Score:
         return self.failed, self.extra
 
 
-def score(snapshot: Path, case_sets: list[list[np.ndarray]], dt: float = 0.05) -> Score:
+def score(snapshot: Path, case_sets: list[list[Case]], dt: float = 0.05, sensing_range: float = 8.0) -> Score:
     """Fly `snapshot`'s weights as the ``drl`` avoider on every set of cases."""
     from sim_vehicles.avoider.drl import load_policy
 
     network = load_policy(snapshot)
     failed, extra, detail = 0, 0.0, []
     for cases in case_sets:
-        run = evaluate(cases, "drl", dt, network)
+        run = evaluate(cases, "drl", dt, network, sensing_range)
         lost = sum(r["outcome"] != "success" for r in run["results"])
         times = [e for r in run["results"] if r["outcome"] == "success" for e in r["extra"] if math.isfinite(e)]
         p = {f"p{q}": float(np.percentile(times, q)) if times else math.inf for q in (50, 75, 90)}
@@ -69,11 +73,11 @@ def score(snapshot: Path, case_sets: list[list[np.ndarray]], dt: float = 0.05) -
     return Score(snapshot, failed, extra, tuple(detail))
 
 
-def select(snapshots: list[Path], case_sets: list[list[np.ndarray]], dt: float = 0.05, progress=None) -> list[Score]:
+def select(snapshots: list[Path], case_sets: list[list[Case]], dt: float = 0.05, progress=None, sensing_range: float = 8.0) -> list[Score]:
     """Every snapshot's score, best first."""
     scores = []
     for snapshot in snapshots:
-        scores.append(score(snapshot, case_sets, dt))
+        scores.append(score(snapshot, case_sets, dt, sensing_range))
         if progress is not None:
             progress(scores[-1])
     return sorted(scores, key=lambda s: s.key)

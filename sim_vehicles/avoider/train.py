@@ -28,7 +28,8 @@ from torch import nn
 from sim_vehicles.avoider import weights
 from sim_vehicles.avoider.course import ClearCourse
 from sim_vehicles.avoider.env import MultiAgentEnv
-from sim_vehicles.avoider.network import PolicyNetwork
+from sim_vehicles.avoider.network import PolicyNetwork, load_parameters
+from sim_vehicles.avoider.regime import Regime, regime_named
 
 
 @dataclass
@@ -49,6 +50,13 @@ class TrainConfig:
     warm_start: int = 0  # decisions of ORCA demonstrations per agent count for a supervised start (0: none)
     agents: tuple[int, int] | None = None  # a fixed range of agents per case instead of the curriculum (fine-tuning)
     course: bool = False  # train behind the conflict detection the drl avoider flies with
+    regime: str = "ga3c"  # the vehicles trained for (``regime.REGIMES``); "uav" sees speed-normalised observations
+    scenario: str | None = None  # the uav regime of this scenario's vehicles (default: our scenarios' UAVs)
+
+    def vehicles(self) -> Regime:
+        from planner.scenario import load_scenario
+
+        return regime_named(self.regime, load_scenario(self.scenario) if self.scenario else None)
 
 
 def agents_for(iteration: int, total: int, rng: np.random.Generator, fixed: tuple[int, int] | None = None) -> int:
@@ -62,9 +70,10 @@ def agents_for(iteration: int, total: int, rng: np.random.Generator, fixed: tupl
 
 def rollout(env: MultiAgentEnv, net: PolicyNetwork, steps: int) -> dict[str, np.ndarray]:
     hosts, others, counts, actions, logps, values, rewards, dones, masks, decided = [], [], [], [], [], [], [], [], [], []
+    normalised = bool(net.speed_normalised)
     for _ in range(steps):
         steered = env.course_commands()
-        host, other, count = env.observe()
+        host, other, count = env.observe(normalised)
         with torch.no_grad():
             logits, value = net(torch.as_tensor(host.reshape(-1, 4), dtype=torch.float32),
                                 torch.as_tensor(other.reshape(-1, *other.shape[2:]), dtype=torch.float32),
@@ -82,7 +91,7 @@ def rollout(env: MultiAgentEnv, net: PolicyNetwork, steps: int) -> dict[str, np.
         dones.append(done)
         masks.append(learner)
         decided.append(learner & ~steered[0])
-    host, other, count = env.observe()
+    host, other, count = env.observe(normalised)
     with torch.no_grad():
         _, last = net(torch.as_tensor(host.reshape(-1, 4), dtype=torch.float32),
                       torch.as_tensor(other.reshape(-1, *other.shape[2:]), dtype=torch.float32), torch.as_tensor(count.reshape(-1)))
@@ -172,7 +181,8 @@ def train(out: Path, cfg: TrainConfig, progress: bool = True, weights: Path | No
     out.mkdir(parents=True, exist_ok=True)
     checkpoint = out / "checkpoint.pt"
     torch.manual_seed(cfg.seed)
-    net = PolicyNetwork()
+    regime = cfg.vehicles()
+    net = PolicyNetwork(speed_normalised=regime.speed_normalised, decision_period=regime.decision_period)
     optim = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     rng = np.random.default_rng(cfg.seed)
     start, history = 0, []
@@ -184,8 +194,10 @@ def train(out: Path, cfg: TrainConfig, progress: bool = True, weights: Path | No
         rng.bit_generator.state = state["rng"]
         torch.set_rng_state(state["torch_rng"])
     if start == 0 and init is not None:
-        net.load_state_dict(torch.load(init, map_location="cpu", weights_only=True))
+        load_parameters(net, torch.load(init, map_location="cpu", weights_only=True))
     elif start == 0 and cfg.warm_start > 0:
+        if regime.name != "ga3c":
+            raise ValueError("--warm-start imitates ORCA in GA3C-CADRL's regime only: start another regime from --init weights")
         from sim_vehicles.avoider.imitation import demonstrations, warm_start
 
         parts = [demonstrations(cfg.envs, n, cfg.warm_start, rng) for n in (2, 3, 4, 6, 8, 10)]
@@ -204,7 +216,7 @@ def train(out: Path, cfg: TrainConfig, progress: bool = True, weights: Path | No
     for iteration in bar:
         began = time.time()
         if env is None or iteration % 5 == 0:  # a new number of agents every 5 iterations; episodes run on across rollouts
-            env = MultiAgentEnv(cfg.envs, agents_for(iteration, cfg.iterations, rng, cfg.agents), rng,
+            env = MultiAgentEnv(cfg.envs, agents_for(iteration, cfg.iterations, rng, cfg.agents), rng, regime,
                                 course=ClearCourse() if cfg.course else None)
         env.outcomes = {"goal": 0, "collision": 0, "stuck": 0}
         batch = rollout(env, net, cfg.steps)

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sim_vehicles.avoider.inference import PARAMETERS
+from sim_vehicles.avoider.inference import PARAMETERS, SETTINGS
 
 
 def numpy_file(path: Path) -> Path:
@@ -25,7 +25,8 @@ def _checked(state: dict, path: Path) -> dict[str, np.ndarray]:
     missing = [name for name in PARAMETERS if name not in state]
     if missing:
         raise ValueError(f"{path}: not the avoider network's weights (missing {', '.join(missing[:3])})")
-    return {name: np.asarray(state[name], dtype=np.float32) for name in PARAMETERS}
+    arrays = {name: np.asarray(state[name], dtype=np.float32) for name in PARAMETERS}
+    return arrays | {name: np.asarray(state[name], dtype=np.float32).reshape(1) for name in SETTINGS if name in state}
 
 
 def _load_torch(path: Path) -> dict[str, np.ndarray]:
