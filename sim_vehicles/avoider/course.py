@@ -46,22 +46,26 @@ class ClearCourse:
 
     def command(self, obs: Observation, target: np.ndarray) -> Command | None:
         """Fly straight to `target`, or round what stands in the way; None hands over to the policy."""
+        return self.resolve(obs, target)[0]
+
+    def resolve(self, obs: Observation, target: np.ndarray) -> tuple[Command | None, bool]:
+        """``command`` and whether the straight course was in conflict (the decisions the policy is measured on)."""
         gap = target - obs.position
         if math.hypot(gap[0], gap[1]) < 1e-9:
-            return None
+            return None, False
         to_waypoint = math.hypot(*(obs.waypoint - obs.position))
         speed = min(obs.max_speed, to_waypoint / obs.dt)
         course = math.atan2(gap[1], gap[0])
         look = min(self.horizon, to_waypoint / max(speed, 1e-9)) if obs.final_waypoint else self.horizon
         if not obs.neighbours and not len(obs.blocked_rects):
-            return Command(speed, course)
+            return Command(speed, course), False
         velocities = turned(UNITS, course) * speed  # the straight course, then each turn from it
         neighbours = ConflictGeometry.of(obs, self.margin)
         conflicts = neighbours.conflict_times(velocities) <= look  # (K, M)
         walled = first_rect_entry(obs.position, obs.radius, obs.blocked_rects, velocities, look) <= look
         if not walled[0] and not conflicts[0].any():
-            return Command(speed, course)
+            return Command(speed, course), False
         if neighbours.moving[conflicts[0]].any():
-            return None
+            return None, True
         clear = np.flatnonzero(~walled & ~conflicts.any(axis=1))
-        return Command(speed, course + float(TURNS[clear[0]])) if len(clear) else None
+        return (Command(speed, course + float(TURNS[clear[0]])) if len(clear) else None), True

@@ -128,6 +128,8 @@ class DrlPolicy:
         self.course = course
         self.decisions = 0
         self.drawn = 0  # decisions the policy made (the others were clear courses)
+        self.conflicts = 0  # decisions whose straight course was in conflict (all of them for the bare policy)
+        self.last = "policy"  # who made the last decision: "policy" or "course"
 
     def decide(self, observation: Observation) -> Command:
         self._since += observation.dt
@@ -140,7 +142,9 @@ class DrlPolicy:
             target = pursuit_target(observation.position, observation.leg_start, target)
         if self.detour is not None:
             target = self.detour.target(observation.position, observation.waypoint, target, min(self._since, period))
-        command = None if self.course is None else self.course.command(observation, target)
+        command, conflict = (None, True) if self.course is None else self.course.resolve(observation, target)
+        self.conflicts += conflict
+        self.last = "course" if command is not None else "policy"
         if command is None:
             command = self._draw(observation, target, distance)
         self._held, self._since = command, 0.0

@@ -8,9 +8,12 @@ two agents come closer than the sum of their radii, and stuck otherwise. Cases o
 regime (``regime.sample_case``) may also give a row a seventh column, its kind (0: runs the
 policy, 1: a non-cooperative mover flying straight at its goal, 2: standing still), and be
 ``{"agents": rows, "rects": [[x_min, y_min, x_max, y_max], ...]}`` with static rectangles that
-an agent running the policy must not touch (it sees their closest points). Policies: ``drl`` (the
+an agent running the policy must not touch (it sees their closest points). There a case
+succeeds when the agents running the policy arrive, and a collision needs one of them still
+flying (movers are scripted: what they hit among the others is not the policy's doing). Policies: ``drl`` (the
 trained policy behind conflict detection, with its detour and the safety filter), ``drl-raw`` (the
-policy alone; "policy decides %" says how often `drl` left the decision to it), ``safe`` (straight with the
+policy alone; "policy decides %" says how often `drl` left the decision to it, "in conflict %" how many of
+the decisions whose straight course was in conflict the policy made and the filter let stand), ``safe`` (straight with the
 filter), ``straight`` and ``orca`` (ORCA through pyrvo, all agents stepped jointly).
 """
 
@@ -135,7 +138,7 @@ def run_case(case: Case | np.ndarray, policy: str, dt: float, network: "NumpyPol
         velocity = np.where(done[:, None], 0.0, new_velocity)
         position = position + velocity * dt
         t += dt
-        if _collided(position, radius, rects, learner):
+        if _collided(position, radius, rects, learner & ~done):
             outcome = "collision"
             break
         reach = np.isnan(arrived) & (np.hypot(*(goal - position).T) <= GOAL_TOLERANCE)
@@ -147,7 +150,8 @@ def run_case(case: Case | np.ndarray, policy: str, dt: float, network: "NumpyPol
     extra = np.where(learner, arrived - straight, np.nan)
     return {"outcome": outcome, "extra": extra[learner].tolist(), "decision_s": decision, "decisions": decisions,
             "filter_overrides": sum(f.overrides for f in filters), "filter_decisions": sum(f.decisions for f in filters),
-            "policy_drawn": sum(p.drawn for p in learned), "policy_decisions": sum(p.decisions for p in learned)}
+            "policy_drawn": sum(p.drawn for p in learned), "policy_decisions": sum(p.decisions for p in learned),
+            "conflicts": sum(p.conflicts for p in learned), "policy_overridden": sum(f.overridden.get("policy", 0) for f in filters)}
 
 
 def _observation(i: int, position: np.ndarray, velocity: np.ndarray, radius: np.ndarray, speed: np.ndarray, heading: np.ndarray,
@@ -169,13 +173,15 @@ def _straight_at_goal(position: np.ndarray, goal: np.ndarray, speed: np.ndarray,
     return gap * (np.minimum(speed, distance / dt) / np.maximum(distance, 1e-9))[:, None]
 
 
-def _collided(position: np.ndarray, radius: np.ndarray, rects: np.ndarray, learner: np.ndarray) -> bool:
-    """Two agents overlap, or an agent running the policy touches a rectangle (movers are scripted through them)."""
+def _collided(position: np.ndarray, radius: np.ndarray, rects: np.ndarray, flying: np.ndarray) -> bool:
+    """An agent still flying the policy (`flying`) overlaps another agent or touches a rectangle. Movers are
+    scripted (through the rectangles too) and agents at their goals have stopped: what they run into
+    among themselves is no failure of the policy."""
     gaps = np.hypot(*(position[:, None] - position[None]).transpose(2, 0, 1)) - (radius[:, None] + radius[None])
     np.fill_diagonal(gaps, np.inf)
-    if (gaps < 0).any():
+    if ((gaps < 0) & (flying[:, None] | flying[None, :])).any():
         return True
-    return bool(len(rects) and (rectangle_distance(position[learner], rects) < radius[learner, None]).any())
+    return bool(len(rects) and flying.any() and (rectangle_distance(position[flying], rects) < radius[flying, None]).any())
 
 
 def _orca_sim(case: Case, dt: float, sensing_range: float):
@@ -226,6 +232,9 @@ def evaluate(cases: list[Case | np.ndarray], policy: str, dt: float, network: "N
                                 if (checked := sum(r["filter_decisions"] for r in results)) else None),
         "policy_pct": (100.0 * sum(r["policy_drawn"] for r in results) / asked
                        if (asked := sum(r["policy_decisions"] for r in results)) else None),
+        # of the decisions in conflict (the straight course was not clear), those the policy made and the filter let stand
+        "policy_conflict_pct": (100.0 * sum(r["policy_drawn"] - r["policy_overridden"] for r in results) / conflicts
+                                if (conflicts := sum(r["conflicts"] for r in results)) else None),
         "results": results,
     }
 
@@ -276,12 +285,13 @@ def _require_pyrvo() -> None:
 def format_metrics(metrics: dict) -> str:
     lines = [f"{metrics['file']} (dt = {metrics['dt']:g} s)",
              f"{'policy':>9} {'cases':>6} {'success %':>10} {'collision %':>12} {'stuck %':>8} {'extra p50/p75/p90 s':>22} "
-             f"{'decision ms':>12} {'policy decides %':>17} {'filter overrides %':>19}"]
+             f"{'decision ms':>12} {'policy decides %':>17} {'in conflict %':>14} {'filter overrides %':>19}"]
     for p in metrics["policies"]:
         e = p["extra_time_s"]
         extra = "/".join("-" if e[k] is None else f"{e[k]:.2f}" for k in ("p50", "p75", "p90"))
         override = "-" if p["filter_override_pct"] is None else f"{p['filter_override_pct']:.1f}"
         drawn = "-" if p["policy_pct"] is None else f"{p['policy_pct']:.1f}"
+        conflict = "-" if p.get("policy_conflict_pct") is None else f"{p['policy_conflict_pct']:.1f}"
         lines.append(f"{p['policy']:>9} {p['cases']:>6} {p['success_pct']:>10.1f} {p['collision_pct']:>12.1f} {p['stuck_pct']:>8.1f} "
-                     f"{extra:>22} {p['decision_ms']:>12.3f} {drawn:>17} {override:>19}")
+                     f"{extra:>22} {p['decision_ms']:>12.3f} {drawn:>17} {conflict:>14} {override:>19}")
     return "\n".join(lines)

@@ -134,6 +134,8 @@ def sample_case(rng: np.random.Generator, n: int, regime: Regime = GA3C) -> Case
         kind[others < regime.mover_share] = NONCOOPERATIVE
         kind[(others >= regime.mover_share) & (others < regime.mover_share + regime.static_share)] = STATIC
         kind[0] = LEARNER
+    if regime != GA3C:  # GA3C's regime draws its cases as the shipped weights' validation sets were drawn
+        kind = _free_goals(start, goal, radius, kind)
     goal = np.where((kind == STATIC)[:, None], start, goal)
     if n > 1 and regime.mixed_share > 0 and rng.random() < regime.mixed_share:  # GA3C's cases draw nothing more
         slow = rng.permutation(n)[: int(rng.integers(1, n // 3 + 2))]
@@ -145,6 +147,14 @@ def sample_case(rng: np.random.Generator, n: int, regime: Regime = GA3C) -> Case
     if regime.rect_share > 0 and rng.random() < regime.rect_share:
         rects = _rects(rng, start, goal, radius, kind, regime)
     return Case(start, goal, speed, radius, kind, rects)
+
+
+def _free_goals(start: np.ndarray, goal: np.ndarray, radius: np.ndarray, kind: np.ndarray) -> np.ndarray:
+    """The kinds with every agent that would stand still on another's goal (a circle's antipode) flying instead."""
+    blocking = np.hypot(*(start[:, None] - goal[None]).transpose(2, 0, 1)) < radius[:, None] + radius[None] + 0.2  # [still, goal of]
+    np.fill_diagonal(blocking, False)
+    blocking &= (kind == STATIC)[:, None] & (kind != STATIC)[None, :]
+    return np.where(blocking.any(axis=1), LEARNER, kind)
 
 
 def _rects(rng: np.random.Generator, start: np.ndarray, goal: np.ndarray, radius: np.ndarray, kind: np.ndarray,

@@ -79,7 +79,7 @@ def first_rect_entry(position: np.ndarray, radius: float, rects: np.ndarray, vel
         return np.full(len(velocities), np.inf)
     times = np.linspace(0.0, horizon, max(int(horizon / 0.05), 1) + 1)[1:]
     points = position + velocities[:, None, :] * times[None, :, None]  # (K, S, 2)
-    inside = (rectangle_distance(points, rects) < radius * 0.999).any(axis=-1)  # (K, S)
+    inside = (rectangle_distance(points, rects) < radius).any(axis=-1)  # (K, S); a vehicle touching one slides along it
     return np.where(inside.any(axis=1), times[np.argmax(inside, axis=1)], np.inf)
 
 
@@ -149,6 +149,7 @@ class SafetyFilter:
         self.name = name or f"safe-{inner.name}"
         self.decisions = 0
         self.overrides = 0
+        self.overridden: dict[str, int] = {}  # overrides by who made the inner decision (the inner avoider's `last`, if it says)
 
     @property
     def override_rate(self) -> float:
@@ -176,6 +177,8 @@ class SafetyFilter:
         if conflict[0] > horizon:
             return wanted
         self.overrides += 1
+        maker = getattr(self.inner, "last", self.inner.name)
+        self.overridden[maker] = self.overridden.get(maker, 0) + 1
         # a replacement must stay clear for twice the horizon where one can: one clear for just the
         # horizon may only postpone the conflict (slowing down before a head-on mover)
         safe = np.flatnonzero(conflict[1:] > min(ESCAPE * self.horizon, arrival))
