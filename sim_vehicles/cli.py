@@ -249,6 +249,7 @@ def add_avoider_commands(p: argparse.ArgumentParser) -> None:
     eval_p.add_argument("--weights", default=None, metavar="FILE",
                         help="the learned policy's weights for drl and drl-raw: a weights file or a training checkpoint.pt "
                              "(default: the shipped ones)")
+    eval_p.add_argument("--jobs", type=int, default=1, help="processes to share the cases (default 1)")
     eval_p.add_argument("--json", action="store_true")
     cases_p = sub.add_parser("cases", help="write encounter cases of our own generator (validation cases) in the eval format")
     cases_p.add_argument("--agents", type=int, required=True, help="agents per case (2-10)")
@@ -260,6 +261,9 @@ def add_avoider_commands(p: argparse.ArgumentParser) -> None:
     select_p.add_argument("snapshots", nargs="+", help="weights files, e.g. DIR/snapshots/iteration-*.pt")
     select_p.add_argument("--cases", action="append", required=True, help="a case file to score on (repeatable)")
     select_p.add_argument("--weights", default=None, help="copy the best snapshot here, with the scores beside it")
+    select_p.add_argument("--policy", default="drl", choices=("drl", "drl-raw"),
+                          help="fly the snapshots as the drl avoider (default) or as the bare policy")
+    select_p.add_argument("--jobs", type=int, default=1, help="processes to share the cases (default 1)")
     select_p.add_argument("--scenario", default=None, metavar="FILE",
                           help="fly as this scenario's vehicles: its sensing_range and control rate (default 8 m, 20 Hz)")
     select_p.add_argument("--json", action="store_true")
@@ -321,7 +325,7 @@ def _evaluate(args: argparse.Namespace, argv: list[str]) -> int:
     dt = args.dt if args.dt is not None else (1.0 / vehicles.control_rate_hz if vehicles else 0.05)
     sensing_range = vehicles.sensing_range if vehicles else SENSING_RANGE
     metrics = evaluate_file(args.cases, args.policy, dt, args.limit, args.baselines, weights=args.weights,
-                            sensing_range=sensing_range, progress=not args.quiet)
+                            sensing_range=sensing_range, progress=not args.quiet, jobs=max(args.jobs, 1))
     print(__import__("json").dumps(metrics) if args.json else format_metrics(metrics))
     return 0
 
@@ -359,7 +363,7 @@ def _select(args: argparse.Namespace, argv: list[str]) -> int:
     show = None if args.json else (lambda s: print(f"{s.snapshot}: failed {s.failed}, extra {s.extra:.3f} s {list(s.detail)}", flush=True))
     vehicles = load_scenario(args.scenario).vehicles if args.scenario else None
     dt, sensing = (1.0 / vehicles.control_rate_hz, vehicles.sensing_range) if vehicles else (0.05, 8.0)
-    scores = select(snapshots, case_sets, dt, progress=show, sensing_range=sensing)
+    scores = select(snapshots, case_sets, dt, progress=show, sensing_range=sensing, policy=args.policy, jobs=max(args.jobs, 1))
     table = [{"snapshot": str(s.snapshot), "failed": s.failed, "extra_s": round(s.extra, 3), "per_file": list(s.detail)} for s in scores]
     if args.weights:
         from sim_vehicles.avoider import weights

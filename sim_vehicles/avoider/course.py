@@ -43,6 +43,7 @@ UNITS = np.column_stack([np.cos(TURNS), np.sin(TURNS)])  # each turn as a unit v
 class ClearCourse:
     horizon: float = 2.0  # s of constant-velocity projection
     margin: float = 0.2  # m beyond both radii for a mover (a tenth of it for a stopped vehicle, none for static things)
+    turn_round_static: bool = True  # False: conflicts with things standing still go to the policy too
 
     def command(self, obs: Observation, target: np.ndarray) -> Command | None:
         """Fly straight to `target`, or round what stands in the way; None hands over to the policy."""
@@ -65,7 +66,7 @@ class ClearCourse:
         walled = first_rect_entry(obs.position, obs.radius, obs.blocked_rects, velocities, look) <= look
         if not walled[0] and not conflicts[0].any():
             return Command(speed, course), False
-        if neighbours.moving[conflicts[0]].any():
+        if not self.turn_round_static or neighbours.moving[conflicts[0]].any():
             return None, True
         clear = np.flatnonzero(~walled & ~conflicts.any(axis=1))
         return (Command(speed, course + float(TURNS[clear[0]])) if len(clear) else None), True

@@ -173,5 +173,11 @@ class DrlPolicy:
 
 
 def make_drl(seed: int = 0, policy: NumpyPolicy | None = None, sensing_range: float = Vehicles.sensing_range) -> SafetyFilter:
-    """The ``drl`` avoider: the learned policy behind conflict detection, with its detour, inside the safety filter."""
-    return SafetyFilter(DrlPolicy(policy, sensing_range, seed=seed, detour=True, course=ClearCourse()), name="drl")
+    """The ``drl`` avoider: the learned policy behind conflict detection, with its detour, inside the safety filter.
+    A policy of the UAV regime (speed-normalised) was trained among static rectangles and still agents:
+    it resolves those conflicts too, where GA3C-CADRL's regime leaves them to the course's turns, and
+    its filter looks as far ahead as a slow UAV needs to step out of a fast mover's way (``dodge``)."""
+    policy = policy or load_policy(weights_for(course=True))
+    uav = policy.speed_normalised
+    course = ClearCourse(turn_round_static=not uav)
+    return SafetyFilter(DrlPolicy(policy, sensing_range, seed=seed, detour=True, course=course), name="drl", dodge=uav)

@@ -216,11 +216,28 @@ def _orca_step(sim, position: np.ndarray, goal: np.ndarray, speed: np.ndarray, d
 
 
 def evaluate(cases: list[Case | np.ndarray], policy: str, dt: float, network: "NumpyPolicy | None" = None,
-             sensing_range: float = SENSING_RANGE, progress: bool = False) -> dict:
+             sensing_range: float = SENSING_RANGE, progress: bool = False, jobs: int = 1) -> dict:
+    """`policy` on every case; `jobs` processes share the cases (each case is simulated on its own, so the
+    results are the same)."""
     from tqdm import tqdm
 
-    rows = tqdm(cases, desc=f"{policy:>8}", unit="case", disable=not progress)
-    results = [run_case(case, policy, dt, network, sensing_range) for case in rows]
+    bar = tqdm(total=len(cases), desc=f"{policy:>8}", unit="case", disable=not progress)
+    if jobs > 1:
+        from concurrent.futures import ProcessPoolExecutor
+        from functools import partial
+
+        with ProcessPoolExecutor(jobs) as pool:
+            one = partial(run_case, policy=policy, dt=dt, network=network, sensing_range=sensing_range)
+            results = []
+            for result in pool.map(one, cases, chunksize=4):
+                results.append(result)
+                bar.update()
+    else:
+        results = []
+        for case in cases:
+            results.append(run_case(case, policy, dt, network, sensing_range))
+            bar.update()
+    bar.close()
     count = len(results)
     share = lambda k: 100.0 * sum(r["outcome"] == k for r in results) / count  # noqa: E731
     decisions = sum(r["decisions"] for r in results)
@@ -254,7 +271,7 @@ def extra_time_percentiles(runs: list[dict]) -> dict[str, dict[str, float | None
 
 def evaluate_file(path: str | Path, policy: str, dt: float, limit: int | None = None, baselines: tuple[str, ...] = ("orca", "straight"),
                   per_case: bool = False, weights: str | Path | None = None, sensing_range: float = SENSING_RANGE,
-                  progress: bool = False) -> dict:
+                  progress: bool = False, jobs: int = 1) -> dict:
     """Evaluate `policy` and the baselines on a case file; `per_case` keeps every case's outcome and
     extra times; `weights` are the learned policy's for drl and drl-raw (default: the shipped ones of each);
     `progress` shows a bar per policy on stderr."""
@@ -263,7 +280,7 @@ def evaluate_file(path: str | Path, policy: str, dt: float, limit: int | None = 
     if "orca" in names:
         _require_pyrvo()
     networks = {name: load_network(name, weights) for name in names if name in ("drl", "drl-raw")}
-    runs = [evaluate(cases, name, dt, networks.get(name), sensing_range, progress) for name in names]
+    runs = [evaluate(cases, name, dt, networks.get(name), sensing_range, progress, jobs) for name in names]
     extra = extra_time_percentiles(runs)
     summary = []
     for r in runs:

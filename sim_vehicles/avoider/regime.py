@@ -9,7 +9,8 @@ squares; Everett et al. 2018, IV.A) at the regime's ``scale`` and, in the UAV re
 - mixed speeds: in ``mixed_share`` of the cases a few agents fly at the slowest speed among
   agents at the fastest (a 1 m/s vehicle among 5 m/s ones);
 - non-cooperative movers at up to the regime's ``mover_speed``, flying straight through
-  (as the head-on obstacle of paper IV.C);
+  (as the head-on obstacle of paper IV.C), no faster than the slowest learner of the case can
+  get out of the way of (``escapable_speed``);
 - static rectangles in ``rect_share`` of the cases (buildings, or regions above zeta: the
   policy sees both the same way, as their closest boundary points, paper III.C), placed across
   the agents' straight lines, clear of every start and goal.
@@ -142,11 +143,23 @@ def sample_case(rng: np.random.Generator, n: int, regime: Regime = GA3C) -> Case
         speed = np.full(n, regime.speed[1])
         speed[slow] = regime.speed[0]
     if regime.mover_speed is not None:
-        speed = np.where(kind == NONCOOPERATIVE, rng.uniform(*regime.mover_speed, n), speed)
+        mover = rng.uniform(*regime.mover_speed, n)
+        speed = np.where(kind == NONCOOPERATIVE, np.minimum(mover, escapable_speed(speed[kind == LEARNER].min(), regime)), speed)
     rects = np.zeros((0, 4))
     if regime.rect_share > 0 and rng.random() < regime.rect_share:
         rects = _rects(rng, start, goal, radius, kind, regime)
     return Case(start, goal, speed, radius, kind, rects)
+
+
+def escapable_speed(learner_speed: float, regime: Regime) -> float:
+    """The fastest mover a learner of this speed can get out of the way of, head on, with time to react.
+
+    Seen at the sensing range S, a mover at u closing head on leaves (S - d) / (u + v) seconds to
+    move d = both radii and a margin aside at v: u <= v (S - d) / d. Half of that leaves the
+    other half of the time to react (a 1 m/s UAV among our 8 m-sensing ones meets movers of up to
+    2.4 m/s; from 2.2 m/s on it meets any of up to 5 m/s)."""
+    aside = 2 * regime.radius[1] + 0.2
+    return 0.5 * learner_speed * max(regime.sensing_range - aside, 0.0) / aside
 
 
 def _free_goals(start: np.ndarray, goal: np.ndarray, radius: np.ndarray, kind: np.ndarray) -> np.ndarray:

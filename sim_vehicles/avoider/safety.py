@@ -9,6 +9,10 @@ among speed fractions x heading changes, the command closest to the inner one (h
 then speed; stopping only when no moving command is safe) that is safe for twice the horizon,
 else for the horizon; if none is, the one that stays safe longest.
 How often it overrides is counted, so its influence can be reported.
+
+With ``dodge`` (the UAV regime's avoider) the horizon is at least the time the vehicle takes to
+move its own width aside, (2 radius + margin) / max speed: a 1 m/s UAV needs 1.3 s to clear a
+5 m/s mover's line, and a 0.5 s look would see the conflict too late (GA3C-CADRL's regime keeps 0.5 s).
 """
 
 from __future__ import annotations
@@ -144,8 +148,8 @@ class ConflictGeometry:
 
 
 class SafetyFilter:
-    def __init__(self, inner: Avoider, horizon: float = HORIZON, margin: float = MARGIN, name: str | None = None) -> None:
-        self.inner, self.horizon, self.margin = inner, horizon, margin
+    def __init__(self, inner: Avoider, horizon: float = HORIZON, margin: float = MARGIN, name: str | None = None, dodge: bool = False) -> None:
+        self.inner, self.horizon, self.margin, self.dodge = inner, horizon, margin, dodge
         self.name = name or f"safe-{inner.name}"
         self.decisions = 0
         self.overrides = 0
@@ -155,11 +159,17 @@ class SafetyFilter:
     def override_rate(self) -> float:
         return self.overrides / self.decisions if self.decisions else 0.0
 
-    def _first_conflict(self, obs: Observation, neighbours: ConflictGeometry, velocities: np.ndarray) -> np.ndarray:
+    def horizon_for(self, obs: Observation) -> float:
+        """How far ahead this decision looks (s)."""
+        if not self.dodge:
+            return self.horizon
+        return max(self.horizon, (2 * obs.radius + self.margin) / max(obs.max_speed, 1e-6))
+
+    def _first_conflict(self, obs: Observation, neighbours: ConflictGeometry, velocities: np.ndarray, horizon: float) -> np.ndarray:
         """For each candidate velocity (K, 2), the earliest conflict time over all neighbours and rectangles."""
         conflict = neighbours.first_conflict(velocities)
         if len(obs.blocked_rects):
-            conflict = np.minimum(conflict, first_rect_entry(obs.position, obs.radius, obs.blocked_rects, velocities, self.horizon))
+            conflict = np.minimum(conflict, first_rect_entry(obs.position, obs.radius, obs.blocked_rects, velocities, horizon))
         return conflict
 
     def decide(self, observation: Observation) -> Command:
@@ -168,12 +178,13 @@ class SafetyFilter:
         if not observation.neighbours and len(observation.blocked_rects) == 0:
             return wanted
         arrival = self._arrival(observation, wanted)
-        horizon = min(self.horizon, arrival)
+        look = self.horizon_for(observation)
+        horizon = min(look, arrival)
         # the wanted command first, then the candidates: one evaluation serves both the check and the search
         speeds = CHECKED_SPEEDS * max(wanted.speed, 0.25 * observation.max_speed)
         speeds[0] = wanted.speed
         velocities = turned(CHECKED_UNITS, wanted.heading) * speeds[:, None]
-        conflict = self._first_conflict(observation, ConflictGeometry.of(observation, self.margin), velocities)
+        conflict = self._first_conflict(observation, ConflictGeometry.of(observation, self.margin), velocities, ESCAPE * look)
         if conflict[0] > horizon:
             return wanted
         self.overrides += 1
@@ -181,7 +192,7 @@ class SafetyFilter:
         self.overridden[maker] = self.overridden.get(maker, 0) + 1
         # a replacement must stay clear for twice the horizon where one can: one clear for just the
         # horizon may only postpone the conflict (slowing down before a head-on mover)
-        safe = np.flatnonzero(conflict[1:] > min(ESCAPE * self.horizon, arrival))
+        safe = np.flatnonzero(conflict[1:] > min(ESCAPE * look, arrival))
         if not len(safe):
             safe = np.flatnonzero(conflict[1:] > horizon)
         best = 1 + (int(safe[0]) if len(safe) else int(np.argmax(conflict[1:])))  # candidates are ordered by preference

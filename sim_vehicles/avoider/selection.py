@@ -56,14 +56,15 @@ class Score:
         return self.failed, self.extra
 
 
-def score(snapshot: Path, case_sets: list[list[Case]], dt: float = 0.05, sensing_range: float = 8.0) -> Score:
-    """Fly `snapshot`'s weights as the ``drl`` avoider on every set of cases."""
+def score(snapshot: Path, case_sets: list[list[Case]], dt: float = 0.05, sensing_range: float = 8.0, policy: str = "drl",
+          jobs: int = 1) -> Score:
+    """Fly `snapshot`'s weights as the ``drl`` avoider (or `policy`: ``drl-raw``) on every set of cases."""
     from sim_vehicles.avoider.drl import load_policy
 
     network = load_policy(snapshot)
     failed, extra, detail = 0, 0.0, []
     for cases in case_sets:
-        run = evaluate(cases, "drl", dt, network, sensing_range)
+        run = evaluate(cases, policy, dt, network, sensing_range, jobs=jobs)
         lost = sum(r["outcome"] != "success" for r in run["results"])
         times = [e for r in run["results"] if r["outcome"] == "success" for e in r["extra"] if math.isfinite(e)]
         p = {f"p{q}": float(np.percentile(times, q)) if times else math.inf for q in (50, 75, 90)}
@@ -73,11 +74,12 @@ def score(snapshot: Path, case_sets: list[list[Case]], dt: float = 0.05, sensing
     return Score(snapshot, failed, extra, tuple(detail))
 
 
-def select(snapshots: list[Path], case_sets: list[list[Case]], dt: float = 0.05, progress=None, sensing_range: float = 8.0) -> list[Score]:
+def select(snapshots: list[Path], case_sets: list[list[Case]], dt: float = 0.05, progress=None, sensing_range: float = 8.0,
+           policy: str = "drl", jobs: int = 1) -> list[Score]:
     """Every snapshot's score, best first."""
     scores = []
     for snapshot in snapshots:
-        scores.append(score(snapshot, case_sets, dt, sensing_range))
+        scores.append(score(snapshot, case_sets, dt, sensing_range, policy, jobs))
         if progress is not None:
             progress(scores[-1])
     return sorted(scores, key=lambda s: s.key)
