@@ -232,6 +232,7 @@ def add_avoider_commands(p: argparse.ArgumentParser) -> None:
     train_p.add_argument("--course", action="store_true",
                          help="train behind the conflict detection the drl avoider flies with: the policy learns the encounters with movers")
     train_p.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
+    train_p.add_argument("--collision-reward", type=float, default=-0.25, help="reward of a collision (default GA3C-CADRL's -0.25)")
     add_regime_options(train_p, "train for")
     train_p.add_argument("--quiet", action="store_true")
     eval_p = sub.add_parser("eval", help="evaluate a policy on a case file")
@@ -308,7 +309,8 @@ def _train(args: argparse.Namespace, argv: list[str]) -> int:
     from sim_vehicles.avoider.train import TrainConfig, train
 
     cfg = TrainConfig(iterations=args.iterations, seed=args.seed, warm_start=args.warm_start, threads=args.threads,
-                      agents=args.agents, course=args.course, regime=args.regime, scenario=args.scenario)
+                      agents=args.agents, course=args.course, regime=args.regime, scenario=args.scenario,
+                      collision_reward=args.collision_reward)
     cfg.vehicles()  # a bad --scenario is refused before anything is written
     if args.init and not Path(args.init).is_file():
         raise ValueError(f"--init {args.init}: no such weights file")

@@ -7,7 +7,8 @@ regime's speeds, radii and scale; some agents are non-cooperative (they fly stra
 goals) and some are static; in the UAV regime also mixed speeds and static rectangles, seen as
 their closest points (zero radius, zero velocity). Sensing is limited to the regime's range.
 
-Reward (after GA3C-CADRL): +1 on reaching the goal (within 0.2 m), -0.25 on a collision, and
+Reward (after GA3C-CADRL): +1 on reaching the goal (within 0.2 m), -0.25 on a collision (or
+``collision_reward``), and
 -0.1 + gap / 2 while the gap to another object is below 0.2 m; plus a small progress term
 (0.05 per metre towards the goal, per metre of the preferred speed in a speed-normalised
 regime) to speed up learning on this CPU-only budget. An agent that
@@ -39,8 +40,8 @@ TURN = np.array([a[1] for a in ACTIONS])
 
 class MultiAgentEnv:
     def __init__(self, envs: int, agents: int, rng: np.random.Generator, regime: Regime = GA3C,
-                 course: ClearCourse | None = None) -> None:
-        self.E, self.N, self.rng, self.regime = envs, agents, rng, regime
+                 course: ClearCourse | None = None, collision_reward: float = -0.25) -> None:
+        self.E, self.N, self.rng, self.regime, self.collision_reward = envs, agents, rng, regime, collision_reward
         self.dt, self.sensing_range = regime.decision_period, regime.sensing_range
         self.course = course
         shape = (envs, agents)
@@ -149,7 +150,7 @@ class MultiAgentEnv:
         arrived = self.active & ~collided & (dist_after < GOAL_TOLERANCE) & (self.kind != STATIC)
         stuck = self.active & ~collided & ~arrived & (self.steps[:, None] >= self.limit)
         reward = np.where(arrived, reward + 1.0, reward)
-        reward = np.where(collided, reward - 0.25, reward)
+        reward = np.where(collided, reward + self.collision_reward, reward)
         done = collided | arrived | stuck
         for name, flags in (("goal", arrived), ("collision", collided), ("stuck", stuck)):
             self.outcomes[name] += int((flags & learner).sum())

@@ -37,7 +37,7 @@ class TrainConfig:
     iterations: int = 400
     envs: int = 48
     steps: int = 96
-    gamma: float = 0.97
+    gamma: float = 0.97  # per 0.1 s of decisions (GA3C-CADRL's period); per step it is gamma ** (period / 0.1)
     lam: float = 0.95
     clip: float = 0.2
     entropy: float = 0.01
@@ -50,6 +50,7 @@ class TrainConfig:
     warm_start: int = 0  # decisions of ORCA demonstrations per agent count for a supervised start (0: none)
     agents: tuple[int, int] | None = None  # a fixed range of agents per case instead of the curriculum (fine-tuning)
     course: bool = False  # train behind the conflict detection the drl avoider flies with
+    collision_reward: float = -0.25  # GA3C-CADRL's
     regime: str = "ga3c"  # the vehicles trained for (``regime.REGIMES``); "uav" sees speed-normalised observations
     scenario: str | None = None  # the uav regime of this scenario's vehicles (default: our scenarios' UAVs)
 
@@ -211,16 +212,19 @@ def train(out: Path, cfg: TrainConfig, progress: bool = True, weights: Path | No
     if start == 0 and (init is not None or cfg.warm_start > 0):
         for group in optim.param_groups:  # fine-tune a policy that already flies (given or imitated) gently
             group["lr"] = cfg.lr / 3
+    # gamma and lambda are per 0.1 s (GA3C-CADRL's decision period): the same horizon in seconds at any period
+    gamma, lam = (x ** (regime.decision_period / 0.1) for x in (cfg.gamma, cfg.lam))
     bar = tqdm(range(start, cfg.iterations), initial=start, total=cfg.iterations, desc="training", disable=not progress)
     env = None
     for iteration in bar:
         began = time.time()
         if env is None or iteration % 5 == 0:  # a new number of agents every 5 iterations; episodes run on across rollouts
             env = MultiAgentEnv(cfg.envs, agents_for(iteration, cfg.iterations, rng, cfg.agents), rng, regime,
-                                course=ClearCourse() if cfg.course else None)
+                                course=ClearCourse(turn_round_static=not regime.speed_normalised) if cfg.course else None,
+                                collision_reward=cfg.collision_reward)
         env.outcomes = {"goal": 0, "collision": 0, "stuck": 0}
         batch = rollout(env, net, cfg.steps)
-        adv, ret = advantages(batch, cfg.gamma, cfg.lam)
+        adv, ret = advantages(batch, gamma, lam)
         stats = update(net, optim, batch, adv, ret, cfg, rng)
         ended = sum(env.outcomes.values())
         row = {"iteration": iteration + 1, "agents": env.N, "seconds": round(time.time() - began, 2),
