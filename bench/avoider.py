@@ -1,7 +1,7 @@
 """Avoider decision-time benchmark (issue: DRL avoider): our numpy forward pass against torch's.
 
 The shipped policy network (LSTM over the neighbours, two FC layers) decides for one vehicle
-with 0, 3 and 10 neighbours in view, one call per decision as on board; the same weights run
+of our scenarios (0.6 m, 5 m/s, 20 Hz) with 0, 3 and 10 UAVs in view, one call per decision as on board; the same weights run
 through torch (the peer a user would reach for) in the same run. Both must pick the same action.
 The last columns are the whole onboard decision of the `drl` avoider on a fresh observation
 each call, and how often its safety filter replaced the policy's command. With nothing in view
@@ -36,8 +36,9 @@ def onboard_decision(policy, others: np.ndarray, calls: int, rounds: int) -> tup
 
     Each call gets a fresh observation, as on board, so its neighbour arrays are built inside the decision."""
     avoider = make_drl(seed=0, policy=policy)
-    neighbours = tuple(Neighbour(row[:2], -0.5 * row[:2], float(row[4])) for row in others)
-    host = (np.zeros(2), np.zeros(2), 0.5, 1.0, 0.0, np.array([5.0, 0.0]), True, 0.1)  # dt = the decision period: every call decides
+    neighbours = tuple(Neighbour(row[:2], -1.5 * row[:2], float(row[4])) for row in others)
+    # a UAV of our scenarios (0.6 m, 5 m/s, 20 Hz: the shipped policy decides at every call) among UAVs closing in
+    host = (np.zeros(2), np.zeros(2), 0.6, 5.0, 0.0, np.array([20.0, 0.0]), True, 0.05)
 
     def one_round() -> None:
         for _ in range(calls):
@@ -62,7 +63,7 @@ def main() -> None:
     print(f"{'neighbours':>10} {'numpy us':>9} {'torch us':>9} {'torch / numpy':>14} {'drl avoider us':>15} {'filter overrides':>17}")
     for k in (0, 3, 10):
         host = np.array([5.0, 0.3, 1.0, 0.5])
-        others = np.column_stack([rng.uniform(-4, 4, (k, 2)), rng.uniform(-1, 1, (k, 2)), rng.uniform(0.2, 0.8, (k, 3))]) if k else np.zeros((0, 7))
+        others = np.column_stack([rng.uniform(-6, 6, (k, 2)), rng.uniform(-5, 5, (k, 2)), np.full((k, 3), 0.6)]) if k else np.zeros((0, 7))
         h = torch.as_tensor(host[None], dtype=torch.float32)
         o = torch.as_tensor(others[None] if k else np.zeros((1, 1, 7)), dtype=torch.float32)
         c = torch.tensor([k])

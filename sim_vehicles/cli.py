@@ -251,6 +251,9 @@ def add_avoider_commands(p: argparse.ArgumentParser) -> None:
                         help="the learned policy's weights for drl and drl-raw: a weights file or a training checkpoint.pt "
                              "(default: the shipped ones)")
     eval_p.add_argument("--jobs", type=int, default=1, help="processes to share the cases (default 1)")
+    eval_p.add_argument("--regime", default="uav", choices=("uav", "ga3c"),
+                        help="whose shipped weights drl and drl-raw fly without --weights: the UAV regime's (the vehicles', default) "
+                             "or GA3C-CADRL's (for its test cases)")
     eval_p.add_argument("--json", action="store_true")
     cases_p = sub.add_parser("cases", help="write encounter cases of our own generator (validation cases) in the eval format")
     cases_p.add_argument("--agents", type=int, required=True, help="agents per case (2-10)")
@@ -327,7 +330,7 @@ def _evaluate(args: argparse.Namespace, argv: list[str]) -> int:
     dt = args.dt if args.dt is not None else (1.0 / vehicles.control_rate_hz if vehicles else 0.05)
     sensing_range = vehicles.sensing_range if vehicles else SENSING_RANGE
     metrics = evaluate_file(args.cases, args.policy, dt, args.limit, args.baselines, weights=args.weights,
-                            sensing_range=sensing_range, progress=not args.quiet, jobs=max(args.jobs, 1))
+                            sensing_range=sensing_range, progress=not args.quiet, jobs=max(args.jobs, 1), regime=args.regime)
     print(__import__("json").dumps(metrics) if args.json else format_metrics(metrics))
     return 0
 

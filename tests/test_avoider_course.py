@@ -9,7 +9,7 @@ import pytest
 
 from sim_vehicles.avoider import Neighbour, Observation
 from sim_vehicles.avoider.course import ClearCourse
-from sim_vehicles.avoider.drl import DrlPolicy, load_policy
+from sim_vehicles.avoider.drl import GA3C_WEIGHTS, DrlPolicy, load_policy
 from sim_vehicles.avoider.safety import time_to_conflict
 
 RADIUS, SPEED = 0.5, 1.0
@@ -45,7 +45,7 @@ def test_a_parked_vehicle_in_the_way_is_passed_by_the_smallest_left_turn_that_cl
 def test_a_mover_on_a_collision_course_is_left_to_the_policy():
     head_on = Neighbour(np.array([3.0, 0.0]), np.array([-1.0, 0.0]), 0.5, "vehicle")
     assert ClearCourse().command(observation([head_on]), np.array([10.0, 0.0])) is None
-    policy = DrlPolicy(load_policy(), course=ClearCourse())
+    policy = DrlPolicy(load_policy(GA3C_WEIGHTS), course=ClearCourse())  # GA3C-CADRL's regime: decides every 0.1 s
     policy.decide(observation([head_on]))
     assert (policy.drawn, policy.decisions) == (1, 1)  # the policy drew the action
     policy.decide(observation(waypoint=(10.0, 3.0)))

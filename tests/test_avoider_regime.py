@@ -14,7 +14,7 @@ import torch
 from planner.scenario import load_scenario
 from sim_vehicles.avoider import weights
 from sim_vehicles.avoider.base import Neighbour, Observation
-from sim_vehicles.avoider.drl import DrlPolicy, load_policy
+from sim_vehicles.avoider.drl import GA3C_WEIGHTS, DrlPolicy, load_policy
 from sim_vehicles.avoider.env import MultiAgentEnv
 from sim_vehicles.avoider.evaluate import case_from_json, case_to_json, load_cases, run_case
 from sim_vehicles.avoider.inference import ACTIONS
@@ -112,8 +112,10 @@ def test_the_settings_travel_with_the_weights_and_set_how_the_vehicle_flies_them
     for stored in (path, path.with_suffix(".npz")):
         policy = load_policy(stored)
         assert policy.speed_normalised and policy.decision_period == pytest.approx(0.05)
-    shipped = load_policy()  # trained before the settings existed: GA3C-CADRL's regime
+    shipped = load_policy(GA3C_WEIGHTS)  # trained before the settings existed: GA3C-CADRL's regime
     assert not shipped.speed_normalised and shipped.decision_period == pytest.approx(0.1)
+    flown = load_policy()  # what the vehicles fly: the UAV regime's
+    assert flown.speed_normalised and flown.decision_period == pytest.approx(0.05)
     again = PolicyNetwork()
     load_parameters(again, torch.load(path, weights_only=True))  # the learned parameters, its own settings
     assert float(again.speed_normalised) == 0.0

@@ -60,7 +60,8 @@ class ClearCourse:
         look = min(self.horizon, to_waypoint / max(speed, 1e-9)) if obs.final_waypoint else self.horizon
         if not obs.neighbours and not len(obs.blocked_rects):
             return Command(speed, course), False
-        velocities = turned(UNITS, course) * speed  # the straight course, then each turn from it
+        units = UNITS if self.turn_round_static else UNITS[:1]  # without turns of its own only the straight course matters
+        velocities = turned(units, course) * speed  # the straight course, then each turn from it
         neighbours = ConflictGeometry.of(obs, self.margin)
         conflicts = neighbours.conflict_times(velocities) <= look  # (K, M)
         walled = first_rect_entry(obs.position, obs.radius, obs.blocked_rects, velocities, look) <= look

@@ -1,6 +1,7 @@
 """The onboard DRL avoider: the trained GA3C-CADRL-style policy, behind conflict detection
 (``course.ClearCourse``: a clear course is flown straight, things standing still are turned
-round, encounters with movers go to the policy), with a ``Detour`` and the safety filter around it.
+round (GA3C-CADRL's regime) and encounters with movers go to the policy; in the UAV regime every
+conflict goes to the policy), with a ``Detour`` and the safety filter around it.
 
 Every decision period (the one it was trained at, stored with its weights: 0.1 s for
 GA3C-CADRL's regime, the control period for the UAV regime) the policy draws one of its 11
@@ -15,12 +16,14 @@ with nothing near weaves 15 degrees either side of its line (it keeps straight i
 9 m from its goal), which costs time. At 0.25 it keeps straight in about three draws of four;
 at 0 (the most probable action) symmetric encounters deadlock more often. Chosen on cases of
 our own generator (``env.sample_case``), not the shared test cases.
-Two sets of weights ship in this package, each with the commands and commits that made it in
-the ``.json`` beside it: ``weights/policy`` for ``drl``, fine-tuned behind the course (the
-encounters it is left), and ``weights/policy-alone`` for ``drl-raw``, the stage before that
-fine-tuning, trained to fly every decision itself (with the fine-tuned weights the bare policy
-collides in 23% of the 4-agent shared cases instead of 7%). Vehicles fly the ``.npz`` copies
-(numpy only, so flight never imports torch); training and the benchmark use the ``.pt`` files.
+Two regimes' weights ship in this package (``regime.Regime``), each pair with the commands and
+commits that made it in the ``.json`` beside it. The vehicles fly the UAV regime's:
+``weights/policy-uav`` for ``drl``, fine-tuned behind the course, and ``weights/policy-uav-alone``
+for ``drl-raw``, the stage before, trained to fly every decision itself; both see speed-normalised
+observations and decide every control step. GA3C-CADRL's regime (0.5-1.5 m/s agents at 10 Hz,
+the shared test cases) keeps the first ones, ``weights/policy`` and ``weights/policy-alone``
+(``sim-vehicles avoider eval --regime ga3c``). Vehicles fly the ``.npz`` copies (numpy only, so
+flight never imports torch); training and the benchmark use the ``.pt`` files.
 """
 
 from __future__ import annotations
@@ -39,8 +42,11 @@ from sim_vehicles.avoider.inference import ACTIONS, NumpyPolicy
 from sim_vehicles.avoider.observation import build, in_seconds
 from sim_vehicles.avoider.safety import SafetyFilter
 
-WEIGHTS = Path(__file__).resolve().parent / "weights" / "policy.npz"  # drl: trained behind the course (torch's copy: .pt)
-ALONE_WEIGHTS = WEIGHTS.with_name("policy-alone.npz")  # drl-raw: trained to fly alone
+SHIPPED = Path(__file__).resolve().parent / "weights"
+WEIGHTS = SHIPPED / "policy-uav.npz"  # drl: the UAV regime, trained behind the course (torch's copy: .pt)
+ALONE_WEIGHTS = SHIPPED / "policy-uav-alone.npz"  # drl-raw: the UAV regime, trained to fly alone
+GA3C_WEIGHTS = SHIPPED / "policy.npz"  # GA3C-CADRL's regime, behind the course and alone
+GA3C_ALONE_WEIGHTS = SHIPPED / "policy-alone.npz"
 TEMPERATURE = 0.25  # the softmax is drawn at logits / TEMPERATURE; 0 takes the most probable action
 LOOKAHEAD = 10.0  # the policy was trained on goals up to ~20 m away: a farther waypoint is seen 10 m ahead on its leg
 
@@ -101,8 +107,11 @@ class Detour:
         return position + np.array([c * gap[0] - s * gap[1], s * gap[0] + c * gap[1]])
 
 
-def weights_for(course: bool) -> Path:
-    """The shipped weights for the policy behind the course (``drl``) or alone (``drl-raw``)."""
+def weights_for(course: bool, regime: str = "uav") -> Path:
+    """The shipped weights for the policy behind the course (``drl``) or alone (``drl-raw``), of the UAV
+    regime (what the vehicles fly) or of GA3C-CADRL's."""
+    if regime == "ga3c":
+        return GA3C_WEIGHTS if course else GA3C_ALONE_WEIGHTS
     return WEIGHTS if course else ALONE_WEIGHTS
 
 

@@ -85,11 +85,11 @@ def as_case(case: Case | np.ndarray) -> Case:
     return case if isinstance(case, Case) else case_from_json(np.asarray(case))
 
 
-def load_network(name: str, weights: str | Path | None = None) -> "NumpyPolicy":
-    """The learned network for ``drl`` or ``drl-raw``: from `weights`, else that policy's shipped weights."""
+def load_network(name: str, weights: str | Path | None = None, regime: str = "uav") -> "NumpyPolicy":
+    """The learned network for ``drl`` or ``drl-raw``: from `weights`, else that policy's shipped weights of `regime`."""
     from sim_vehicles.avoider.drl import load_policy, weights_for
 
-    return load_policy(Path(weights) if weights else weights_for(course=name == "drl"))
+    return load_policy(Path(weights) if weights else weights_for(course=name == "drl", regime=regime))
 
 
 def _avoiders(name: str, n: int, network: "NumpyPolicy | None", sensing_range: float) -> list:
@@ -271,7 +271,7 @@ def extra_time_percentiles(runs: list[dict]) -> dict[str, dict[str, float | None
 
 def evaluate_file(path: str | Path, policy: str, dt: float, limit: int | None = None, baselines: tuple[str, ...] = ("orca", "straight"),
                   per_case: bool = False, weights: str | Path | None = None, sensing_range: float = SENSING_RANGE,
-                  progress: bool = False, jobs: int = 1) -> dict:
+                  progress: bool = False, jobs: int = 1, regime: str = "uav") -> dict:
     """Evaluate `policy` and the baselines on a case file; `per_case` keeps every case's outcome and
     extra times; `weights` are the learned policy's for drl and drl-raw (default: the shipped ones of each);
     `progress` shows a bar per policy on stderr."""
@@ -279,7 +279,7 @@ def evaluate_file(path: str | Path, policy: str, dt: float, limit: int | None = 
     names = [policy] + [b for b in baselines if b != policy]
     if "orca" in names:
         _require_pyrvo()
-    networks = {name: load_network(name, weights) for name in names if name in ("drl", "drl-raw")}
+    networks = {name: load_network(name, weights, regime) for name in names if name in ("drl", "drl-raw")}
     runs = [evaluate(cases, name, dt, networks.get(name), sensing_range, progress, jobs) for name in names]
     extra = extra_time_percentiles(runs)
     summary = []
@@ -289,7 +289,8 @@ def evaluate_file(path: str | Path, policy: str, dt: float, limit: int | None = 
             keep["cases_detail"] = [{"outcome": c["outcome"], "extra_s": [round(e, 3) if math.isfinite(e) else None for e in c["extra"]]}
                                     for c in r["results"]]
         summary.append(keep)
-    return {"file": str(path), "dt": dt, "sensing_range": sensing_range, "weights": str(weights) if weights else None, "policies": summary}
+    return {"file": str(path), "dt": dt, "sensing_range": sensing_range, "weights": str(weights) if weights else f"shipped ({regime})",
+            "policies": summary}
 
 
 def _require_pyrvo() -> None:
