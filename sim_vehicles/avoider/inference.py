@@ -4,7 +4,7 @@ The network (``network.PolicyNetwork``, trained with torch) is an LSTM (hidden 6
 others' vectors, farthest first; its state after the closest one, with the host vector, goes
 through two fully connected layers of 256 (ReLU) to a softmax over GA3C-CADRL's 11 actions.
 Inputs are scaled by fixed constants. ``NumpyPolicy`` computes the same action logits without
-torch, in float32 as torch does, from the weights as a dict of arrays (``weights.load``), so the
+torch, in float32 as torch does (numpy arrays, the pass compiled with numba as the planner's kernels are), from the weights as a dict of arrays (``weights.load``), so the
 flight code never imports torch.
 """
 
@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.special import expit
+import numba
 
 HIDDEN = 64
 WIDTH = 256
@@ -46,19 +46,30 @@ class NumpyPolicy:
         self.decision_period = settings["decision_period"]  # s: how often it was asked in training
 
     def logits(self, host: np.ndarray, others: np.ndarray) -> np.ndarray:
-        H = HIDDEN
-        h = np.zeros(H, dtype=np.float32)
-        inputs = (others.astype(np.float32) / OTHER_SCALE) @ self.w_ih.T + self.b  # every step's input term at once
-        if len(inputs):  # the first step starts from h = c = 0: no recurrent term, no forget gate
-            sig = expit(inputs[0, :3 * H])
-            c = sig[:H] * np.tanh(inputs[0, 3 * H:])
-            h = sig[2 * H:] * np.tanh(c)
-        for x in inputs[1:]:
-            gates = x + self.w_hh @ h
-            sig = expit(gates[:3 * H])
-            c = sig[H:2 * H] * c + sig[:H] * np.tanh(gates[3 * H:])
-            h = sig[2 * H:] * np.tanh(c)
-        z = np.concatenate([h, host.astype(np.float32) / HOST_SCALE])
-        for w, b in self.layers:
-            z = np.maximum(w @ z + b, 0.0)
-        return self.w_pi @ z + self.b_pi
+        (w1, b1), (w2, b2) = self.layers
+        return _forward(np.ascontiguousarray(others, dtype=np.float32).reshape(-1, len(OTHER_SCALE)) / OTHER_SCALE,
+                        np.asarray(host, dtype=np.float32) / HOST_SCALE, self.w_ih, self.b, self.w_hh, w1, b1, w2, b2, self.w_pi, self.b_pi)
+
+
+@numba.njit(cache=True)
+def _forward(others, host, w_ih, b, w_hh, w1, b1, w2, b2, w_pi, b_pi):
+    """The whole forward pass, compiled (the recurrence is ten small steps and the layers three matrix-vector
+    products, each too short for numpy's per-call cost): the LSTM's last hidden state, gates ordered input,
+    forget, output, cell, then the two ReLU layers and the action logits."""
+    H = w_hh.shape[1]
+    h = np.zeros(H, dtype=np.float32)
+    c = np.zeros(H, dtype=np.float32)
+    for t in range(others.shape[0]):
+        gates = np.dot(w_ih, others[t]) + b
+        if t:  # h = 0 before the first step
+            gates += np.dot(w_hh, h)
+        for k in range(H):
+            i = 1.0 / (1.0 + np.exp(-gates[k]))
+            f = 1.0 / (1.0 + np.exp(-gates[H + k]))
+            o = 1.0 / (1.0 + np.exp(-gates[2 * H + k]))
+            c[k] = f * c[k] + i * np.tanh(gates[3 * H + k])
+            h[k] = o * np.tanh(c[k])
+    z = np.concatenate((h, host))
+    z = np.maximum(np.dot(w1, z) + b1, np.float32(0.0))
+    z = np.maximum(np.dot(w2, z) + b2, np.float32(0.0))
+    return np.dot(w_pi, z) + b_pi
