@@ -143,23 +143,33 @@ def sample_case(rng: np.random.Generator, n: int, regime: Regime = GA3C) -> Case
         speed = np.full(n, regime.speed[1])
         speed[slow] = regime.speed[0]
     if regime.mover_speed is not None:
-        mover = rng.uniform(*regime.mover_speed, n)
-        speed = np.where(kind == NONCOOPERATIVE, np.minimum(mover, escapable_speed(speed[kind == LEARNER].min(), regime)), speed)
+        mover = np.minimum(rng.uniform(*regime.mover_speed, n), _escapable(start, speed, kind, regime))
+        speed = np.where(kind == NONCOOPERATIVE, mover, speed)
     rects = np.zeros((0, 4))
     if regime.rect_share > 0 and rng.random() < regime.rect_share:
         rects = _rects(rng, start, goal, radius, kind, regime)
     return Case(start, goal, speed, radius, kind, rects)
 
 
-def escapable_speed(learner_speed: float, regime: Regime) -> float:
+def escapable_speed(learner_speed: float, regime: Regime, distance: float | None = None) -> float:
     """The fastest mover a learner of this speed can get out of the way of, head on, with time to react.
 
-    Seen at the sensing range S, a mover at u closing head on leaves (S - d) / (u + v) seconds to
-    move d = both radii and a margin aside at v: u <= v (S - d) / d. Half of that leaves the
-    other half of the time to react (a 1 m/s UAV among our 8 m-sensing ones meets movers of up to
-    2.4 m/s; from 2.2 m/s on it meets any of up to 5 m/s)."""
+    Seen at distance S (the sensing range, or nearer where the mover starts nearer), a mover at u
+    closing head on leaves (S - d) / (u + v) seconds to move d = both radii and a margin aside at
+    v: u <= v (S - d) / d. Half of that leaves the other half of the time to react (a 1 m/s UAV
+    among our 8 m-sensing ones meets movers of up to 2.4 m/s; from 2.2 m/s on it meets any of up
+    to 5 m/s)."""
     aside = 2 * regime.radius[1] + 0.2
-    return 0.5 * learner_speed * max(regime.sensing_range - aside, 0.0) / aside
+    seen = regime.sensing_range if distance is None else min(distance, regime.sensing_range)
+    return 0.5 * learner_speed * max(seen - aside, 0.0) / aside
+
+
+def _escapable(start: np.ndarray, speed: np.ndarray, kind: np.ndarray, regime: Regime) -> np.ndarray:
+    """(n,) for each agent as a mover: the fastest every learner of the case can escape from where they start."""
+    learners = np.flatnonzero(kind == LEARNER)
+    apart = np.hypot(*(start[:, None] - start[None, learners]).transpose(2, 0, 1))  # (n, learners)
+    caps = [[escapable_speed(speed[i], regime, apart[j, k]) for k, i in enumerate(learners)] for j in range(len(start))]
+    return np.min(np.array(caps), axis=1)
 
 
 def _free_goals(start: np.ndarray, goal: np.ndarray, radius: np.ndarray, kind: np.ndarray) -> np.ndarray:
