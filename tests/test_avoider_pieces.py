@@ -75,7 +75,9 @@ def test_cases_start_apart_and_statics_stay_put(regime):
         np.fill_diagonal(gaps, 1.0)
         assert (gaps > 0).all() and case.kind[0] == LEARNER
         assert np.allclose(case.start[case.kind == STATIC], case.goal[case.kind == STATIC])
-        assert ((regime.speed[0] <= case.speed) & (case.speed <= max(regime.speed[1], (regime.mover_speed or regime.speed)[1]))).all()
+        flying = case.kind == LEARNER
+        assert ((regime.speed[0] <= case.speed[flying]) & (case.speed[flying] <= regime.speed[1])).all()
+        assert (case.speed[~flying] <= max(regime.speed[1], (regime.mover_speed or regime.speed)[1])).all()
         if len(case.rects):  # clear of every start and goal
             ends = np.concatenate([case.start, case.goal])
             assert (rectangle_distance(ends, case.rects) > np.concatenate([case.radius, case.radius])[:, None]).all()
