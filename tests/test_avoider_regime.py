@@ -148,3 +148,21 @@ def test_cases_command_writes_uav_regime_cases(tmp_path):
                           str(tmp_path / "none.toml"), "--out", str(out)], capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert bad.returncode != 0 and "none.toml" in bad.stderr and "Traceback" not in bad.stderr
     assert len(load_cases(out)) == 12  # the cases already written are still there
+
+
+def test_movers_are_never_faster_than_the_learners_can_escape():
+    """Seen where it starts (or at the sensing range), a mover leaves every learner time to step aside."""
+    from sim_vehicles.avoider.regime import MIN_MOVER_SPEED, escapable_speed, sample_case
+
+    regime, rng = uav_regime(), np.random.default_rng(11)
+    assert escapable_speed(1.0, regime) < 2.5 < 5.0 <= escapable_speed(2.2, regime)
+    assert escapable_speed(5.0, regime, distance=1.0) == 0.0  # already within both radii and the margin: it may not move
+    movers = 0
+    for _ in range(300):
+        case = sample_case(rng, 6, regime)
+        for j in np.flatnonzero(case.kind == NONCOOPERATIVE):
+            movers += 1
+            for i in np.flatnonzero(case.kind == LEARNER):
+                limit = max(escapable_speed(case.speed[i], regime, float(np.hypot(*(case.start[j] - case.start[i])))), MIN_MOVER_SPEED)
+                assert case.speed[j] <= limit + 1e-9
+    assert movers > 50

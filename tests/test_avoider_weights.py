@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from sim_vehicles.avoider.drl import ALONE_WEIGHTS, WEIGHTS, load_policy
+from sim_vehicles.avoider.drl import ALONE_WEIGHTS, GA3C_ALONE_WEIGHTS, GA3C_WEIGHTS, WEIGHTS, load_policy
 from sim_vehicles.avoider.evaluate import evaluate, load_cases
 from sim_vehicles.avoider.network import PolicyNetwork, load_parameters
 from tests.helpers.paths import ROOT
@@ -16,7 +16,11 @@ from tests.helpers.paths import ROOT
 CASES = ROOT / "tests" / "data" / "two_agent_cases.json"  # 20 cases of our own generator (env.sample_case, seed 123)
 
 
-@pytest.mark.parametrize("weights", [WEIGHTS, ALONE_WEIGHTS], ids=["drl", "drl-raw"])
+SHIPPED = [WEIGHTS, ALONE_WEIGHTS, GA3C_WEIGHTS, GA3C_ALONE_WEIGHTS]
+SHIPPED_IDS = ["drl", "drl-raw", "ga3c-drl", "ga3c-drl-raw"]
+
+
+@pytest.mark.parametrize("weights", SHIPPED, ids=SHIPPED_IDS)
 def test_weights_load_into_the_network_and_say_how_they_were_made(weights):
     net = PolicyNetwork()
     load_parameters(net, torch.load(weights.with_suffix(".pt"), weights_only=True))  # every tensor present, every shape right
@@ -39,9 +43,14 @@ def test_drl_flies_the_weights_trained_behind_the_course_and_drl_raw_those_train
     np.testing.assert_array_equal(drl.policy.w_pi, load_policy(WEIGHTS).w_pi)
     np.testing.assert_array_equal(raw.policy.w_pi, load_policy(ALONE_WEIGHTS).w_pi)
     assert not np.array_equal(drl.policy.w_pi, raw.policy.w_pi)
-    stages = json.loads(WEIGHTS.with_suffix(".json").read_text())["stages"]
-    assert stages[:-1] == json.loads(ALONE_WEIGHTS.with_suffix(".json").read_text())["stages"]  # one more stage, behind the course
+    stages = json.loads(GA3C_WEIGHTS.with_suffix(".json").read_text())["stages"]
+    assert stages[:-1] == json.loads(GA3C_ALONE_WEIGHTS.with_suffix(".json").read_text())["stages"]  # one more stage, behind the course
     assert "--course" in stages[-1]["command"]
+    for uav, ga3c in ((WEIGHTS, GA3C_WEIGHTS), (ALONE_WEIGHTS, GA3C_ALONE_WEIGHTS)):  # each UAV pair's history: its GA3C twin's, then its own
+        history, before = (json.loads(w.with_suffix(".json").read_text())["stages"] for w in (uav, ga3c))
+        assert history[: len(before)] == before and len(history) > len(before)
+        assert all("--regime uav" in stage["command"] for stage in history[len(before):])
+        assert load_policy(uav).speed_normalised and not load_policy(ga3c).speed_normalised
 
 
 def test_the_filtered_policy_solves_most_two_agent_cases():
@@ -55,7 +64,7 @@ def test_the_filtered_policy_solves_most_two_agent_cases():
     assert raw["success_pct"] >= 80.0  # the bare policy: 100; an untrained network: 0 (with or without the filter)
 
 
-@pytest.mark.parametrize("weights", [WEIGHTS, ALONE_WEIGHTS], ids=["drl", "drl-raw"])
+@pytest.mark.parametrize("weights", SHIPPED, ids=SHIPPED_IDS)
 def test_the_numpy_weights_vehicles_fly_are_the_torch_ones_exactly(weights):
     state = torch.load(weights.with_suffix(".pt"), weights_only=True)
     with np.load(weights, allow_pickle=False) as flown:

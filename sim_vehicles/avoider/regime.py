@@ -26,6 +26,7 @@ from planner.geometry import rectangle_distance
 from planner.scenario import Scenario
 
 LEARNER, NONCOOPERATIVE, STATIC = 0, 1, 2
+MIN_MOVER_SPEED = 0.05  # m/s: a mover that may not come nearer creeps (every agent of a case file has a speed)
 RECT_CLEARANCE = 0.5  # m between a rectangle and any start or goal, beyond the agent's radius
 
 
@@ -143,7 +144,7 @@ def sample_case(rng: np.random.Generator, n: int, regime: Regime = GA3C) -> Case
         speed = np.full(n, regime.speed[1])
         speed[slow] = regime.speed[0]
     if regime.mover_speed is not None:
-        mover = np.minimum(rng.uniform(*regime.mover_speed, n), _escapable(start, speed, kind, regime))
+        mover = np.maximum(np.minimum(rng.uniform(*regime.mover_speed, n), _escapable(start, speed, kind, regime)), MIN_MOVER_SPEED)
         speed = np.where(kind == NONCOOPERATIVE, mover, speed)
     rects = np.zeros((0, 4))
     if regime.rect_share > 0 and rng.random() < regime.rect_share:
