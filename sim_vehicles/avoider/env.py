@@ -142,7 +142,7 @@ class MultiAgentEnv:
         if np.isfinite(self.rects).any():
             rect_gap = self.rect_points()[1] - self.radius[..., None]
             nearest = np.minimum(nearest, np.nan_to_num(rect_gap, nan=np.inf).min(axis=-1))
-        progress = (dist_before - dist_after) / (self.speed if self.regime.speed_normalised else 1.0)
+        progress = (dist_before - dist_after) / (np.maximum(self.speed, 1e-6) if self.regime.speed_normalised else 1.0)
         reward = 0.05 * progress
         close = (nearest > 0) & (nearest < 0.2)
         reward = np.where(close, reward - 0.1 + nearest / 2, reward)
