@@ -35,9 +35,21 @@ def distance_to_polyline(point: np.ndarray, polyline: np.ndarray) -> float:
 
 
 def nearest_on_rectangles(points: np.ndarray, rects: np.ndarray) -> np.ndarray:
-    """The point of each rectangle (M, 4) nearest to each point (..., 2) (the point itself when inside): (..., M, 2)."""
+    """The point of each rectangle (M, 4) nearest to each point (..., 2) (the point itself when inside): (..., M, 2).
+    Rectangles may also come per point, (..., M, 4), broadcast against the points' leading axes."""
     points = np.asarray(points, dtype=float)
-    return np.stack([np.clip(points[..., 0, None], rects[:, 0], rects[:, 2]), np.clip(points[..., 1, None], rects[:, 1], rects[:, 3])], axis=-1)
+    return np.stack([np.clip(points[..., 0, None], rects[..., 0], rects[..., 2]),
+                     np.clip(points[..., 1, None], rects[..., 1], rects[..., 3])], axis=-1)
+
+
+def boundary_points(point: np.ndarray, rects: np.ndarray, reach: float) -> np.ndarray:
+    """The closest point of each rectangle (M, 4) within `reach` of `point`, outside it (K, 2): how a
+    vehicle sees static rectangles (paper III.C's zero-velocity objects)."""
+    if not len(rects):
+        return np.zeros((0, 2))
+    nearest = nearest_on_rectangles(point, rects)
+    gap = np.hypot(nearest[:, 0] - point[0], nearest[:, 1] - point[1])
+    return nearest[(gap > 0) & (gap <= reach)]
 
 
 def rectangle_distance(points: np.ndarray, rects: np.ndarray) -> np.ndarray:

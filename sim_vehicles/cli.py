@@ -281,8 +281,7 @@ def add_regime_options(p: argparse.ArgumentParser, what: str) -> None:
                    help=f"the vehicles to {what}: ga3c (GA3C-CADRL's agents: 0.5-1.5 m/s, 0.2-0.8 m, 10 Hz; default) or uav "
                         "(the --scenario's vehicles, by default ours: 1-5 m/s, 0.6 m, 8 m sensing, 20 Hz, with movers, "
                         "mixed speeds and static rectangles)")
-    if not any(a.dest == "scenario" for a in p._actions):
-        p.add_argument("--scenario", default=None, metavar="FILE", help="the scenario whose vehicles the uav regime takes")
+    p.add_argument("--scenario", default=None, metavar="FILE", help="the scenario whose vehicles the uav regime takes")
 
 
 def _regime(args: argparse.Namespace):
@@ -323,12 +322,19 @@ def _train(args: argparse.Namespace, argv: list[str]) -> int:
     return 0
 
 
-def _evaluate(args: argparse.Namespace, argv: list[str]) -> int:
-    from sim_vehicles.avoider.evaluate import SENSING_RANGE, evaluate_file, format_metrics
+def _flown_as(args: argparse.Namespace) -> tuple[float, float]:
+    """(control period, sensing range) of the --scenario's vehicles, or the defaults (0.05 s, 8 m)."""
+    from sim_vehicles.avoider.evaluate import SENSING_RANGE
 
     vehicles = load_scenario(args.scenario).vehicles if args.scenario else None
-    dt = args.dt if args.dt is not None else (1.0 / vehicles.control_rate_hz if vehicles else 0.05)
-    sensing_range = vehicles.sensing_range if vehicles else SENSING_RANGE
+    return (1.0 / vehicles.control_rate_hz, vehicles.sensing_range) if vehicles else (0.05, SENSING_RANGE)
+
+
+def _evaluate(args: argparse.Namespace, argv: list[str]) -> int:
+    from sim_vehicles.avoider.evaluate import evaluate_file, format_metrics
+
+    period, sensing_range = _flown_as(args)
+    dt = args.dt if args.dt is not None else period
     metrics = evaluate_file(args.cases, args.policy, dt, args.limit, args.baselines, weights=args.weights,
                             sensing_range=sensing_range, progress=not args.quiet, jobs=max(args.jobs, 1), regime=args.regime)
     print(__import__("json").dumps(metrics) if args.json else format_metrics(metrics))
@@ -366,8 +372,7 @@ def _select(args: argparse.Namespace, argv: list[str]) -> int:
     if missing:
         raise ValueError(f"no such snapshot: {', '.join(missing)}")
     show = None if args.json else (lambda s: print(f"{s.snapshot}: failed {s.failed}, extra {s.extra:.3f} s {list(s.detail)}", flush=True))
-    vehicles = load_scenario(args.scenario).vehicles if args.scenario else None
-    dt, sensing = (1.0 / vehicles.control_rate_hz, vehicles.sensing_range) if vehicles else (0.05, 8.0)
+    dt, sensing = _flown_as(args)
     scores = select(snapshots, case_sets, dt, progress=show, sensing_range=sensing, policy=args.policy, jobs=max(args.jobs, 1))
     table = [{"snapshot": str(s.snapshot), "failed": s.failed, "extra_s": round(s.extra, 3), "per_file": list(s.detail)} for s in scores]
     if args.weights:

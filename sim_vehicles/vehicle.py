@@ -21,7 +21,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from planner.geodesy import LocalFrame
-from planner.geometry import nearest_on_rectangles, nearest_on_segments, rectangle_distance
+from planner.geometry import boundary_points, nearest_on_segments, rectangle_distance
 from planner.scenario import Scenario, Uav
 from planner.world import Circle, Polygon, Rectangle
 from sim_vehicles.avoider import AvoiderSettings, Neighbour, Observation, SafetyFilter, make_avoider
@@ -276,11 +276,7 @@ class Vehicle:
         rects, circles, polygons = self._shapes
         p = self.body.position
         reach = self.tracks.sensing_range
-        points = []
-        if len(rects):  # every rectangle in one pass: a city has hundreds
-            nearest = nearest_on_rectangles(p, rects)
-            gap = np.hypot(nearest[:, 0] - p[0], nearest[:, 1] - p[1])
-            points += list(nearest[(gap > 0) & (gap <= reach)])
+        points = list(boundary_points(p, rects, reach))  # every rectangle in one pass: a city has hundreds
         for cx, cy, r in circles:
             d = math.hypot(p[0] - cx, p[1] - cy)
             if r < d <= r + reach:

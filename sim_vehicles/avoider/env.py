@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from planner.geometry import nearest_on_rectangles
 from sim_vehicles.avoider.base import Neighbour, Observation
 from sim_vehicles.avoider.course import ClearCourse
 from sim_vehicles.avoider.inference import ACTIONS
@@ -76,12 +77,9 @@ class MultiAgentEnv:
 
     def rect_points(self) -> tuple[np.ndarray, np.ndarray]:
         """(nearest points (E, N, R, 2), gaps (E, N, R)) of each agent to its environment's rectangles (NaN: none)."""
-        rects = self.rects[:, None, :, :]
-        x = np.clip(self.position[..., 0, None], rects[..., 0], rects[..., 2])
-        y = np.clip(self.position[..., 1, None], rects[..., 1], rects[..., 3])
-        points = np.stack([x, y], axis=-1)
-        gap = np.hypot(x - self.position[..., 0, None], y - self.position[..., 1, None])
-        return points, gap
+        points = nearest_on_rectangles(self.position, self.rects[:, None, :, :])
+        offset = points - self.position[:, :, None, :]
+        return points, np.hypot(offset[..., 0], offset[..., 1])
 
     def observe(self, speed_normalised: bool = False):
         """The learners' observations (host, others, counts); `speed_normalised`: ``in_seconds``."""
@@ -98,18 +96,20 @@ class MultiAgentEnv:
         speed, heading = np.zeros((self.E, self.N)), np.zeros((self.E, self.N))
         if self.course is None:
             return steered, speed, heading
+        rect_points = self.rect_points()  # once for every learner's view
         for e, i in zip(*np.nonzero(self.active & (self.kind == LEARNER))):
-            command = self.course.command(self._observation(e, i), self.goal[e, i])
+            command = self.course.command(self._observation(e, i, rect_points), self.goal[e, i])
             if command is not None:
                 steered[e, i], speed[e, i], heading[e, i] = True, command.speed, command.heading
         return steered, speed, heading
 
-    def _observation(self, e: int, i: int) -> Observation:
-        """Agent i of environment e as a vehicle sees itself and the others within sensing range."""
+    def _observation(self, e: int, i: int, rect_points: tuple[np.ndarray, np.ndarray]) -> Observation:
+        """Agent i of environment e as a vehicle sees itself and the others within sensing range
+        (`rect_points`: ``rect_points()`` of this step)."""
         gap = np.hypot(*(self.position[e] - self.position[e, i]).T) - self.radius[e]
         others = tuple(Neighbour(self.position[e, j], self.velocity[e, j], float(self.radius[e, j]))
                        for j in np.flatnonzero(gap <= self.sensing_range) if j != i)
-        points, rect_gap = self.rect_points()
+        points, rect_gap = rect_points
         near = np.flatnonzero(rect_gap[e, i] <= self.sensing_range)  # NaN rows compare false
         others += tuple(Neighbour(points[e, i, k], np.zeros(2), 0.0, "static") for k in near if rect_gap[e, i, k] > 0)
         return Observation(self.position[e, i], self.velocity[e, i], float(self.radius[e, i]), float(self.speed[e, i]),

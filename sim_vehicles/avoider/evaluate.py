@@ -19,15 +19,18 @@ filter), ``straight`` and ``orca`` (ORCA through pyrvo, all agents stepped joint
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import json
 import math
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from planner.geometry import nearest_on_rectangles, rectangle_distance
+from planner.geometry import boundary_points, rectangle_distance
 from sim_vehicles.avoider.base import Neighbour, Observation
 from sim_vehicles.avoider.factory import AvoiderSettings, make_avoider
 from sim_vehicles.avoider.regime import LEARNER, NONCOOPERATIVE, STATIC, Case
@@ -160,10 +163,7 @@ def _observation(i: int, position: np.ndarray, velocity: np.ndarray, radius: np.
     others = [Neighbour(position[j], velocity[j], radius[j], "vehicle") for j in range(len(position))
               if j != i and math.dist(position[i], position[j]) - radius[j] <= sensing_range]
     near = rects[rectangle_distance(position[i], rects) <= sensing_range] if len(rects) else rects
-    if len(near):
-        points = nearest_on_rectangles(position[i], near)
-        gaps = np.hypot(*(points - position[i]).T)
-        others += [Neighbour(q, np.zeros(2), 0.0, "static") for q in points[gaps > 0]]
+    others += [Neighbour(q, np.zeros(2), 0.0, "static") for q in boundary_points(position[i], near, sensing_range)]
     return Observation(position[i], velocity[i], radius[i], speed[i], heading[i], goal[i], True, dt, tuple(others), blocked_rects=near)
 
 
@@ -221,23 +221,10 @@ def evaluate(cases: list[Case | np.ndarray], policy: str, dt: float, network: "N
     results are the same)."""
     from tqdm import tqdm
 
-    bar = tqdm(total=len(cases), desc=f"{policy:>8}", unit="case", disable=not progress)
-    if jobs > 1:
-        from concurrent.futures import ProcessPoolExecutor
-        from functools import partial
-
-        with ProcessPoolExecutor(jobs) as pool:
-            one = partial(run_case, policy=policy, dt=dt, network=network, sensing_range=sensing_range)
-            results = []
-            for result in pool.map(one, cases, chunksize=4):
-                results.append(result)
-                bar.update()
-    else:
-        results = []
-        for case in cases:
-            results.append(run_case(case, policy, dt, network, sensing_range))
-            bar.update()
-    bar.close()
+    one = functools.partial(run_case, policy=policy, dt=dt, network=network, sensing_range=sensing_range)
+    with ProcessPoolExecutor(jobs) if jobs > 1 else contextlib.nullcontext() as pool:
+        simulated = pool.map(one, cases, chunksize=4) if pool is not None else map(one, cases)
+        results = list(tqdm(simulated, total=len(cases), desc=f"{policy:>8}", unit="case", disable=not progress))
     count = len(results)
     share = lambda k: 100.0 * sum(r["outcome"] == k for r in results) / count  # noqa: E731
     decisions = sum(r["decisions"] for r in results)
