@@ -67,6 +67,12 @@ def resolution_weights(params: SimilarityParams) -> np.ndarray:
     return sigma / sigma.sum()
 
 
+@numba.njit(cache=True, parallel=True)
+def _to_fixed(values, out):
+    for k in numba.prange(values.shape[0]):
+        out[k] = np.int32(np.rint(values[k] * SCALE))
+
+
 class Embedder:
     """Maps wind vectors (length L) to fixed-point embeddings (length z_max * L)."""
 
@@ -80,10 +86,13 @@ class Embedder:
     def dimension(self) -> int:
         return self.matrix.shape[0]
 
-    def embed(self, winds: np.ndarray) -> np.ndarray:
-        """(N, L) or (L,) wind speeds -> int64 embeddings."""
-        winds = np.asarray(winds, dtype=float)
-        return np.rint((winds @ self.matrix.T) * SCALE).astype(np.int32)
+    def embed(self, winds: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """(N, L) or (L,) wind speeds -> int32 fixed-point embeddings (written into `out` if given)."""
+        product = np.asarray(winds, dtype=float) @ self.matrix.T
+        if out is None:
+            out = np.empty(product.shape, dtype=np.int32)
+        _to_fixed(product.reshape(-1), out.reshape(-1))
+        return out
 
     def distance(self, a: np.ndarray, b: np.ndarray) -> float:
         """D(a, b) of eq. (4) for two wind vectors."""
@@ -134,70 +143,102 @@ SEEDS = 8
 
 
 @numba.njit(cache=True)
-def _is_seed(seeds, i):
-    for s in seeds:
-        if s == i:
-            return True
-    return False
+def _insert_seed(seeds, bounds, i):
+    """Keep `seeds` the rows of the smallest bounds so far, in increasing order (-1: empty)."""
+    j = seeds.shape[0] - 1
+    if seeds[j] >= 0 and bounds[i] >= bounds[seeds[j]]:
+        return
+    while j > 0 and (seeds[j - 1] < 0 or bounds[i] < bounds[seeds[j - 1]]):
+        seeds[j] = seeds[j - 1]
+        j -= 1
+    seeds[j] = i
 
 
 @numba.njit(cache=True)
-def _search(levels, exact, count, q_levels, q_exact):
+def _better(total, row, best, best_row):
+    return total < best or (total == best and row < best_row)
+
+
+@numba.njit(cache=True, parallel=True)
+def _search(levels, exact, count, q_levels, q_exact, threads):
     """Exact argmin of the L1 distance over rows 0..count-1, pruning level by level.
 
     `levels` is a tuple of coarse group-sum tables, coarsest first; each gives a lower bound
-    of the exact distance that the next one tightens. Returns (row, distance, exact computations).
+    of the exact distance that the next one tightens. The rows are split into one contiguous
+    part per thread: every part bounds its rows and keeps its own best seeds, the seeds of all
+    parts give a first best, and every part then prunes against its own best so far. The answer
+    does not depend on the split: it is the smallest distance, the lowest row among equals.
+    Returns (row, distance, exact computations).
     """
+    parts = max(1, min(threads, count))
+    size = -(-count // parts)
     coarsest = levels[0]
     bounds = np.empty(count)
-    seeds = np.full(SEEDS, -1, dtype=np.int64)  # the rows of the SEEDS smallest coarse bounds
-    for i in range(count):
-        bounds[i] = _l1(coarsest[i], q_levels[0])
-        j = SEEDS - 1
-        if seeds[j] >= 0 and bounds[i] >= bounds[seeds[j]]:
-            continue
-        while j > 0 and (seeds[j - 1] < 0 or bounds[i] < bounds[seeds[j - 1]]):
-            seeds[j] = seeds[j - 1]
-            j -= 1
-        seeds[j] = i
+    part_seeds = np.full((parts, SEEDS), -1, dtype=np.int64)
+    for t in numba.prange(parts):
+        seeds = part_seeds[t]
+        for i in range(t * size, min(count, (t + 1) * size)):
+            bounds[i] = _l1(coarsest[i], q_levels[0])
+            if seeds[SEEDS - 1] < 0 or bounds[i] < bounds[seeds[SEEDS - 1]]:
+                _insert_seed(seeds, bounds, i)
+    seeds = np.full(SEEDS, -1, dtype=np.int64)
+    for t in range(parts):
+        for k in range(SEEDS):
+            if part_seeds[t, k] >= 0:
+                _insert_seed(seeds, bounds, part_seeds[t, k])
     best_row = seeds[0]
     best = _l1(exact[best_row], q_exact)
-    computed = 1
     for k in range(1, SEEDS):
         i = seeds[k]
-        if i < 0:
-            break
-        total = _l1_capped(exact[i], q_exact, best)
-        computed += 1
-        if total < best or (total == best and i < best_row):
-            best, best_row = total, i
-    for i in range(count):
-        if bounds[i] > best or _is_seed(seeds, i):
-            continue
-        pruned = False
-        for level in range(1, len(levels)):
-            if _l1_capped(levels[level][i], q_levels[level], best) > best:
-                pruned = True
-                break
-        if pruned:
-            continue
-        total = _l1_capped(exact[i], q_exact, best)
-        computed += 1
-        if total < best or (total == best and i < best_row):
-            best = total
-            best_row = i
-    return best_row, best, computed
+        if i >= 0:
+            total = _l1_capped(exact[i], q_exact, best)
+            if _better(total, i, best, best_row):
+                best, best_row = total, i
+    part_best = np.full(parts, best)
+    part_row = np.full(parts, best_row)
+    part_work = np.zeros(parts, dtype=np.int64)
+    for t in numba.prange(parts):
+        local_best, local_row, work = best, best_row, 0
+        for i in range(t * size, min(count, (t + 1) * size)):
+            if bounds[i] > local_best:
+                continue
+            pruned = False
+            for level in range(1, len(levels)):
+                if _l1_capped(levels[level][i], q_levels[level], local_best) > local_best:
+                    pruned = True
+                    break
+            if pruned:
+                continue
+            total = _l1_capped(exact[i], q_exact, local_best)
+            work += 1
+            if _better(total, i, local_best, local_row):
+                local_best, local_row = total, i
+        part_best[t], part_row[t], part_work[t] = local_best, local_row, work
+    for t in range(parts):
+        if _better(part_best[t], part_row[t], best, best_row):
+            best, best_row = part_best[t], part_row[t]
+    return best_row, best, part_work.sum() + SEEDS
 
 
-def group_matrix(rows: int, cols: int, block: int) -> np.ndarray:
-    """(G, L) 0/1 matrix summing the regions of each block x block square of regions."""
-    per_row = -(-cols // block)
-    groups = (-(-rows // block)) * per_row
-    matrix = np.zeros((groups, rows * cols), dtype=np.int64)
-    for r in range(rows):
-        for c in range(cols):
-            matrix[(r // block) * per_row + c // block, r * cols + c] = 1
-    return matrix
+def square_of(rows: int, cols: int, z_max: int, block: int) -> np.ndarray:
+    """For every embedding entry (z_max blocks of rows x cols regions), the index of its
+    resolution block's block x block square of regions (row-major squares, clipped at the border)."""
+    r, c = np.divmod(np.arange(rows * cols), cols)
+    per_row, groups = -(-cols // block), -(-rows // block) * -(-cols // block)
+    square = (r // block) * per_row + c // block
+    return (np.arange(z_max)[:, None] * groups + square[None, :]).ravel()
+
+
+@numba.njit(cache=True, parallel=True)
+def block_sums(emb, square, out):
+    """out[n, g] = the sum of emb[n, k] over the entries k of square g: exact, and int32 holds it
+    (the whole grid sums to at most 10 m/s x 100 regions x 2^20 < 2^31)."""
+    for n in numba.prange(emb.shape[0]):
+        acc = np.zeros(out.shape[1], dtype=np.int64)
+        for k in range(emb.shape[1]):
+            acc[square[k]] += emb[n, k]
+        for g in range(out.shape[1]):
+            out[n, g] = acc[g]
 
 
 def level_blocks(rows: int, cols: int) -> list[int]:
@@ -227,13 +268,13 @@ class SimilarityIndex:
     squares split the coarser ones (and a valid, if looser, bound otherwise).
     """
 
+    CHUNK = 16384  # scenarios embedded at once (bounds the float64 temporaries)
+
     def __init__(self, rows: int, cols: int, params: SimilarityParams = SimilarityParams()) -> None:
         self.embedder = Embedder(rows, cols, params)
-        z_max = params.z_max
-        groups = [np.kron(np.eye(z_max), group_matrix(rows, cols, b)) for b in level_blocks(rows, cols)]
-        self._groups = [g.T.copy() for g in groups] or [np.ones((self.embedder.dimension, 1))]  # (dimension, G) each
+        self._squares = [square_of(rows, cols, params.z_max, b) for b in level_blocks(rows, cols)]
         self._exact = np.empty((0, self.embedder.dimension), dtype=np.int32)
-        self._levels = [np.empty((0, g.shape[1]), dtype=np.int32) for g in self._groups]
+        self._levels = [np.empty((0, int(sq.max()) + 1), dtype=np.int32) for sq in self._squares]
         self._ids = np.empty(0, dtype=np.int64)
         self._count = 0
 
@@ -244,28 +285,35 @@ class SimilarityIndex:
     def ids(self) -> np.ndarray:
         return self._ids[: self._count]
 
-    def _coarse(self, emb: np.ndarray) -> list[np.ndarray]:
-        """Exact integer group sums (float64 products are exact below 2^53; int32 holds them:
-        the whole grid sums to at most 10 m/s x 100 regions x 2^20 < 2^31)."""
-        as_float = emb.astype(np.float64)
-        return [np.rint(as_float @ g).astype(np.int32) for g in self._groups]
+    @property
+    def nbytes(self) -> int:
+        """Memory held by the tables (capacity included)."""
+        return self._exact.nbytes + self._ids.nbytes + sum(level.nbytes for level in self._levels)
+
+    def _coarse(self, emb: np.ndarray, out: list[np.ndarray] | None = None) -> list[np.ndarray]:
+        out = out or [np.empty((len(emb), level.shape[1]), dtype=np.int32) for level in self._levels]
+        for square, table in zip(self._squares, out):
+            block_sums(emb, square, table)
+        return out
+
+    def reserve(self, capacity: int) -> None:
+        """Make room for `capacity` scenarios in all, so that loading a known count never copies."""
+        if capacity > len(self._ids):
+            self._exact = _grown(self._exact, capacity)
+            self._levels = [_grown(level, capacity) for level in self._levels]
+            self._ids = _grown(self._ids, capacity)
 
     def add(self, ids: np.ndarray | list[int], winds: np.ndarray) -> None:
         """Append scenarios (ids in increasing order, as the store hands them out)."""
         winds = np.atleast_2d(np.asarray(winds, dtype=float))
         ids = np.asarray(ids, dtype=np.int64).ravel()
-        if len(ids) == 0:
-            return
-        emb = self.embedder.embed(winds)
         end = self._count + len(ids)
         if end > len(self._ids):
-            capacity = max(end, 2 * len(self._ids), 64)
-            self._exact = _grown(self._exact, capacity)
-            self._levels = [_grown(level, capacity) for level in self._levels]
-            self._ids = _grown(self._ids, capacity)
-        self._exact[self._count : end] = emb
-        for table, coarse in zip(self._levels, self._coarse(emb)):
-            table[self._count : end] = coarse
+            self.reserve(max(end, len(self._ids) + len(self._ids) // 2, 64))
+        for start in range(0, len(ids), self.CHUNK):
+            rows = slice(self._count + start, self._count + min(start + self.CHUNK, len(ids)))
+            emb = self.embedder.embed(winds[start : start + self.CHUNK], out=self._exact[rows])
+            self._coarse(emb, [level[rows] for level in self._levels])
         self._ids[self._count : end] = ids
         self._count = end
 
@@ -275,7 +323,7 @@ class SimilarityIndex:
             return None
         query = self.embedder.embed(np.asarray(wind, dtype=float))
         q_levels = tuple(level[0] for level in self._coarse(query[None, :]))
-        row, best, computed = _search(tuple(self._levels), self._exact, self._count, q_levels, query)
+        row, best, computed = _search(tuple(self._levels), self._exact, self._count, q_levels, query, numba.get_num_threads())
         return Match(int(self._ids[row]), float(best) / SCALE, int(computed))
 
     @staticmethod
