@@ -101,6 +101,10 @@ class Store(ABC):
     def _existing_tables(self) -> set[str]: ...
 
     @abstractmethod
+    def _batches(self, sql: str, params: Sequence[Any], size: int) -> Iterator[list[tuple]]:
+        """The rows of a read-only query, `size` at a time, streamed (never all in memory)."""
+
+    @abstractmethod
     def _lock_mission(self, cursor: Any, mission_id: int) -> None: ...
 
     @abstractmethod
@@ -210,17 +214,33 @@ class Store(ABC):
             self._execute(cur, "DELETE FROM scenarios WHERE id = ?", (row[0],))
         return True
 
+    _PLANS = "SELECT p.id, s.rows, s.cols, s.speeds FROM plans p JOIN scenarios s ON s.id = p.scenario_id WHERE p.mission_id = ? AND p.id > ?"
+
     def plans_after(self, mission_id: int, after_plan_id: int = 0) -> Iterator[tuple[int, int, int, np.ndarray]]:
         """(plan id, rows, cols, speeds) of the mission's plans with ids above `after_plan_id`, in id order."""
+        for batch in self._batches(self._PLANS + " ORDER BY p.id", (mission_id, after_plan_id), 4096):
+            for plan_id, r, c, blob in batch:
+                yield int(plan_id), int(r), int(c), _array(blob)
+
+    def count_plans(self, mission_id: int, rows: int, cols: int, after_plan_id: int = 0) -> int:
+        """How many plans `scenario_batches` would give now."""
         with self._transaction() as cur:
-            rows = self._execute(
+            row = self._execute(
                 cur,
-                "SELECT p.id, s.rows, s.cols, s.speeds FROM plans p JOIN scenarios s ON s.id = p.scenario_id "
-                "WHERE p.mission_id = ? AND p.id > ? ORDER BY p.id",
-                (mission_id, after_plan_id),
-            ).fetchall()
-        for plan_id, r, c, blob in rows:
-            yield int(plan_id), int(r), int(c), _array(blob)
+                "SELECT count(*) FROM plans p JOIN scenarios s ON s.id = p.scenario_id "
+                "WHERE p.mission_id = ? AND p.id > ? AND s.rows = ? AND s.cols = ?",
+                (mission_id, after_plan_id, rows, cols),
+            ).fetchone()
+        return int(row[0])
+
+    def scenario_batches(self, mission_id: int, rows: int, cols: int, after_plan_id: int = 0, size: int = 8192) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        """(plan ids, speeds as (n, rows * cols)) of the mission's plans on a rows x cols grid with ids
+        above `after_plan_id`, in id order, `size` plans at a time: how an index of 10^6 scenarios loads."""
+        sql = self._PLANS + " AND s.rows = ? AND s.cols = ? ORDER BY p.id"
+        for batch in self._batches(sql, (mission_id, after_plan_id, rows, cols), size):
+            ids = np.fromiter((row[0] for row in batch), dtype=np.int64, count=len(batch))
+            speeds = np.frombuffer(b"".join(bytes(row[3]) for row in batch), dtype="<f8").reshape(len(batch), rows * cols)
+            yield ids, speeds
 
     def load_plan(self, plan_id: int) -> PlanRecord:
         with self._transaction() as cur:
@@ -323,6 +343,17 @@ class SqliteStore(Store):
     def _lock_mission(self, cursor: sqlite3.Cursor, mission_id: int) -> None:
         pass  # BEGIN IMMEDIATE already holds the database's write lock
 
+    def _batches(self, sql: str, params: Sequence[Any], size: int) -> Iterator[list[tuple]]:
+        cur = self._conn.cursor()  # no BEGIN: a read in WAL mode holds no lock that stops writers
+        try:
+            self._execute(cur, sql, params)
+            while batch := cur.fetchmany(size):
+                yield batch
+        except sqlite3.Error as exc:
+            raise StoreError(f"{self.url}: {exc}") from None
+        finally:
+            cur.close()
+
     def _create_schema(self) -> None:
         with self._transaction() as cur:
             if self._existing_tables() & set(TABLES):
@@ -378,6 +409,18 @@ class PostgresStore(Store):
 
     def _lock_mission(self, cursor: Any, mission_id: int) -> None:
         self._execute(cursor, "SELECT id FROM missions WHERE id = ? FOR UPDATE", (mission_id,))
+
+    def _batches(self, sql: str, params: Sequence[Any], size: int) -> Iterator[list[tuple]]:
+        # A server-side cursor in binary: the server hands the rows over `size` at a time, bytea as bytes.
+        try:
+            with self._conn.transaction(), self._conn.cursor(name="planner_batches", binary=True) as cur:
+                cur.execute(sql.replace("?", "%s"), tuple(params))
+                while batch := cur.fetchmany(size):
+                    yield batch
+        except self._psycopg.OperationalError as exc:
+            raise StoreError(f"{self.url}: lost the database connection: {str(exc).strip()}") from None
+        except self._psycopg.Error as exc:
+            raise StoreError(f"{self.url}: {str(exc).strip()}") from None
 
     def _create_schema(self) -> None:
         with self._transaction() as cur:

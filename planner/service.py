@@ -153,10 +153,10 @@ class PlanningService:
         index, last = self._indexes.get(mission_id, (None, 0))
         if index is None:
             index = SimilarityIndex(rows, cols, self.params)
-        fresh = [(pid, speeds) for pid, r, c, speeds in self.store.plans_after(mission_id, last) if (r, c) == (rows, cols)]
-        if fresh:
-            index.add([pid for pid, _ in fresh], np.vstack([s for _, s in fresh]))
-            last = fresh[-1][0]
+            index.reserve(self.store.count_plans(mission_id, rows, cols))
+        for ids, speeds in self.store.scenario_batches(mission_id, rows, cols, last):
+            index.add(ids, speeds)
+            last = int(ids[-1])
         self._indexes[mission_id] = (index, last)
         return index
 

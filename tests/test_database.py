@@ -48,6 +48,28 @@ def test_round_trip_of_a_plan(store_url):
             store.load_plan(999)
 
 
+def test_scenarios_stream_in_batches_of_one_grid_in_id_order(store_url):
+    path = PathRecord(1, np.zeros((2, 2)), 1.0, "astar")
+    with open_store(store_url) as store:
+        mission = store.mission_id("m", {"name": "x", "beta": 1.0, "uavs": []})
+        other = store.mission_id("o", {"name": "y", "beta": 1.0, "uavs": []})
+        ids, winds = [], []
+        for k in range(11):
+            wind = np.full(6, float(k)) + np.arange(6) / 8
+            if k % 4 == 3:  # another grid shape and another mission in between: never handed out
+                store.insert_plan(mission, 3, 3, np.zeros(9), [path], 0.1)
+                store.insert_plan(other, 2, 3, wind, [path], 0.1)
+            ids.append(store.insert_plan(mission, 2, 3, wind, [path], 0.1)[1])
+            winds.append(wind)
+        assert store.count_plans(mission, 2, 3) == 11 and store.count_plans(mission, 2, 3, ids[4]) == 6
+        batches = list(store.scenario_batches(mission, 2, 3, size=4))
+        assert [len(b_ids) for b_ids, _ in batches] == [4, 4, 3]
+        np.testing.assert_array_equal(np.concatenate([b for b, _ in batches]), ids)
+        np.testing.assert_array_equal(np.vstack([w for _, w in batches]), winds)
+        later = list(store.scenario_batches(mission, 2, 3, ids[8]))
+        assert len(later) == 1 and list(later[0][0]) == ids[9:]
+
+
 def test_wrong_speed_count_is_refused_and_nothing_stored(store_url):
     with open_store(store_url) as store:
         mission = store.mission_id("m", {"name": "x", "beta": 1.0, "uavs": []})

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.distance import cdist
 
-from planner.similarity import SCALE, Embedder, SimilarityIndex, SimilarityParams, direct_distance, window_members
+from planner.similarity import SCALE, Embedder, SimilarityIndex, SimilarityParams, _search, direct_distance, window_members
 from planner.wind import RegionGrid, WindParams, scenarios
 
 
@@ -82,3 +82,17 @@ def test_index_grows_one_insert_at_a_time_and_stays_exact():
         fast, slow = index.nearest(q), index.brute_force(q)
         assert (fast.id, fast.distance) == (slow.id, slow.distance)
     assert len(index) == 300
+
+
+def test_the_answer_does_not_depend_on_how_many_threads_split_the_rows():
+    rng = np.random.default_rng(11)
+    stored = rng.integers(0, 4, size=(3000, 16)).astype(float)
+    stored[1500:1600] = stored[:100]  # equal scenarios under two ids: the lower id must win
+    index = SimilarityIndex(4, 4)
+    index.add(np.arange(1, len(stored) + 1), stored)
+    for q in np.vstack([stored[rng.integers(0, 3000, 40)], rng.integers(0, 4, size=(40, 16))]):
+        query = index.embedder.embed(q)
+        levels = tuple(level[0] for level in index._coarse(query[None, :]))
+        answers = {_search(tuple(index._levels), index._exact, len(index), levels, query, threads)[:2] for threads in (1, 2, 3, 7)}
+        reference = index.brute_force(q)
+        assert answers == {(reference.id - 1, reference.distance * SCALE)}
