@@ -49,15 +49,19 @@ def window_members(rows: int, cols: int, z: int) -> list[np.ndarray]:
     return members
 
 
-@functools.lru_cache(maxsize=64)
-def resolution_matrix(rows: int, cols: int, z: int) -> np.ndarray:
-    """E_z as an L x L matrix: E_z[l, m] = 1/|phi(z, l)| / lambda(m, z) for m in phi(z, l) (read-only, cached)."""
+def window_shares(rows: int, cols: int, z: int) -> np.ndarray:
+    """L x L: 1 / |phi(z, l)| where m is in phi(z, l), else 0; lambda(m, z) is column m's sum."""
     index = np.arange(rows * cols)
     r, c = index // cols, index % cols
     member = (np.abs(r[:, None] - r[None, :]) <= z) & (np.abs(c[:, None] - c[None, :]) <= z)  # m in phi(z, l)
-    share = member / member.sum(axis=1, keepdims=True)  # 1 / |phi(z, l)| on the window
-    lam = share.sum(axis=0)  # lambda(m, z)
-    matrix = share / lam[None, :]
+    return member / member.sum(axis=1, keepdims=True)
+
+
+@functools.lru_cache(maxsize=64)
+def resolution_matrix(rows: int, cols: int, z: int) -> np.ndarray:
+    """E_z as an L x L matrix: E_z[l, m] = 1/|phi(z, l)| / lambda(m, z) for m in phi(z, l) (read-only, cached)."""
+    share = window_shares(rows, cols, z)
+    matrix = share / share.sum(axis=0)[None, :]
     matrix.setflags(write=False)
     return matrix
 
@@ -68,31 +72,49 @@ def resolution_weights(params: SimilarityParams) -> np.ndarray:
 
 
 @numba.njit(cache=True, parallel=True)
-def _to_fixed(values, out):
-    for k in numba.prange(values.shape[0]):
-        out[k] = np.int32(np.rint(values[k] * SCALE))
+def _embed(winds, rows, cols, inv_lambda, windows, factor, out):
+    """out[n, z L + l] = rint(factor[z, l] * sum over m in phi(z, l) of winds[n, m] / lambda(m, z)):
+    eq. (3)'s inner sums as box sums of 2-D prefix sums, window (r0, r1, c0, c1) = windows[z, l]."""
+    regions = rows * cols
+    for n in numba.prange(winds.shape[0]):
+        prefix = np.zeros((rows + 1, cols + 1))
+        for z in range(inv_lambda.shape[0]):
+            for r in range(rows):
+                run = 0.0
+                for c in range(cols):
+                    run += winds[n, r * cols + c] * inv_lambda[z, r * cols + c]
+                    prefix[r + 1, c + 1] = prefix[r, c + 1] + run
+            for l in range(regions):
+                r0, r1, c0, c1 = windows[z, l, 0], windows[z, l, 1], windows[z, l, 2], windows[z, l, 3]
+                box = prefix[r1, c1] - prefix[r0, c1] - prefix[r1, c0] + prefix[r0, c0]
+                out[n, z * regions + l] = np.int32(np.rint(box * factor[z, l]))
 
 
 class Embedder:
-    """Maps wind vectors (length L) to fixed-point embeddings (length z_max * L)."""
+    """Maps wind vectors (length L) to fixed-point embeddings (length z_max * L): row block z of
+    the embedding is SCALE * sigma_z E_z w (`resolution_matrix`), computed window by window."""
 
     def __init__(self, rows: int, cols: int, params: SimilarityParams = SimilarityParams()) -> None:
         self.rows, self.cols, self.params = rows, cols, params
-        weights = resolution_weights(params)
-        blocks = [w * resolution_matrix(rows, cols, z) for w, z in zip(weights, range(1, params.z_max + 1))]
-        self.matrix = np.vstack(blocks)  # (z_max * L, L)
+        r, c = np.divmod(np.arange(rows * cols), cols)
+        zs = np.arange(1, params.z_max + 1)[:, None]
+        self._windows = np.stack([np.maximum(r - zs, 0), np.minimum(r + zs + 1, rows), np.maximum(c - zs, 0), np.minimum(c + zs + 1, cols)], axis=-1)
+        sizes = (self._windows[..., 1] - self._windows[..., 0]) * (self._windows[..., 3] - self._windows[..., 2])  # |phi(z, l)|
+        self._inv_lambda = np.stack([1.0 / window_shares(rows, cols, z).sum(axis=0) for z in range(1, params.z_max + 1)])  # 1 / lambda(m, z)
+        self._factor = SCALE * resolution_weights(params)[:, None] / sizes
 
     @property
     def dimension(self) -> int:
-        return self.matrix.shape[0]
+        return self.params.z_max * self.rows * self.cols
 
     def embed(self, winds: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """(N, L) or (L,) wind speeds -> int32 fixed-point embeddings (written into `out` if given)."""
-        product = np.asarray(winds, dtype=float) @ self.matrix.T
+        winds = np.asarray(winds, dtype=float)
+        flat = np.ascontiguousarray(winds.reshape(-1, self.rows * self.cols))
         if out is None:
-            out = np.empty(product.shape, dtype=np.int32)
-        _to_fixed(product.reshape(-1), out.reshape(-1))
-        return out
+            out = np.empty((len(flat), self.dimension), dtype=np.int32)
+        _embed(flat, self.rows, self.cols, self._inv_lambda, self._windows, self._factor, out.reshape(len(flat), self.dimension))
+        return out.reshape(winds.shape[:-1] + (self.dimension,))
 
     def distance(self, a: np.ndarray, b: np.ndarray) -> float:
         """D(a, b) of eq. (4) for two wind vectors."""
@@ -286,6 +308,13 @@ class SimilarityIndex:
         return self._ids[: self._count]
 
     @property
+    def embeddings(self) -> np.ndarray:
+        """The stored fixed-point embeddings, one row per scenario in id order (a read-only view)."""
+        view = self._exact[: self._count]
+        view.flags.writeable = False
+        return view
+
+    @property
     def nbytes(self) -> int:
         """Memory held by the tables (capacity included)."""
         return self._exact.nbytes + self._ids.nbytes + sum(level.nbytes for level in self._levels)
@@ -338,7 +367,7 @@ class SimilarityIndex:
         if self._count == 0:
             return None
         query = self.embedder.embed(np.asarray(wind, dtype=float)).astype(np.int64)
-        distances = np.abs(self._exact[: self._count].astype(np.int64) - query).sum(axis=1)
+        distances = np.abs(self.embeddings.astype(np.int64) - query).sum(axis=1)
         row = int(np.argmin(distances))  # argmin returns the first, i.e. the lowest id, of equals
         return Match(int(self._ids[row]), distances[row] / SCALE, self._count)
 

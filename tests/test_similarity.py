@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 from scipy.spatial.distance import cdist
 
-from planner.similarity import SCALE, Embedder, SimilarityIndex, SimilarityParams, _search, direct_distance, window_members
+from planner.similarity import (
+    SCALE, Embedder, SimilarityIndex, SimilarityParams, _search, direct_distance, resolution_matrix, resolution_weights, window_members,
+)
 from planner.wind import RegionGrid, WindParams, scenarios
 
 
@@ -96,3 +98,13 @@ def test_the_answer_does_not_depend_on_how_many_threads_split_the_rows():
         answers = {_search(tuple(index._levels), index._exact, len(index), levels, query, threads)[:2] for threads in (1, 2, 3, 7)}
         reference = index.brute_force(q)
         assert answers == {(reference.id - 1, reference.distance * SCALE)}
+
+
+def test_the_windowed_embedding_is_the_resolution_matrices_product_rounded():
+    rows, cols, params = 5, 7, SimilarityParams(alpha=0.7, z_max=4)
+    winds = np.random.default_rng(3).uniform(0, 12, size=(50, rows * cols))
+    embedder = Embedder(rows, cols, params)
+    matrix = np.vstack([w * resolution_matrix(rows, cols, z) for w, z in zip(resolution_weights(params), range(1, 5))])
+    exact = winds @ matrix.T * SCALE
+    assert np.abs(embedder.embed(winds) - exact).max() <= 0.5 + 1e-6
+    np.testing.assert_array_equal(embedder.embed(winds[7]), embedder.embed(winds)[7])
