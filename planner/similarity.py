@@ -13,12 +13,17 @@ embedding is stored as integers (fixed point, 2^-20 m/s), which makes every dist
 independent of the order of summation: the pruned search and a brute-force scan agree to the
 last bit, ties included (ties go to the lower id).
 
+The embedding is computed window by window (box sums of 2-D prefix sums, O(z_max L) per
+scenario rather than the O(z_max L^2) matrix product), in compiled kernels that add 10^6
+scenarios in seconds.
+
 The search follows the paper's idea of bounds tightened resolution by resolution: summing an
 embedding block over squares of regions gives a short vector whose L1 distance is a lower bound
 of D (|a + b| <= |a| + |b|); squares of half and of a third of the grid make two ever tighter
 bounds. The candidates with the smallest coarse bounds are measured first, so the best distance
 is good early; every other candidate is dropped at the first bound above the best so far, and
-the survivors' exact distances are abandoned as soon as they pass it.
+the survivors' exact distances are abandoned as soon as they pass it. The rows are split
+between the cores, each pruning against its own best so far; the merged answer is the same.
 """
 
 from __future__ import annotations
