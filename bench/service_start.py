@@ -114,6 +114,8 @@ def main() -> None:
         began = time.perf_counter()
         wind = fill(url, args.plans)
         print(f"filled {args.plans} plans in {time.perf_counter() - began:.0f} s", flush=True)
+        # numba's on-disk cache of the kernels, compiled once after an install or an edit, is not what this measures
+        subprocess.run([sys.executable, "-c", "from planner.similarity import SimilarityIndex; SimilarityIndex.warm_up()"], cwd=ROOT, check=True)
         ours, peer = first_query(url, "ours", wind), first_query(url, "peer", wind)
         if (ours["id"], ours["distance"]) != (peer["id"], peer["distance"]):
             raise SystemExit(f"answers differ: ours {ours}, peer {peer}")

@@ -75,6 +75,34 @@ def resident_mb() -> float:
         return next(int(line.split()[1]) for line in status if line.startswith("VmRSS")) / 1024.0
 
 
+def measure(size: int, count: int, rng: np.random.Generator) -> str:
+    """One row of the table: build an index of `size` scenarios, answer `count` queries with it and the peers."""
+    index, build_s = build(size)
+    rss = resident_mb()
+    table = index.embeddings
+    as_float = table.astype(np.float64) if size <= CDIST_UP_TO else None
+    ours_t, numpy_t, cdist_t, work = [], [], [], []
+    for q in queries(size, count, rng):
+        emb = index.embedder.embed(q).astype(np.int64)
+        t_ours, match = median_seconds(lambda: index.nearest(q), 3)
+        t_np, (row_np, d_np) = median_seconds(lambda: numpy_scan(table, emb), 1)
+        if not (match.id == row_np + 1 and match.distance * SCALE == d_np):
+            raise SystemExit(f"answers differ at {size}: ours {match}, numpy row {row_np} {d_np}")
+        if as_float is not None:
+            t_cd, d_cd = median_seconds(lambda: cdist(emb[None, :].astype(np.float64), as_float, "cityblock")[0], 1)
+            if not (int(np.argmin(d_cd)) == row_np and d_cd[row_np] == d_np):
+                raise SystemExit(f"cdist differs at {size}: row {int(np.argmin(d_cd))} {d_cd.min()}")
+            cdist_t.append(t_cd)
+        ours_t.append(t_ours)
+        numpy_t.append(t_np)
+        work.append(match.computed)
+    med = lambda xs: float(np.median(xs))  # noqa: E731
+    peer = min(med(numpy_t), med(cdist_t)) if cdist_t else med(numpy_t)
+    cd = f"{med(cdist_t) * 1e3:>9.2f}" if cdist_t else f"{'-':>9}"
+    return (f"{size:>8} {med(ours_t) * 1e3:>8.2f} {np.percentile(ours_t, 90) * 1e3:>7.2f} {med(numpy_t) * 1e3:>9.1f} {cd} "
+            f"{peer / med(ours_t):>16.1f}x {np.mean(work) / size:>11.1%} {build_s:>6.2f} {index.nbytes / 2**20:>10.0f} {rss:>7.0f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--sizes", type=int, nargs="+", default=[1000, 10_000, 100_000, 1_000_000])
@@ -86,32 +114,7 @@ def main() -> None:
           f"{'exact dists':>12} {'add s':>6} {'tables MB':>10} {'RSS MB':>7}")
     SimilarityIndex.warm_up()
     for size in args.sizes:
-        index, build_s = build(size)
-        rss = resident_mb()
-        table = index.embeddings
-        as_float = table.astype(np.float64) if size <= CDIST_UP_TO else None
-        ours_t, numpy_t, cdist_t, work = [], [], [], []
-        for q in queries(size, args.queries, rng):
-            emb = index.embedder.embed(q).astype(np.int64)
-            t_ours, match = median_seconds(lambda: index.nearest(q), 3)
-            t_np, (row_np, d_np) = median_seconds(lambda: numpy_scan(table, emb), 1)
-            if not (match.id == row_np + 1 and match.distance * SCALE == d_np):
-                raise SystemExit(f"answers differ at {size}: ours {match}, numpy row {row_np} {d_np}")
-            if as_float is not None:
-                t_cd, d_cd = median_seconds(lambda: cdist(emb[None, :].astype(np.float64), as_float, "cityblock")[0], 1)
-                if not (int(np.argmin(d_cd)) == row_np and d_cd[row_np] == d_np):
-                    raise SystemExit(f"cdist differs at {size}: row {int(np.argmin(d_cd))} {d_cd.min()}")
-                cdist_t.append(t_cd)
-            ours_t.append(t_ours)
-            numpy_t.append(t_np)
-            work.append(match.computed)
-        med = lambda xs: float(np.median(xs)) if xs else float("nan")  # noqa: E731
-        peer = min(med(numpy_t), med(cdist_t)) if cdist_t else med(numpy_t)
-        cd = f"{med(cdist_t) * 1e3:>9.2f}" if cdist_t else f"{'-':>9}"
-        print(f"{size:>8} {med(ours_t) * 1e3:>8.2f} {np.percentile(ours_t, 90) * 1e3:>7.2f} {med(numpy_t) * 1e3:>9.1f} {cd} "
-              f"{peer / med(ours_t):>16.1f}x {np.mean(work) / size:>11.1%} {build_s:>6.2f} {index.nbytes / 2**20:>10.0f} {rss:>7.0f}",
-              flush=True)
-        del index, table, as_float
+        print(measure(size, args.queries, rng), flush=True)
     print(f"peak RSS {peak_rss_mb():.0f} MB; targets: 10^5 under 5 ms per query and at least 10x the scan; "
           "10^6 at most 20 ms per query and 4 GB resident")
 
