@@ -9,12 +9,15 @@ port and heartbeats, so every vehicle streams its telemetry to it, and turns off
 does not read, as `gcs` does (``gcs.station.quiet_streams``). In the same run, the same fleet with the
 previous release's tracks (one filterpy ``KalmanFilter`` object per neighbour, the peer) and
 IR-SIM stepping as many robots with no I/O. Then where a dense step's time goes (tracks, the
-vehicles' avoider and dynamics, the bus, MAVLink).
+vehicles' avoider and dynamics, the bus, MAVLink). Then the fleet as it runs by default, split
+over one worker process per core that share only zenoh, on one clock at a given speed-up (the
+targets: 100 at 3x, 250 at 1x): the slowest worker's sustained real-time factor and its share of
+late steps (a worker that keeps up sustains the speed-up asked; one that cannot falls behind).
 
 Also: planning the generated 250-UAV city (3 km, 30 x 30 regions, beta = 1 m), fresh and through
 the database, with both cores.
 
-Run: python bench/scale.py [--counts 10 30 100 250] [--seconds S] [--planning-uavs 250] [--skip-fleet]
+Run: python bench/scale.py [--counts 10 30 100 250] [--seconds S] [--planning-uavs 250] [--skip-fleet] [--workers N] [--split-at 100:3 250:1]
 """
 
 from __future__ import annotations
@@ -156,6 +159,51 @@ def _run_for(fleet: Fleet, seconds: float):
     return stats
 
 
+def _worker(layout: str, count: int, block: list[int], base: int, listen: str, connect: list[str], epoch: float,
+            speedup: float, seconds: float, results) -> None:
+    """One fleet worker of `run_workers` (its own process): its block of the fleet, on the shared clock."""
+    scenario = (dense if layout == "dense" else sparse)(count)
+    options = FleetOptions(speedup=speedup, ports=Ports.from_base(base, count), listen=[listen], connect=connect,
+                           obstacles=False, avoider="drl", only=block, epoch=epoch)
+    fleet = Fleet(scenario, options)
+    start_missions(fleet)
+    _run_for(fleet, 3.0)  # not timed, as in `run`
+    late, steps = fleet.stats.late_steps, fleet.stats.steps
+    stats = _run_for(fleet, seconds)
+    fleet.close()
+    results.put((stats.real_time_factor, (stats.late_steps - late) / max(stats.steps - steps, 1)))
+
+
+def run_workers(layout: str, count: int, workers: int, speedup: float, seconds: float) -> tuple[float, float]:
+    """The fleet split over `workers` processes that share only zenoh (as `sim-vehicles fly --workers`), on one
+    clock at `speedup`: the slowest worker's real-time factor (at most `speedup`) and its share of late steps."""
+    import multiprocessing
+
+    from sim_vehicles.workers import blocks, free_endpoint
+
+    context = multiprocessing.get_context("spawn")  # no fork of a process that has run zenoh sessions
+    results = context.Queue()
+    base = free_base(count) + 9000
+    ports = Ports.from_base(base, count)
+    station = subprocess.Popen([sys.executable, "-c", STATION, str(ports.gcs_remote), str(seconds + 40)])
+    listens = [free_endpoint("tcp/127.0.0.1:0") for _ in range(workers)]
+    epoch = time.time() + 8.0  # the workers import, bind and join before simulated t = 0
+    procs = [context.Process(target=_worker, args=(layout, count, block, base, listens[w], listens[:w], epoch, speedup, seconds, results))
+             for w, block in enumerate(blocks(list(range(1, count + 1)), workers))]
+    try:
+        for proc in procs:
+            proc.start()
+        outcomes = [results.get(timeout=seconds + 120) for _ in procs]
+    finally:
+        for proc in procs:
+            proc.join(timeout=10)
+            if proc.is_alive():
+                proc.terminate()
+        station.terminate()
+        station.wait()
+    return min(r for r, _ in outcomes), max(late for _, late in outcomes)
+
+
 def planning(uavs: int, size: float, regions: int) -> None:
     """Plan a generated city fresh (A* for all) and through the database (query + tuning) for the next wind."""
     import resource
@@ -199,10 +247,13 @@ def planning(uavs: int, size: float, regions: int) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser()
-    parser.add_argument("--counts", type=int, nargs="+", default=[10, 30, 100, 250])
+    parser.add_argument("--counts", type=int, nargs="*", default=[10, 30, 100, 250])
     parser.add_argument("--seconds", type=float, default=6.0)
     parser.add_argument("--planning-uavs", type=int, default=250, help="0: no planning part")
     parser.add_argument("--skip-fleet", action="store_true", help="only the planning part")
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="worker processes of the split fleet (default: one per core)")
+    parser.add_argument("--split-at", type=str, nargs="*", default=["100:3", "250:1"], metavar="COUNT:SPEEDUP",
+                        help="fleet sizes flown split over --workers at a speed-up, both layouts (default the targets: 100:3 250:1)")
     args = parser.parse_args()
     print(f"machine: {machine()}")
     if args.planning_uavs:
@@ -226,6 +277,15 @@ def main() -> None:
     for (count, layout), split in splits.items():
         if layout == "dense":
             print(f"{count:>8} " + " ".join(f"{split.get(p, 0.0):>9.2f}" for p in parts))
+    if args.split_at:
+        print(f"\nthe fleet split over {args.workers} worker processes sharing only zenoh (sim-vehicles fly --workers), "
+              "on one clock at the given speed-up: the slowest worker's real-time factor and share of late steps")
+        print(f"{'vehicles':>8} {'layout':>7} {'asked':>6} {'sustained':>10} {'late steps':>11}")
+        for spec in args.split_at:
+            count, speedup = int(spec.split(":")[0]), float(spec.split(":")[1])
+            for layout in ("dense", "sparse"):
+                factor, late = run_workers(layout, count, args.workers, speedup, args.seconds)
+                print(f"{count:>8} {layout:>7} {speedup:>5.1f}x {factor:>9.2f}x {late:>10.1%}", flush=True)
     print("targets (issue): dense, 100 vehicles at least 3x, 250 at least 1x; PX4 Gazebo SITL about 200 at 0.9x (cap 254), "
           "gym-pybullet-drones 80 at 0.8x")
 
