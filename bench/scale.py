@@ -29,6 +29,7 @@ import subprocess
 import sys
 import threading
 import time
+import types
 from pathlib import Path
 
 import numpy as np
@@ -37,8 +38,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import machine  # noqa: E402
 from sim import free_base, run_irsim, scenario_for as sparse, start_missions  # noqa: E402
 
+from gcs.monitor import Monitor  # noqa: E402
 from planner.scenario import parse_scenario  # noqa: E402
 from sim_vehicles import tracks  # noqa: E402
+from utm_protocol.messages import State  # noqa: E402
 from sim_vehicles.fleet import Fleet, FleetOptions  # noqa: E402
 from utm_protocol.ports import Ports  # noqa: E402
 
@@ -204,6 +207,100 @@ def run_workers(layout: str, count: int, workers: int, speedup: float, seconds: 
     return min(r for r, _ in outcomes), max(late for _, late in outcomes)
 
 
+class PreviousMonitor(Monitor):
+    """The previous release's station monitor, the peer: every state looped in Python over every object
+    heard at its instant (separations and alerts)."""
+
+    def _separations(self, s: State) -> None:
+        """Gaps between `s` and every object heard at the same instant, in one numpy pass (linear in the
+        objects, not a Python loop over them): each UAV's minimum separations, losses of separation, alerts."""
+        me = self._rows[(s.kind, s.id)]
+        n = len(self._rows)
+        same = np.abs(self._t[:n] - s.t) <= 1e-6
+        same[me] = False
+        if s.kind == "obstacle":
+            same &= self._vehicle[:n]  # two obstacles keep no separation
+        rows = np.flatnonzero(same)
+        if not len(rows):
+            self._clear_alerts(s, {})
+            return
+        gaps = np.hypot(self._xy[rows, 0] - s.position[0], self._xy[rows, 1] - s.position[1]) - s.radius - self._radius[rows]
+        mine = self._tracked(s)
+        if mine is not None:  # `s` against everyone
+            for is_vehicle, name in ((True, "min_separation_uav"), (False, "min_separation_obstacle")):
+                chosen = gaps[self._vehicle[rows] == is_vehicle]
+                if len(chosen):
+                    setattr(mine, name, min(getattr(mine, name), float(chosen.min())))
+            if s.status in ("flying", "armed") and mine.started is not None:
+                mine.separation_violations += int((gaps < 0).sum())
+        name = "min_separation_uav" if s.kind == "vehicle" else "min_separation_obstacle"
+        for row, gap in zip(rows.tolist(), gaps.tolist()):  # everyone against `s`: only the few it comes close to do work
+            key = self._keys[row]
+            if key[0] != "vehicle":
+                continue
+            record = self.uavs.get(key[1])
+            if record is None or (gap >= getattr(record, name) and gap >= 0):
+                continue
+            other = self._latest[key]
+            if other.status in ("crashed", "idle"):
+                continue  # a wreck on the ground keeps no separation
+            setattr(record, name, min(getattr(record, name), gap))
+            if gap < 0 and other.status in ("flying", "armed") and record.started is not None:
+                record.separation_violations += 1  # holding and loitering in the air count as flying
+        self._clear_alerts(s, dict(zip((self._keys[r] for r in rows.tolist()), gaps.tolist())))
+
+    def _clear_alerts(self, s: State, gaps: dict) -> None:
+        """An event when two objects in the air begin to overlap (once per encounter)."""
+        me = (s.kind, s.id)
+        for key, gap in gaps.items():
+            pair = frozenset((me, key))
+            if gap >= 0:
+                self._overlapping.discard(pair)
+                continue
+            other = self._latest[key]
+            flying = [x for x in (s, other) if x.kind == "vehicle" and x.id in self.uavs and x.status in ("flying", "armed")]
+            if flying and pair not in self._overlapping:
+                self._overlapping.add(pair)
+                names = " and ".join(f"{'UAV' if x.kind == 'vehicle' else 'obstacle'} {x.id}"
+                                     for x in sorted((s, other), key=lambda x: (x.kind, x.id)))
+                self.note(f"separation lost: {names} overlap by {-gap:.2f} m", s.t)
+
+
+def monitoring(counts: list[int], ticks: int = 20) -> None:
+    """The station's cost per vehicle state (``Monitor.on_state``) with `count` UAVs of one flight in the
+    dense layout, all heard at every instant, against the previous release's monitor."""
+    print("\nthe station's monitoring cost per state heard (dense layout, every UAV at every instant)")
+    print(f"{'vehicles':>8} {'ours us':>8} {'previous us':>12} {'ratio':>7} {'states/s ours':>14}")
+    for count in counts:
+        scenario = dense(count)
+        plans = {u.id: np.array([u.start, u.goal], float) for u in scenario.uavs}
+        client = types.SimpleNamespace(vehicles={})
+        rng = np.random.default_rng(count)
+        walk = np.array([u.start for u in scenario.uavs], float) + 100.0  # after 20 s the two groups cross
+        streams = []
+        for k in range(ticks):
+            walk += rng.normal(0.0, 0.3, walk.shape)
+            streams.append([State("vehicle", u.id, 20.0 + 0.05 * k, walk[i].copy(), np.zeros(2), 0.6, "flying")
+                            for i, u in enumerate(scenario.uavs)])
+        costs = []
+        for state in streams[0][:2]:  # the compiled kernels loaded, not timed
+            Monitor(scenario, plans, client, np.array([2.0]), speedup=1.0).on_state(state)
+        for kind in (Monitor, PreviousMonitor):
+            monitor = kind(scenario, plans, client, np.array([2.0]), speedup=1.0)
+            began = time.perf_counter()
+            for states in streams:
+                for state in states:
+                    monitor.on_state(state)
+            costs.append((time.perf_counter() - began) / (ticks * count))
+            result = sorted((r.id, r.min_separation_uav, r.separation_violations) for r in monitor.uavs.values())
+            if kind is Monitor:
+                ours_result = result
+            elif result != ours_result:
+                raise SystemExit(f"the monitors disagree at {count} UAVs")
+        ours, previous = costs
+        print(f"{count:>8} {ours * 1e6:>8.1f} {previous * 1e6:>12.1f} {previous / ours:>6.1f}x {1 / ours:>14.0f}", flush=True)
+
+
 def planning(uavs: int, size: float, regions: int) -> None:
     """Plan a generated city fresh (A* for all) and through the database (query + tuning) for the next wind."""
     import resource
@@ -251,6 +348,7 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=6.0)
     parser.add_argument("--planning-uavs", type=int, default=250, help="0: no planning part")
     parser.add_argument("--skip-fleet", action="store_true", help="only the planning part")
+    parser.add_argument("--monitor-counts", type=int, nargs="*", default=[100, 250, 1000], help="UAVs of the station's monitoring cost")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="worker processes of the split fleet (default: one per core)")
     parser.add_argument("--split-at", type=str, nargs="*", default=["100:3", "250:1"], metavar="COUNT:SPEEDUP",
                         help="fleet sizes flown split over --workers at a speed-up, both layouts (default the targets: 100:3 250:1)")
@@ -258,6 +356,8 @@ def main() -> None:
     print(f"machine: {machine()}")
     if args.planning_uavs:
         planning(args.planning_uavs, 3000.0, 30)
+    if args.monitor_counts:
+        monitoring(args.monitor_counts)
     if args.skip_fleet:
         return
     print("real-time factor, drl avoider, MAVLink telemetry and zenoh on (flat out)")

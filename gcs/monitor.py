@@ -20,6 +20,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -33,6 +34,41 @@ from utm_protocol.messages import State, implausible
 MAX_AHEAD_S = 2.0  # simulated seconds a state may lead the vehicles' clock as the station reckons it (plus one wall second)
 
 BUS_CRASH = "crashed (reported on the bus)"  # until the vehicle's own STATUSTEXT says why
+
+
+INSTANT_S = 1e-6  # states whose times differ by less are of one instant (one control step of the fleet)
+
+
+@numba.njit(cache=True)
+def _instant_gaps(xy, t, radius, vehicle, least, n, me, x, y, r, at, obstacle):
+    """Gaps (centre distance minus both radii) from the object of row `me`, at (x, y) with radius r heard
+    at time `at`, to every other object of rows 0..n-1 heard at that instant (for an obstacle, the
+    vehicles only: two obstacles keep no separation). Returns the rows and their gaps, the positions
+    (into those) of the records the gap lowers (`least` below -inf: no record), of the overlaps,
+    and the nearest gaps to a vehicle and to an obstacle."""
+    rows = np.empty(n, np.int64)
+    gaps = np.empty(n)
+    lowered = np.empty(n, np.int64)
+    negative = np.empty(n, np.int64)
+    m = n_low = n_neg = 0
+    nearest_uav = nearest_obstacle = np.inf
+    for row in range(n):
+        if row == me or abs(t[row] - at) > INSTANT_S or (obstacle and not vehicle[row]):
+            continue
+        gap = np.hypot(xy[row, 0] - x, xy[row, 1] - y) - r - radius[row]
+        rows[m], gaps[m] = row, gap
+        if vehicle[row]:
+            nearest_uav = min(nearest_uav, gap)
+        else:
+            nearest_obstacle = min(nearest_obstacle, gap)
+        if least[row] > -np.inf and (gap < least[row] or gap < 0):
+            lowered[n_low] = m
+            n_low += 1
+        if gap < 0:
+            negative[n_neg] = m
+            n_neg += 1
+        m += 1
+    return rows[:m], gaps[:m], lowered[:n_low], negative[:n_neg], nearest_uav, nearest_obstacle
 
 
 @dataclass
@@ -121,6 +157,9 @@ class Monitor:
         self._keys: list = []
         self._xy, self._t, self._radius = np.zeros((0, 2)), np.zeros(0), np.zeros(0)
         self._vehicle = np.zeros(0, bool)
+        # each row's UAV record's minimum separations (mirrored, so that a state finds in one numpy pass the few
+        # records it lowers): without it every state looped in Python over every object of its instant
+        self._least = {name: np.zeros(0) for name in ("min_separation_uav", "min_separation_obstacle")}
         self.disbelieved = 0  # states claiming a time ahead of the vehicles' clock, or an impossible speed
 
     def add_wind(self, t_effective: float, speeds: np.ndarray) -> None:
@@ -282,48 +321,45 @@ class Monitor:
                 self._xy = np.vstack([self._xy, np.zeros((grow, 2))])
                 self._t, self._radius = np.append(self._t, np.full(grow, np.nan)), np.append(self._radius, np.zeros(grow))
                 self._vehicle, self._keys = np.append(self._vehicle, np.zeros(grow, bool)), self._keys + [None] * grow
+                self._least = {name: np.append(least, np.full(grow, -np.inf)) for name, least in self._least.items()}
             self._vehicle[row], self._keys[row] = s.kind == "vehicle", key
+            record = self.uavs.get(s.id) if s.kind == "vehicle" else None
+            for name, least in self._least.items():  # -inf: not a UAV of this flight, never updated
+                least[row] = getattr(record, name) if record is not None else -np.inf
         self._xy[row] = s.position
         self._t[row], self._radius[row] = s.t, s.radius
         return row
 
     def _separations(self, s: State) -> None:
-        """Gaps between `s` and every object heard at the same instant, in one numpy pass (linear in the
-        objects, not a Python loop over them): each UAV's minimum separations, losses of separation, alerts."""
+        """Gaps between `s` and every object heard at the same instant, in one compiled pass (linear in the
+        objects, and Python work only for the few records it lowers): each UAV's minimum separations,
+        losses of separation, alerts."""
         me = self._rows[(s.kind, s.id)]
-        n = len(self._rows)
-        same = np.abs(self._t[:n] - s.t) <= 1e-6
-        same[me] = False
-        if s.kind == "obstacle":
-            same &= self._vehicle[:n]  # two obstacles keep no separation
-        rows = np.flatnonzero(same)
-        if not len(rows):
-            self._clear_alerts(s, {})
-            return
-        gaps = np.hypot(self._xy[rows, 0] - s.position[0], self._xy[rows, 1] - s.position[1]) - s.radius - self._radius[rows]
-        mine = self._tracked(s)
-        if mine is not None:  # `s` against everyone
-            for is_vehicle, name in ((True, "min_separation_uav"), (False, "min_separation_obstacle")):
-                chosen = gaps[self._vehicle[rows] == is_vehicle]
-                if len(chosen):
-                    setattr(mine, name, min(getattr(mine, name), float(chosen.min())))
-            if s.status in ("flying", "armed") and mine.started is not None:
-                mine.separation_violations += int((gaps < 0).sum())
         name = "min_separation_uav" if s.kind == "vehicle" else "min_separation_obstacle"
-        for row, gap in zip(rows.tolist(), gaps.tolist()):  # everyone against `s`: only the few it comes close to do work
+        least = self._least[name]
+        rows, gaps, lowered, negative, nearest_uav, nearest_obstacle = _instant_gaps(
+            self._xy, self._t, self._radius, self._vehicle, least, len(self._rows), me,
+            float(s.position[0]), float(s.position[1]), float(s.radius), float(s.t), s.kind == "obstacle")
+        mine = self._tracked(s)
+        if mine is not None and len(rows):  # `s` against everyone
+            for nearest, mine_name in ((nearest_uav, "min_separation_uav"), (nearest_obstacle, "min_separation_obstacle")):
+                if nearest < math.inf:
+                    setattr(mine, mine_name, min(getattr(mine, mine_name), nearest))
+                    self._least[mine_name][me] = getattr(mine, mine_name)
+            if s.status in ("flying", "armed") and mine.started is not None:
+                mine.separation_violations += len(negative)
+        for k in lowered.tolist():  # everyone against `s`: only the few it comes close to
+            row, gap = int(rows[k]), float(gaps[k])
             key = self._keys[row]
-            if key[0] != "vehicle":
-                continue
-            record = self.uavs.get(key[1])
-            if record is None or (gap >= getattr(record, name) and gap >= 0):
-                continue
+            record = self.uavs[key[1]]
             other = self._latest[key]
             if other.status in ("crashed", "idle"):
                 continue  # a wreck on the ground keeps no separation
             setattr(record, name, min(getattr(record, name), gap))
+            least[row] = getattr(record, name)
             if gap < 0 and other.status in ("flying", "armed") and record.started is not None:
                 record.separation_violations += 1  # holding and loitering in the air count as flying
-        self._clear_alerts(s, dict(zip((self._keys[r] for r in rows.tolist()), gaps.tolist())))
+        self._clear_alerts(s, [(self._keys[int(rows[k])], float(gaps[k])) for k in negative.tolist()])
 
     def _tracked(self, s: State) -> UavRecord | None:
         """The record of a UAV of this flight that keeps separation now (not a wreck on the ground)."""
@@ -331,14 +367,17 @@ class Monitor:
             return None
         return self.uavs.get(s.id)
 
-    def _clear_alerts(self, s: State, gaps: dict) -> None:
-        """An event when two objects in the air begin to overlap (once per encounter)."""
+    def _clear_alerts(self, s: State, overlaps: list[tuple[tuple[str, int], float]]) -> None:
+        """An event when two objects in the air begin to overlap (once per encounter): `overlaps` are the
+        objects heard at the instant of `s` whose discs overlap its, with their (negative) gaps."""
         me = (s.kind, s.id)
-        for key, gap in gaps.items():
-            pair = frozenset((me, key))
-            if gap >= 0:
+        for pair in [p for p in self._overlapping if me in p]:  # pairs that this instant shows apart again
+            (other,) = pair - {me}
+            row = self._rows[other]
+            if abs(self._t[row] - s.t) <= INSTANT_S and all(key != other for key, _ in overlaps):
                 self._overlapping.discard(pair)
-                continue
+        for key, gap in overlaps:
+            pair = frozenset((me, key))
             other = self._latest[key]
             flying = [x for x in (s, other) if x.kind == "vehicle" and x.id in self.uavs and x.status in ("flying", "armed")]
             if flying and pair not in self._overlapping:

@@ -28,10 +28,39 @@ def nearest_on_segments(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> tup
 
 def distance_to_polyline(point: np.ndarray, polyline: np.ndarray) -> float:
     """Distance from a point to the nearest segment of a polyline (to its point, when it has one)."""
-    polyline = np.asarray(polyline, dtype=float).reshape(-1, 2)
-    if len(polyline) == 1:
-        return float(np.hypot(*(point - polyline[0])))
-    return float(nearest_on_segments(np.asarray(point, dtype=float), polyline[:-1], polyline[1:])[1].min())
+    polyline = np.ascontiguousarray(polyline, dtype=float).reshape(-1, 2)
+    return float(_polyline_distance(float(point[0]), float(point[1]), polyline))
+
+
+@numba.njit(cache=True)
+def _polyline_distance(x, y, polyline):
+    """``nearest_on_segments``' measure for one point, segment by segment (a point per call: the station's
+    cross-track check of every state heard, where numpy's per-call cost was most of the work)."""
+    if polyline.shape[0] == 1:
+        return np.hypot(x - polyline[0, 0], y - polyline[0, 1])
+    best = np.inf
+    for k in range(polyline.shape[0] - 1):
+        ax, ay = polyline[k, 0], polyline[k, 1]
+        abx, aby = polyline[k + 1, 0] - ax, polyline[k + 1, 1] - ay
+        t = min(max(((x - ax) * abx + (y - ay) * aby) / max(abx * abx + aby * aby, 1e-12), 0.0), 1.0)
+        best = min(best, np.hypot(x - (ax + t * abx), y - (ay + t * aby)))
+    return best
+
+
+def distance_to_rectangles(x: float, y: float, rects: np.ndarray) -> float:
+    """From (x, y) to the nearest rectangle (M, 4), 0 inside one, inf with none: ``rectangle_distance``'s
+    minimum for one point."""
+    return float(_rectangles_distance(float(x), float(y), np.ascontiguousarray(rects, dtype=float).reshape(-1, 4)))
+
+
+@numba.njit(cache=True)
+def _rectangles_distance(x, y, rects):
+    best = np.inf
+    for k in range(rects.shape[0]):
+        dx = max(max(rects[k, 0] - x, 0.0), x - rects[k, 2])
+        dy = max(max(rects[k, 1] - y, 0.0), y - rects[k, 3])
+        best = min(best, np.hypot(dx, dy))
+    return best
 
 
 def nearest_on_rectangles(points: np.ndarray, rects: np.ndarray) -> np.ndarray:

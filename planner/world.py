@@ -24,7 +24,7 @@ import numba
 import numpy as np
 from scipy import ndimage
 
-from planner.geometry import near_rectangle, nearest_on_segments, rectangle_distance
+from planner.geometry import distance_to_rectangles, near_rectangle, nearest_on_segments, rectangle_distance
 from planner.wind import RegionGrid
 
 
@@ -523,6 +523,7 @@ class World:
     _static: dict[float, np.ndarray] = field(default_factory=dict, repr=False)
     _region_bounds: np.ndarray | None = field(default=None, repr=False)
     _obstacle_parts: tuple[np.ndarray, tuple] | None = field(default=None, repr=False)
+    _strong_for: tuple[np.ndarray, np.ndarray, np.ndarray] | None = field(default=None, repr=False)  # (wind, its copy, strong_bounds)
 
     @property
     def grid(self) -> Grid:
@@ -549,7 +550,7 @@ class World:
         return self._region_bounds
 
     def free_space(self, wind: np.ndarray, radius: float) -> FreeSpace:
-        strong = self.region_bounds()[self.strong_regions(wind)]
+        strong = self.strong_bounds(wind)
         return FreeSpace(self.grid, self.static_blocked(radius), radius, strong, clearance_margin(radius, self.beta))
 
     def free_spaces(self, wind: np.ndarray) -> Callable[[float], FreeSpace]:
@@ -571,13 +572,19 @@ class World:
             self._obstacle_parts = (np.array([[r.x_min, r.y_min, r.x_max, r.y_max] for r in rects]).reshape(-1, 4),
                                     tuple(o for o in self.obstacles if not isinstance(o, Rectangle)))
         rects, others = self._obstacle_parts
-        nearest = float(rectangle_distance(np.array([x, y]), rects).min()) if len(rects) else math.inf
-        return min([nearest] + [o.distance(x, y) for o in others])
+        return min([distance_to_rectangles(x, y, rects)] + [o.distance(x, y) for o in others])
 
     def strong_wind_distance(self, x: float, y: float, wind: np.ndarray) -> float:
         """From (x, y) to the nearest region whose wind exceeds zeta (0 inside one, inf with none)."""
-        strong = self.region_bounds()[self.strong_regions(wind)]
-        return float(rectangle_distance(np.array([x, y]), strong).min()) if len(strong) else math.inf
+        return distance_to_rectangles(x, y, self.strong_bounds(wind))
+
+    def strong_bounds(self, wind: np.ndarray) -> np.ndarray:
+        """The rectangles of the regions whose wind exceeds zeta, for the latest wind asked (kept: a
+        flight asks for the same wind state after state)."""
+        cached = self._strong_for  # one read: another thread may replace it meanwhile
+        if cached is None or cached[0] is not wind or not np.array_equal(cached[1], wind):
+            cached = self._strong_for = (wind, np.array(wind, copy=True), self.region_bounds()[self.strong_regions(wind)])
+        return cached[2]
 
     def in_obstacle(self, x: float, y: float) -> bool:
         """Whether a point lies inside a static obstacle itself (no clearance)."""

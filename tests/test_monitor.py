@@ -67,3 +67,32 @@ def test_the_separations_in_one_numpy_pass_equal_every_pair_of_the_instant():
         r = monitor.uavs[u]
         assert (r.min_separation_uav, r.min_separation_obstacle) == pytest.approx(tuple(expected[u][:2]))
         assert r.separation_violations == expected[u][2] > 0
+
+
+def test_every_encounter_among_many_objects_is_one_alert_when_it_begins():
+    scenario = load_scenario(SCENARIO)
+    uavs = [u.id for u in scenario.uavs]
+    client = types.SimpleNamespace(vehicles={u: VehicleState(u) for u in uavs})
+    monitor = Monitor(scenario, {u.id: np.array([u.start, u.goal], float) for u in scenario.uavs}, client, scenario.current_wind())
+    rng = np.random.default_rng(9)
+    overlapping, expected = set(), []
+    for k in range(60):
+        t = 1.0 + 0.05 * k
+        states = [State("vehicle", u, t, rng.uniform(0, 6, 2), np.zeros(2), 0.6, "flying") for u in uavs + [41, 42]]  # 41, 42: another flight's
+        states += [State("obstacle", o, t, rng.uniform(0, 6, 2), np.zeros(2), 0.8, "moving") for o in (1, 2)]
+        heard = []
+        for s in (states[i] for i in rng.permutation(len(states))):
+            monitor.on_state(s)
+            for other in heard:  # the reference: each pair once per instant, when its second state comes
+                if s.kind == other.kind == "obstacle":
+                    continue
+                pair = frozenset(((s.kind, s.id), (other.kind, other.id)))
+                if float(np.hypot(*(s.position - other.position))) - s.radius - other.radius >= 0:
+                    overlapping.discard(pair)
+                elif pair not in overlapping and any(x.kind == "vehicle" and x.id in uavs for x in (s, other)):
+                    overlapping.add(pair)
+                    expected.append(" and ".join(f"{'UAV' if x.kind == 'vehicle' else 'obstacle'} {x.id}"
+                                                 for x in sorted((s, other), key=lambda x: (x.kind, x.id))))
+            heard.append(s)
+    alerts = [e["text"].split(": ")[1].split(" overlap")[0] for e in monitor.events if e["text"].startswith("separation lost")]
+    assert len(expected) > 20 and sorted(alerts) == sorted(expected)  # within one state, in row order

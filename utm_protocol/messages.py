@@ -97,8 +97,9 @@ def implausible(s: State, now: float, ahead: float) -> str | None:
     or None: a time more than `ahead` seconds in its future, or a speed no vehicle has."""
     if s.t > now + ahead:
         return f"t = {s.t:.1f} s is ahead of the receiver's {now:.1f} s"
-    if float(np.hypot(*s.velocity)) > MAX_SPEED_MPS:
-        return f"speed {float(np.hypot(*s.velocity)):.0f} m/s"
+    speed = math.hypot(float(s.velocity[0]), float(s.velocity[1]))
+    if speed > MAX_SPEED_MPS:
+        return f"speed {speed:.0f} m/s"
     return None
 
 
