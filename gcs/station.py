@@ -99,6 +99,24 @@ class StationError(CliError):
     status = exits.LINK
 
 
+def link_errors(ids: list[int], work: Callable[[int], object]) -> list[str]:
+    """`work(uav_id)` for every vehicle, PARALLEL_LINKS at once (each waits on its own vehicle's answers,
+    which one after another a thousand vehicles would add up); what failed, as messages, in id order."""
+    errors = []
+    with ThreadPoolExecutor(max_workers=max(min(len(ids), PARALLEL_LINKS), 1)) as pool:
+        for future in [pool.submit(work, uav_id) for uav_id in ids]:
+            try:
+                future.result()
+            except LinkError as exc:
+                errors.append(str(exc))
+    return errors
+
+
+def _failed(errors: list[str], total: int, what: str) -> StationError:
+    shown = "; ".join(errors[:5]) + (f"; and {len(errors) - 5} more vehicles" if len(errors) > 5 else "")
+    return StationError(f"{len(errors)} of {total} {what}: {shown}")
+
+
 class NoVehiclesError(StationError):
     """No heartbeat, or no state on the bus, from some vehicle within the wait."""
 
@@ -301,26 +319,19 @@ class GroundStation:
             if not same_mission(items, back):
                 raise LinkError(f"vehicle {uav_id}: the mission read back differs from the one uploaded")
 
-        with ThreadPoolExecutor(max_workers=min(len(paths), PARALLEL_LINKS)) as pool:
-            futures = {uav_id: pool.submit(one, uav_id) for uav_id in paths}
-            errors = []
-            for uav_id, future in futures.items():
-                try:
-                    future.result()
-                except LinkError as exc:
-                    errors.append(str(exc))
+        errors = link_errors(list(paths), one)
         if errors:
-            shown = "; ".join(errors[:5]) + (f"; and {len(errors) - 5} more vehicles" if len(errors) > 5 else "")
-            raise StationError(f"{len(errors)} of {len(paths)} missions not uploaded: {shown}")
+            raise _failed(errors, len(paths), "missions not uploaded")
         self.say(f"missions uploaded and verified on {len(paths)} vehicles")
 
     def start(self) -> None:
-        for uav in self.scenario.uavs:
-            try:
-                self.client.arm(uav.id)
-                self.client.set_mission_mode(uav.id)
-            except LinkError as exc:
-                raise StationError(str(exc)) from None
+        def one(uav_id: int) -> None:
+            self.client.arm(uav_id)
+            self.client.set_mission_mode(uav_id)
+
+        errors = link_errors([u.id for u in self.scenario.uavs], one)
+        if errors:
+            raise _failed(errors, len(self.scenario.uavs), "vehicles not armed and started")
         self.say("armed; missions started (PX4 AUTO.MISSION)")
 
     # -- the whole mission ----------------------------------------------------------------
