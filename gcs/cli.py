@@ -68,10 +68,10 @@ def fly(scenario: Scenario, args: argparse.Namespace, say=print) -> int:
         if args.spawn_sitl:
             fleet = SpawnedFleet(scenario.path, args.speedup, count=len(scenario.uavs), avoider=args.avoider,
                                  networks=networks_for(u.id for u in scenario.uavs),
-                                 signing_key=secrets.signing_key, zenoh_tls=secrets.zenoh_directory).start()
+                                 signing_key=secrets.signing_key, zenoh_tls=secrets.zenoh_directory, log_dir=Path(args.out)).start()
             options.gcs_port, options.zenoh_connect = fleet.gcs_port, [fleet.zenoh]
             say(f"spawned sim-vehicles ({len(scenario.uavs)} UAVs, speed-up {args.speedup:g}x) on UDP {fleet.base}+ and {fleet.zenoh}"
-                + (" (mutual TLS, access control)" if secrets.zenoh else ""))
+                + (" (mutual TLS, access control)" if secrets.zenoh else "") + f"; its output: {fleet.logs[0]}")
         else:
             options.gcs_port, options.gcs_listen = args.gcs_port, args.gcs_listen
             options.zenoh_connect = args.zenoh_connect or [default_endpoint(secrets.zenoh)]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import fcntl
 import os
 import random
+import shutil
 import socket
 import tempfile
 import subprocess
@@ -106,6 +107,9 @@ class SpawnedFleet:
     base: int = 0
     zenoh: str = ""
     networks: int = 1  # MAVLink networks of 250 UAV ids the fleet spans (``utm_protocol.ports``)
+    log_dir: Path | None = None  # where each process writes its output (None: a temporary directory, removed at stop)
+    logs: dict[int, Path] = field(default_factory=dict)  # UAV id (0: the whole fleet) -> its output
+    temporary_logs: bool = False  # log_dir was made for this fleet (and goes with it)
 
     @property
     def ports(self) -> Ports:
@@ -115,12 +119,27 @@ class SpawnedFleet:
     def gcs_port(self) -> int:
         return self.ports.gcs_remote
 
-    def _spawn(self, *args: str, listen: str) -> subprocess.Popen:
+    def _spawn(self, *args: str, listen: str, uav_id: int = 0) -> subprocess.Popen:
+        """One `sim-vehicles fly`, its output (and its workers') to a file: a pipe nobody reads during the
+        flight would stop the fleet once its buffer filled."""
+        if self.log_dir is None:
+            self.log_dir, self.temporary_logs = Path(tempfile.mkdtemp(prefix="sim-vehicles-")), True
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        log = self.logs[uav_id] = self.log_dir / ("sim-vehicles.log" if uav_id == 0 else f"sim-vehicles-uav{uav_id}.log")
         command = [sys.executable, "-m", "sim_vehicles", "fly", str(self.scenario), "--speedup", str(self.speedup),
                    "--base-port", str(self.base), "--zenoh-listen", listen, "--avoider", self.avoider, "--quiet",
                    *(["--signing-key", str(self.signing_key)] if self.signing_key else []),
                    *(["--zenoh-tls", str(self.zenoh_tls)] if self.zenoh_tls else []), *self.extra, *args]
-        return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_die_with_parent)
+        with open(log, "w") as out:
+            return subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT, preexec_fn=_die_with_parent,
+                                    env={**os.environ, "PYTHONUNBUFFERED": "1"})
+
+    def output(self, uav_id: int = 0, tail: int = 800) -> str:
+        """The last `tail` characters a spawned process (and its workers) wrote."""
+        try:
+            return self.logs[uav_id].read_text(errors="replace")[-tail:].strip()
+        except (KeyError, OSError):
+            return ""
 
     def start(self) -> "SpawnedFleet":
         self.base = free_layout(self.count, networks=self.networks)
@@ -133,13 +152,13 @@ class SpawnedFleet:
             for n, uav_id in enumerate(self.uav_ids):
                 listen = self.zenoh if n == 0 else f"{scheme}/127.0.0.1:{free_tcp_port()}"
                 join = [] if n == 0 else ["--zenoh-connect", self.zenoh, "--no-obstacles"]
-                self.processes[uav_id] = self._spawn("--only", str(uav_id), "--epoch", epoch, *join, listen=listen)
+                self.processes[uav_id] = self._spawn("--only", str(uav_id), "--epoch", epoch, *join, listen=listen, uav_id=uav_id)
         time.sleep(0.2)
-        for process in self.processes.values():
+        for uav_id, process in self.processes.items():
             if process.poll() is not None:
-                out, err = process.communicate()
+                said = self.output(uav_id)
                 self.stop()
-                raise RuntimeError(f"sim-vehicles exited at once: {err.strip() or out.strip()}")
+                raise RuntimeError(f"sim-vehicles exited at once: {said}")
         return self
 
     def failures(self) -> list[str]:
@@ -147,9 +166,8 @@ class SpawnedFleet:
         out = []
         for uav_id, process in self.processes.items():
             if process.poll() is not None and process.returncode > 0:
-                _, err = process.communicate()
                 who = "sim-vehicles" if uav_id == 0 else f"sim-vehicles for UAV {uav_id}"
-                out.append(f"{who} exited with status {process.returncode}: {err.strip()[-800:]}")
+                out.append(f"{who} exited with status {process.returncode}: {self.output(uav_id)} (all of it: {self.logs[uav_id]})")
         return out
 
     def kill(self, uav_id: int) -> None:
@@ -167,3 +185,5 @@ class SpawnedFleet:
             except subprocess.TimeoutExpired:
                 process.kill()
                 process.wait()
+        if self.temporary_logs and self.log_dir is not None:
+            shutil.rmtree(self.log_dir, ignore_errors=True)

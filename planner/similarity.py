@@ -295,7 +295,7 @@ class SimilarityIndex:
     squares split the coarser ones (and a valid, if looser, bound otherwise).
     """
 
-    CHUNK = 16384  # scenarios embedded at once (bounds the float64 temporaries)
+    CHUNK = 16384  # scenarios embedded per kernel call, straight into the tables
 
     def __init__(self, rows: int, cols: int, params: SimilarityParams = SimilarityParams()) -> None:
         self.embedder = Embedder(rows, cols, params)

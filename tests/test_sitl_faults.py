@@ -142,20 +142,21 @@ def test_a_vehicle_flown_into_a_building_reports_a_crash(sitl):
         assert any("crashed: flew into a static obstacle" in t for _, t in tuple(client.vehicles[1].texts))
 
 
-def test_a_spawned_fleet_that_dies_of_an_error_says_why():
+def test_a_spawned_fleet_that_dies_of_an_error_says_why(tmp_path):
     import subprocess
     import sys
 
     from gcs.sitl import SpawnedFleet
 
-    fleet = SpawnedFleet(SCENARIOS / "small.toml", 1.0)
-    fleet.processes = {
-        0: subprocess.Popen([sys.executable, "-c", "import sys; sys.exit('avoider blew up')"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True),
-        2: subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True),
-    }
+    fleet = SpawnedFleet(SCENARIOS / "small.toml", 1.0, log_dir=tmp_path)
+    fleet.logs = {0: tmp_path / "sim-vehicles.log", 2: tmp_path / "sim-vehicles-uav2.log"}
+    scripts = {0: "import sys; print('starting'); sys.exit('avoider blew up')", 2: "import time; time.sleep(30)"}
+    for uav_id, script in scripts.items():
+        with open(fleet.logs[uav_id], "w") as out:  # as `_spawn` does: the output to the process's log file
+            fleet.processes[uav_id] = subprocess.Popen([sys.executable, "-c", script], stdout=out, stderr=subprocess.STDOUT)
     fleet.processes[0].wait()
     fleet.processes[2].kill()  # killed on purpose (a test's flight.kill): not an error
     fleet.processes[2].wait()
-    assert fleet.failures() == ["sim-vehicles exited with status 1: avoider blew up"]
+    assert fleet.failures() == [f"sim-vehicles exited with status 1: starting\navoider blew up (all of it: {fleet.logs[0]})"]
     fleet.stop()
+    assert fleet.logs[0].exists()  # a log the user asked for stays
