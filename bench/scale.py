@@ -253,17 +253,10 @@ class PreviousMonitor(Monitor):
         """An event when two objects in the air begin to overlap (once per encounter)."""
         me = (s.kind, s.id)
         for key, gap in gaps.items():
-            pair = frozenset((me, key))
             if gap >= 0:
-                self._overlapping.discard(pair)
-                continue
-            other = self._latest[key]
-            flying = [x for x in (s, other) if x.kind == "vehicle" and x.id in self.uavs and x.status in ("flying", "armed")]
-            if flying and pair not in self._overlapping:
-                self._overlapping.add(pair)
-                names = " and ".join(f"{'UAV' if x.kind == 'vehicle' else 'obstacle'} {x.id}"
-                                     for x in sorted((s, other), key=lambda x: (x.kind, x.id)))
-                self.note(f"separation lost: {names} overlap by {-gap:.2f} m", s.t)
+                self._overlapping.discard(frozenset((me, key)))
+            else:
+                self._overlap(s, key, gap)
 
 
 def monitoring(counts: list[int], ticks: int = 20) -> None:

@@ -377,14 +377,18 @@ class Monitor:
             if abs(self._t[row] - s.t) <= INSTANT_S and all(key != other for key, _ in overlaps):
                 self._overlapping.discard(pair)
         for key, gap in overlaps:
-            pair = frozenset((me, key))
-            other = self._latest[key]
-            flying = [x for x in (s, other) if x.kind == "vehicle" and x.id in self.uavs and x.status in ("flying", "armed")]
-            if flying and pair not in self._overlapping:
-                self._overlapping.add(pair)
-                names = " and ".join(f"{'UAV' if x.kind == 'vehicle' else 'obstacle'} {x.id}"
-                                     for x in sorted((s, other), key=lambda x: (x.kind, x.id)))
-                self.note(f"separation lost: {names} overlap by {-gap:.2f} m", s.t)
+            self._overlap(s, key, gap)
+
+    def _overlap(self, s: State, key: tuple[str, int], gap: float) -> None:
+        """`s` and the object `key` overlap by -gap: an event if it begins an encounter with one of this flight's UAVs in the air."""
+        pair = frozenset(((s.kind, s.id), key))
+        other = self._latest[key]
+        flying = [x for x in (s, other) if x.kind == "vehicle" and x.id in self.uavs and x.status in ("flying", "armed")]
+        if flying and pair not in self._overlapping:
+            self._overlapping.add(pair)
+            names = " and ".join(f"{'UAV' if x.kind == 'vehicle' else 'obstacle'} {x.id}"
+                                 for x in sorted((s, other), key=lambda x: (x.kind, x.id)))
+            self.note(f"separation lost: {names} overlap by {-gap:.2f} m", s.t)
 
     def check_links(self) -> None:
         """Mark silent vehicles lost; note crashes the vehicles reported over MAVLink."""

@@ -46,11 +46,16 @@ def _separations_by_pairs(states_by_tick, uavs):
     return best
 
 
-def test_the_separations_in_one_numpy_pass_equal_every_pair_of_the_instant():
+def _paper_monitor() -> tuple[Monitor, list[int]]:
+    """A monitor of the paper's three UAVs, with no MAVLink behind it; and their ids."""
     scenario = load_scenario(SCENARIO)
     uavs = [u.id for u in scenario.uavs]
     client = types.SimpleNamespace(vehicles={u: VehicleState(u) for u in uavs})
-    monitor = Monitor(scenario, {u.id: np.array([u.start, u.goal], float) for u in scenario.uavs}, client, scenario.current_wind())
+    return Monitor(scenario, {u.id: np.array([u.start, u.goal], float) for u in scenario.uavs}, client, scenario.current_wind()), uavs
+
+
+def test_the_separations_in_one_numpy_pass_equal_every_pair_of_the_instant():
+    monitor, uavs = _paper_monitor()
     rng = np.random.default_rng(5)
     ticks = []
     for k in range(40):
@@ -70,10 +75,7 @@ def test_the_separations_in_one_numpy_pass_equal_every_pair_of_the_instant():
 
 
 def test_every_encounter_among_many_objects_is_one_alert_when_it_begins():
-    scenario = load_scenario(SCENARIO)
-    uavs = [u.id for u in scenario.uavs]
-    client = types.SimpleNamespace(vehicles={u: VehicleState(u) for u in uavs})
-    monitor = Monitor(scenario, {u.id: np.array([u.start, u.goal], float) for u in scenario.uavs}, client, scenario.current_wind())
+    monitor, uavs = _paper_monitor()
     rng = np.random.default_rng(9)
     overlapping, expected = set(), []
     for k in range(60):
