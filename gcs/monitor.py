@@ -25,7 +25,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.link import MavlinkClient
-from planner.geometry import distance_to_polyline, polyline_length
+from planner.geometry import distance_to_polyline, distance_to_rectangles, polyline_length
 from planner.scenario import Scenario
 from utm_protocol import modes, statustext
 from utm_protocol.liveness import silence_limit
@@ -162,6 +162,16 @@ class Monitor:
         self._least = {name: np.zeros(0) for name in ("min_separation_uav", "min_separation_obstacle")}
         self.disbelieved = 0  # states claiming a time ahead of the vehicles' clock, or an impossible speed
 
+    @staticmethod
+    def warm_up() -> None:
+        """Load (or compile, the first time after an install) the compiled kernels a state goes through,
+        before a flight: compiled inside the first state's callback, they held up the station for
+        seconds, which at 50x is minutes of flight without states or heartbeats."""
+        row = np.zeros(1)
+        _instant_gaps(np.zeros((1, 2)), row, row, np.zeros(1, bool), row, 1, 0, 0.0, 0.0, 0.5, 0.0, False)
+        distance_to_polyline(np.zeros(2), np.zeros((2, 2)))
+        distance_to_rectangles(0.0, 0.0, np.zeros((1, 4)))
+
     def add_wind(self, t_effective: float, speeds: np.ndarray) -> None:
         """A forecast field, from the simulated time it takes effect (strong-wind checks follow it)."""
         with self._lock:
@@ -258,7 +268,7 @@ class Monitor:
         return t + (time.time() - wall) * self.speedup
 
     def on_state(self, s: State) -> None:
-        """Called for every state heard on the bus (from zenoh's thread)."""
+        """Called for every state heard on the bus (from the station's state thread)."""
         with self._lock:
             key = (s.kind, s.id)
             previous = self._latest.get(key)

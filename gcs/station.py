@@ -11,8 +11,10 @@ straight at it (the "DRL alone" runs of paper IV.D, Figures 7 and 8).
 
 from __future__ import annotations
 
+import queue
 import shutil
 import struct
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -167,6 +169,8 @@ class GroundStation:
         self._tlogs: dict[int, Any] = {}
         self._lock = threading.Lock()
         self.history = History(scenario)  # the plans this flight stores, and the forecasts they were made from
+        self._states: queue.SimpleQueue[State | None] = queue.SimpleQueue()  # heard on the bus, for ``_monitor_states``
+        self._state_thread: threading.Thread | None = None
 
     # -- connections ---------------------------------------------------------------------
     def connect(self) -> None:
@@ -186,7 +190,10 @@ class GroundStation:
             raise CliError(str(exc)) from None
         except zenoh.ZError as exc:
             raise StationError(f"cannot open the zenoh session: {zenoh_error(exc)}") from None
-        self.bus.on_states(self._on_state)
+        Monitor.warm_up()  # before any state comes in
+        self._state_thread = threading.Thread(target=self._monitor_states, name="station-states", daemon=True)
+        self._state_thread.start()
+        self.bus.on_states(self._states.put)
         self.bus.on_liveliness(self._on_liveliness)
         self.bus.on_forecasts(self._on_forecast)
         self.bus.on_missions(self._on_mission)
@@ -236,13 +243,25 @@ class GroundStation:
     def close(self) -> None:
         if self.bus is not None:
             self.bus.close()
+        if self._state_thread is not None:
+            self._states.put(None)
+            self._state_thread.join(timeout=5.0)
         if self.client is not None:
             self.client.close()
         for f in self._tlogs.values():
             f.close()
 
+    def _monitor_states(self) -> None:
+        """The states heard on the bus, in the order heard, monitored on a thread of the station's own: zenoh's
+        callback only queues them, so the station's work never holds up zenoh's thread (and its links)."""
+        while (s := self._states.get()) is not None:
+            try:
+                self._on_state(s)
+            except Exception as exc:  # a bug of ours: said, and the states after it still monitored
+                print(f"error: monitoring the state of {s.kind} {s.id} failed: {exc!r}", file=sys.stderr)
+
     def _on_state(self, s: State) -> None:
-        """A state heard on the bus (zenoh's thread): held until the flight starts, then monitored."""
+        """A state heard on the bus (from ``_monitor_states``): held until the flight starts, then monitored."""
         with self._lock:
             if self.monitor is None:
                 self._pending.append(s)

@@ -6,14 +6,14 @@ vehicle, the station's ``lost_after``. Two bounds hold in wall time: at most eve
 ``MIN_PERIOD_S`` (ten a second: a fleet of hundreds must not drown in its own heartbeats) and at
 least every ``MAX_PERIOD_S`` (MAVSDK and QGroundControl time a link out in wall time). A silence
 is also never judged shorter than ``MIN_SILENCE_S`` of wall time nor three heartbeat periods, so
-the scheduling of a busy host is not taken for a lost link; at 50x that floor is 25 simulated s.
+the scheduling of a busy host is not taken for a lost link; at 50x that floor is 50 simulated s.
 """
 
 from __future__ import annotations
 
 MIN_PERIOD_S = 0.1
 MAX_PERIOD_S = 1.0
-MIN_SILENCE_S = 0.5
+MIN_SILENCE_S = 1.0  # two sessions saw 0.5 s pauses of a whole process on a loaded 2-core host mark every vehicle lost at 50x
 
 
 def heartbeat_period(speedup: float) -> float:
