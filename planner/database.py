@@ -214,7 +214,9 @@ class Store(ABC):
             self._execute(cur, "DELETE FROM scenarios WHERE id = ?", (row[0],))
         return True
 
-    _PLANS = "SELECT p.id, s.rows, s.cols, s.speeds FROM plans p JOIN scenarios s ON s.id = p.scenario_id WHERE p.mission_id = ? AND p.id > ?"
+    _OF_MISSION = "FROM plans p JOIN scenarios s ON s.id = p.scenario_id WHERE p.mission_id = ? AND p.id > ?"  # (mission, after plan id)
+    _ON_GRID = " AND s.rows = ? AND s.cols = ?"
+    _PLANS = "SELECT p.id, s.rows, s.cols, s.speeds " + _OF_MISSION
 
     def plans_after(self, mission_id: int, after_plan_id: int = 0) -> Iterator[tuple[int, int, int, np.ndarray]]:
         """(plan id, rows, cols, speeds) of the mission's plans with ids above `after_plan_id`, in id order."""
@@ -225,18 +227,13 @@ class Store(ABC):
     def count_plans(self, mission_id: int, rows: int, cols: int, after_plan_id: int = 0) -> int:
         """How many plans `scenario_batches` would give now."""
         with self._transaction() as cur:
-            row = self._execute(
-                cur,
-                "SELECT count(*) FROM plans p JOIN scenarios s ON s.id = p.scenario_id "
-                "WHERE p.mission_id = ? AND p.id > ? AND s.rows = ? AND s.cols = ?",
-                (mission_id, after_plan_id, rows, cols),
-            ).fetchone()
+            row = self._execute(cur, "SELECT count(*) " + self._OF_MISSION + self._ON_GRID, (mission_id, after_plan_id, rows, cols)).fetchone()
         return int(row[0])
 
     def scenario_batches(self, mission_id: int, rows: int, cols: int, after_plan_id: int = 0, size: int = 8192) -> Iterator[tuple[np.ndarray, np.ndarray]]:
         """(plan ids, speeds as (n, rows * cols)) of the mission's plans on a rows x cols grid with ids
         above `after_plan_id`, in id order, `size` plans at a time: how an index of 10^6 scenarios loads."""
-        sql = self._PLANS + " AND s.rows = ? AND s.cols = ? ORDER BY p.id"
+        sql = self._PLANS + self._ON_GRID + " ORDER BY p.id"
         for batch in self._batches(sql, (mission_id, after_plan_id, rows, cols), size):
             ids = np.fromiter((row[0] for row in batch), dtype=np.int64, count=len(batch))
             speeds = np.frombuffer(b"".join(bytes(row[3]) for row in batch), dtype="<f8").reshape(len(batch), rows * cols)

@@ -523,7 +523,7 @@ class World:
     _static: dict[float, np.ndarray] = field(default_factory=dict, repr=False)
     _region_bounds: np.ndarray | None = field(default=None, repr=False)
     _obstacle_parts: tuple[np.ndarray, tuple] | None = field(default=None, repr=False)
-    _strong_for: tuple[np.ndarray, np.ndarray, np.ndarray] | None = field(default=None, repr=False)  # (wind, its copy, strong_bounds)
+    _strong_for: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)  # (a copy of the wind, its strong_bounds)
 
     @property
     def grid(self) -> Grid:
@@ -579,12 +579,12 @@ class World:
         return distance_to_rectangles(x, y, self.strong_bounds(wind))
 
     def strong_bounds(self, wind: np.ndarray) -> np.ndarray:
-        """The rectangles of the regions whose wind exceeds zeta, for the latest wind asked (kept: a
+        """The rectangles of the regions whose wind exceeds zeta, kept for the latest wind asked (a
         flight asks for the same wind state after state)."""
         cached = self._strong_for  # one read: another thread may replace it meanwhile
-        if cached is None or cached[0] is not wind or not np.array_equal(cached[1], wind):
-            cached = self._strong_for = (wind, np.array(wind, copy=True), self.region_bounds()[self.strong_regions(wind)])
-        return cached[2]
+        if cached is None or not np.array_equal(cached[0], wind):
+            cached = self._strong_for = (np.array(wind, dtype=float), self.region_bounds()[self.strong_regions(wind)])
+        return cached[1]
 
     def in_obstacle(self, x: float, y: float) -> bool:
         """Whether a point lies inside a static obstacle itself (no clearance)."""
