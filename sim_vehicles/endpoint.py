@@ -101,6 +101,7 @@ class Endpoint:
         self._budget = {link.name: [REPLY_BUDGET[0], 0.0] for link in self.links}  # tokens, last refill (wall)
         self._geo_key: tuple[float, float, float] | None = None
         self._geo = (0.0, 0.0, 0.0, 0.0)
+        self._wake = 0.0  # wall time of the next thing due in `tick` (0: look now)
 
     def close(self) -> None:
         for link in self.links:
@@ -129,6 +130,7 @@ class Endpoint:
         for link in self.links:
             replies = _Budgeted(link, self)
             for msg in link.receive():
+                self._wake = 0.0  # a peer spoke: its link may have come alive, or its streams changed
                 try:
                     self._dispatch(msg, replies, wall)
                 except (ValueError, OverflowError, TypeError, AttributeError, IndexError, KeyError, struct.error):
@@ -309,12 +311,16 @@ class Endpoint:
     def tick(self, wall: float) -> None:
         """Send what is due: mission re-requests, the vehicle's events, heartbeat and streams (these only
         on links a peer has spoken on lately: encoding telemetry nobody reads is most of a fleet's cost),
-        as few datagrams per link as they fit in.
+        as few datagrams per link as they fit in. A tick with nothing due returns at once (a fleet ticks
+        every endpoint a hundred times a second, and most ticks of most endpoints have nothing to send).
 
         Events go first: a streamed MISSION_CURRENT that already shows the mission complete must
         not overtake the MISSION_ITEM_REACHED of its last item (MAVSDK then reports the mission
         finished before it counts the item reached).
         """
+        events = self.vehicle.events
+        if wall < self._wake and not (self.mission_changed or events.reached or events.messages or self.missions.upload):
+            return
         for link in self.links:
             link.start_batch()
         try:
@@ -322,6 +328,20 @@ class Endpoint:
         finally:
             for link in self.links:
                 link.flush()
+        self._wake = self._next_due(wall)
+
+    def _next_due(self, wall: float) -> float:
+        """The wall time of the next heartbeat, stream message or datalink check, after the tick at `wall`."""
+        wake = self.next_heartbeat
+        for link in self.links:
+            if link.live(wall):  # a link that is not live wakes the tick when its peer speaks (`poll`)
+                due = self.next_due[link.name]
+                wake = min([wake, *(due.get(m, 0.0) for m, rate in self.rates[link.name].items() if rate > 0)])
+        if self.station_heard is not None and not self.datalink_lost:
+            lost_at = self.station_heard + silence_limit(float(self.params["COM_DL_LOSS_T"]), self.clock.speedup)
+            if lost_at > wall:
+                wake = min(wake, lost_at)
+        return wake
 
     def _send_due(self, wall: float) -> None:
         for peer, msg in self.missions.poll(wall):
@@ -418,7 +438,7 @@ class Endpoint:
 
     def geodetic_due(self, wall: float) -> bool:
         """Whether this tick sends a message with a geodetic position converted from a new local one."""
-        return self._geo_key != self.geodetic_key() and any(
+        return wall >= self._wake and self._geo_key != self.geodetic_key() and any(
             self.rates[link.name].get(m, 0) > 0 and wall >= self.next_due[link.name].get(m, 0.0)
             for link in self.links if link.live(wall) for m in GEODETIC_MESSAGES)
 

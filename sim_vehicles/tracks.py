@@ -21,7 +21,7 @@ from collections.abc import Sequence
 import numpy as np
 from filterpy.common import Q_discrete_white_noise
 
-from sim_vehicles.avoider.base import Neighbour
+from sim_vehicles.avoider.base import NeighbourList
 from utm_protocol.messages import State, implausible
 
 MAX_AHEAD_S = 1.0  # a state may claim a time this far ahead of the receiving vehicle's clock (clock skew, jitter)
@@ -161,10 +161,10 @@ class TrackTable:
     def predicted(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Positions and velocities (n, 2) of every track extrapolated to simulated time t (filters unchanged)."""
         dt = np.maximum(t - self.t, 0.0)[:, None]
-        velocity = self.x[:, [1, 3]]
-        return self.x[:, [0, 2]] + velocity * dt, velocity
+        velocity = self.x[:, 1::2].copy()  # the state is (x, vx, y, vy)
+        return self.x[:, 0::2] + velocity * dt, velocity
 
-    def neighbours(self, t: float) -> list[Neighbour]:
+    def neighbours(self, t: float) -> NeighbourList:
+        """Every track as the avoider sees it, extrapolated to simulated time t."""
         positions, velocities = self.predicted(t)
-        return [Neighbour(positions[i], velocities[i], float(self.radius[i]), kind)
-                for i, (kind, _) in enumerate(self.keys)]
+        return NeighbourList(positions, velocities, self.radius.copy(), [kind for kind, _ in self.keys])

@@ -24,7 +24,7 @@ from planner.geodesy import LocalFrame
 from planner.geometry import boundary_points, nearest_on_segments, rectangle_distance
 from planner.scenario import Scenario, Uav
 from planner.world import Circle, Polygon, Rectangle
-from sim_vehicles.avoider import AvoiderSettings, Neighbour, Observation, SafetyFilter, make_avoider
+from sim_vehicles.avoider import AvoiderSettings, NeighbourList, Observation, SafetyFilter, make_avoider
 from sim_vehicles.dynamics import PointMass, Status, separation_lost, wind_crash_reason
 from sim_vehicles.mission import MissionItem
 from sim_vehicles.tracks import TrackTable
@@ -268,7 +268,7 @@ class Vehicle:
             return rects
         return rects[rectangle_distance(self.body.position, rects) <= self.tracks.sensing_range]
 
-    def static_neighbours(self) -> list[Neighbour]:
+    def static_neighbours(self) -> NeighbourList:
         """Paper III.C: static obstacles and strong-wind areas enter as zero-velocity objects,
         here the closest point of each boundary within sensing range."""
         if self._shapes is None:
@@ -276,7 +276,10 @@ class Vehicle:
         rects, circles, polygons = self._shapes
         p = self.body.position
         reach = self.tracks.sensing_range
-        points = list(boundary_points(p, rects, reach))  # every rectangle in one pass: a city has hundreds
+        points = boundary_points(p, rects, reach)  # every rectangle in one pass: a city has hundreds
+        if not circles and not polygons:
+            return NeighbourList.static(points)
+        points = list(points)
         for cx, cy, r in circles:
             d = math.hypot(p[0] - cx, p[1] - cy)
             if r < d <= r + reach:
@@ -286,7 +289,7 @@ class Vehicle:
             q = edge_points[int(np.argmin(gaps))]
             if 0 < math.dist(q, p) <= reach:
                 points.append(q)
-        return [Neighbour(np.asarray(q, dtype=float), np.zeros(2), 0.0, "static") for q in points]
+        return NeighbourList.static(np.array(points))
 
     def observe(self, s: State, now: float | None = None) -> None:
         """A state heard on the bus at simulated time `now` (default: the vehicle's last step)."""
@@ -313,10 +316,11 @@ class Vehicle:
             b.crash(reason)
             self.events.messages.append((mavlink.MAV_SEVERITY_CRITICAL, statustext.crash(self.id, reason)))
 
-    def _check_separation(self, neighbours: list[tuple[tuple[str, int], Neighbour]]) -> None:
+    def _check_separation(self, tracked: NeighbourList, keys: list[tuple[str, int]]) -> None:
         now = set()
-        for key, n in neighbours:
-            if separation_lost(self.body.position, self.body.radius, n.position, n.radius):
+        p, r = self.body.position, self.body.radius
+        for key, position, radius in zip(keys, tracked.position, tracked.radius.tolist()):
+            if separation_lost(p, r, position, radius):
                 now.add(key)
                 if key not in self._in_conflict:
                     self.separation_losses += 1
@@ -332,18 +336,18 @@ class Vehicle:
         b = self.body
         if b.status == Status.CRASHED or not self.armed:
             return
-        tracked = list(zip(self.tracks.keys, self.tracks.neighbours(t)))
+        tracked = self.tracks.neighbours(t)
         if b.status == Status.FLYING:
-            self._fly(dt, [n for _, n in tracked] + self.static_neighbours())
+            self._fly(dt, tracked + self.static_neighbours())
         elif self.hold_target is not None and math.dist(b.position, self.hold_target) > self.acceptance_radius:
-            self._steer(self.hold_target, True, dt, [n for _, n in tracked] + self.static_neighbours())
+            self._steer(self.hold_target, True, dt, tracked + self.static_neighbours())
         else:
             b.hold()
         self._check_world()
-        self._check_separation(tracked)
+        self._check_separation(tracked, self.tracks.keys)
         b.path.append((t, b.x, b.y))
 
-    def _fly(self, dt: float, neighbours: list[Neighbour]) -> None:
+    def _fly(self, dt: float, neighbours: NeighbourList) -> None:
         b = self.body
         while self.current < len(self.items) and self.items[self.current].command in DO_COMMANDS:
             item = self.items[self.current]
@@ -364,11 +368,11 @@ class Vehicle:
         if math.dist(b.position, target) <= acceptance:
             self._reached(item)
 
-    def _steer(self, target: np.ndarray, final: bool, dt: float, neighbours: list[Neighbour], leg_start: np.ndarray | None = None) -> None:
+    def _steer(self, target: np.ndarray, final: bool, dt: float, neighbours: NeighbourList, leg_start: np.ndarray | None = None) -> None:
         """One step towards `target` with the avoider's command (eq. 2)."""
         b = self.body
         observation = Observation(
-            b.position, np.array([b.vx, b.vy]), b.radius, self.cruise_speed, b.heading, target, final, dt, tuple(neighbours),
+            b.position, np.array([b.vx, b.vy]), b.radius, self.cruise_speed, b.heading, target, final, dt, neighbours,
             self.blocked_rects(), leg_start,
         )
         command = self.avoider.decide(observation)

@@ -13,7 +13,7 @@ from tests.helpers.mavlink import wait_for
 from tests.helpers.processes import resident_mb
 from tests.helpers.paths import ROOT, SCENARIOS
 from utm_protocol import modes, statustext
-from utm_protocol.messages import (Forecast, MessageError, Mission, State, decode_forecast, decode_mission, decode_state,
+from utm_protocol.messages import (Forecast, MessageError, Mission, State, _decode_state_checked, decode_forecast, decode_mission, decode_state,
                                    encode_forecast, encode_mission, encode_state)
 
 GOOD_STATE = {"v": 1, "kind": "vehicle", "id": 2, "t": 1.5, "p": [1.0, 2.0], "vel": [0.5, -0.5], "r": 0.6,
@@ -25,6 +25,49 @@ def test_state_round_trip():
     back = decode_state(encode_state(s))
     assert (back.kind, back.id, back.t, back.radius, back.status, back.tracked) == ("vehicle", 3, 12.25, 0.6, "flying", (("obstacle", 1),))
     assert back.position.tolist() == [1.5, -2.0] and back.velocity.tolist() == [0.1, 0.2]
+
+
+def test_state_encoding_is_the_json_of_its_object_rounded():
+    rng = np.random.default_rng(5)
+    for k in range(300):
+        position, velocity = rng.normal(0.0, 10.0 ** rng.integers(-6, 6), 2), rng.normal(0.0, 3.0, 2)
+        tracked = tuple(("vehicle" if j % 3 else "obstacle", int(j)) for j in range(k % 7))
+        s = State("vehicle", k, float(rng.uniform(0, 1e5)), position, velocity, 0.6, "flying", tracked)
+        expected = {"v": 1, "kind": "vehicle", "id": k, "t": round(s.t, 4), "p": [round(float(x), 4) for x in position],
+                    "vel": [round(float(x), 4) for x in velocity], "r": 0.6, "status": "flying", "tracked": [list(p) for p in tracked]}
+        assert json.loads(encode_state(s)) == expected
+    odd = State("vehicle", np.int64(1), 0.0, np.zeros(2), np.zeros(2), 0.6, 'say "hi"\n', (("vehicle", np.int64(2)),))
+    assert json.loads(encode_state(odd))["status"] == 'say "hi"\n' and json.loads(encode_state(odd))["tracked"] == [["vehicle", 2]]
+
+
+def test_the_fast_state_decoder_accepts_only_what_the_checked_one_does():
+    """decode_state's compiled pass must never accept what ``_decode_state_checked`` (the definition) refuses,
+    nor read a field differently."""
+    rng = np.random.default_rng(9)
+    values = [None, True, False, 0, 1, -1, 2**31, 2**63, 1.5, -0.0, 1e308, "x", "flying", "vehicle", "obstacle", [], [1.0],
+              [1.0, 2.0], [1.0, 2.0, 3.0], [["vehicle", 1]], [["bird", 1]], [["vehicle", 1.0]], {}, "moving"]
+    for _ in range(3000):
+        data = dict(GOOD_STATE)
+        for _ in range(int(rng.integers(1, 3))):
+            field = str(rng.choice(list(GOOD_STATE) + ["extra"]))
+            if rng.random() < 0.2:
+                data.pop(field, None)
+            else:
+                data[field] = values[int(rng.integers(len(values)))]
+        payload = json.dumps(data).encode()
+        try:
+            checked = _decode_state_checked(payload)
+        except MessageError:
+            checked = None
+        try:
+            fast = decode_state(payload)
+        except MessageError:
+            fast = None
+        assert (checked is None) == (fast is None), payload
+        if fast is not None:
+            assert (fast.kind, fast.id, fast.t, fast.radius, fast.status, fast.tracked) == \
+                (checked.kind, checked.id, checked.t, checked.radius, checked.status, checked.tracked)
+            assert fast.position.tolist() == checked.position.tolist() and fast.velocity.tolist() == checked.velocity.tolist()
 
 
 @pytest.mark.parametrize("change, field", [

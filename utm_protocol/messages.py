@@ -24,8 +24,9 @@ import json
 import math
 from dataclasses import dataclass
 from enum import Enum
-from typing import Any
+from typing import Annotated, Any, Literal
 
+import msgspec
 import numpy as np
 
 SCHEMA_VERSION = 1
@@ -167,17 +168,34 @@ def _dumps(data: dict) -> bytes:
         raise MessageError(f"cannot encode: {exc}") from None
 
 
-# -- state -------------------------------------------------------------------------------------
+# -- state ----------------------------------------------------------------------------------------
+_QUOTED = {text: json.dumps(text) for text in ("vehicle", "obstacle", *STATUSES["vehicle"], *STATUSES["obstacle"])}
+
+
+def _quoted(text: str) -> str:
+    """`text` as a JSON string (the contract's few words looked up, anything else escaped)."""
+    return _QUOTED.get(text) or json.dumps(str(text))
+
+
 def encode_state(s: State) -> bytes:
-    return _dumps({
-        "v": SCHEMA_VERSION, "kind": s.kind, "id": int(s.id), "t": round(float(s.t), 4),
-        "p": [round(float(s.position[0]), 4), round(float(s.position[1]), 4)],
-        "vel": [round(float(s.velocity[0]), 4), round(float(s.velocity[1]), 4)],
-        "r": float(s.radius), "status": str(s.status), "tracked": [[k, int(i)] for k, i in s.tracked],
-    })
+    """The state's payload, written directly: every vehicle puts one at the control rate, and the generic
+    encoder was a tenth of a fleet's step. Numbers are rounded to 4 decimals (``:.4f`` gives the digits of
+    ``round(x, 4)``), the radius is kept whole."""
+    t, x, y, vx, vy, r = (float(s.t), float(s.position[0]), float(s.position[1]), float(s.velocity[0]), float(s.velocity[1]),
+                          float(s.radius))
+    if not all(map(math.isfinite, (t, x, y, vx, vy, r))):
+        raise MessageError(f"cannot encode: a non-finite number in the state of {s.kind} {s.id}")
+    try:
+        tracked = msgspec.json.encode(s.tracked).decode()
+    except (TypeError, msgspec.EncodeError):  # ids of another integer type
+        tracked = json.dumps([[str(kind), int(ident)] for kind, ident in s.tracked], separators=(",", ":"))
+    return (f'{{"v":{SCHEMA_VERSION},"kind":{_quoted(s.kind)},"id":{int(s.id)},"t":{t:.4f},"p":[{x:.4f},{y:.4f}],'
+            f'"vel":[{vx:.4f},{vy:.4f}],"r":{r!r},"status":{_quoted(s.status)},"tracked":{tracked}}}').encode()
 
 
-def decode_state(payload: bytes) -> State:
+def _decode_state_checked(payload: bytes) -> State:
+    """The state in `payload`, every field checked in Python: the definition of a valid state, and the
+    reason named when it is not."""
     d = _object(payload)
     kind = _choice(_field(d, "kind"), "kind", ("vehicle", "obstacle"))
     tracked_raw = d.get("tracked", [])
@@ -193,6 +211,41 @@ def decode_state(payload: bytes) -> State:
         _vector(_field(d, "p"), "p", 2), _vector(_field(d, "vel"), "vel", 2),
         _number(_field(d, "r"), "r", 0.0, 1000.0), _choice(d.get("status", ""), "status", STATUSES[kind]), tuple(tracked),
     )
+
+
+Kind = Literal["vehicle", "obstacle"]
+
+
+class _StateWire(msgspec.Struct):
+    """A state payload as msgspec decodes it in one compiled pass: the types and ranges of
+    ``_decode_state_checked``, which stays the definition (finiteness and the status are checked after)."""
+
+    v: int
+    kind: Kind
+    id: Annotated[int, msgspec.Meta(ge=0, le=MAX_ID)]
+    t: Annotated[float, msgspec.Meta(ge=0.0)]
+    p: tuple[float, float]
+    vel: tuple[float, float]
+    r: Annotated[float, msgspec.Meta(ge=0.0, le=1000.0)]
+    status: str
+    tracked: Annotated[list[tuple[Kind, Annotated[int, msgspec.Meta(ge=0, le=MAX_ID)]]], msgspec.Meta(max_length=MAX_TRACKED)] = []
+
+
+_STATE_DECODER = msgspec.json.Decoder(_StateWire)
+
+
+def decode_state(payload: bytes) -> State:
+    """The state in `payload`, or MessageError naming what is wrong. Every fleet process decodes every
+    state at the control rate, so the compiled decoder goes first; what it does not accept goes through
+    ``_decode_state_checked``, which accepts it or says why not (it accepts everything the fast one does)."""
+    try:
+        w = _STATE_DECODER.decode(payload)
+    except (msgspec.DecodeError, msgspec.ValidationError):
+        return _decode_state_checked(payload)
+    numbers = (w.t, *w.p, *w.vel)
+    if w.v != SCHEMA_VERSION or w.status not in STATUSES[w.kind] or not all(map(math.isfinite, numbers)):
+        return _decode_state_checked(payload)
+    return State(w.kind, w.id, w.t, np.array(w.p), np.array(w.vel), w.r, w.status, tuple(w.tracked))
 
 
 # -- mission -----------------------------------------------------------------------------------

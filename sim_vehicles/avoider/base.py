@@ -7,9 +7,10 @@ Vehicles call it once per control step; it must not block.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Protocol
+from typing import Protocol, overload
 
 import numpy as np
 
@@ -24,6 +25,38 @@ class Neighbour:
     kind: str = "vehicle"  # "vehicle", "obstacle" (dynamic), "static"
 
 
+class NeighbourList(Sequence[Neighbour]):
+    """Neighbours held as arrays, as a vehicle's tracks and boundaries give them: a sequence of
+    ``Neighbour`` made only when one is read (a vehicle in dense traffic has dozens every control
+    step, and the avoiders read the arrays)."""
+
+    def __init__(self, position: np.ndarray, velocity: np.ndarray, radius: np.ndarray, kinds: Sequence[str]) -> None:
+        self.position, self.velocity = position.reshape(-1, 2), velocity.reshape(-1, 2)
+        self.radius, self.kinds = np.asarray(radius, dtype=float), list(kinds)
+
+    @classmethod
+    def static(cls, points: np.ndarray) -> "NeighbourList":
+        """Boundary points of static obstacles and strong wind: zero velocity, no radius."""
+        points = np.asarray(points, dtype=float).reshape(-1, 2)
+        return cls(points, np.zeros_like(points), np.zeros(len(points)), ["static"] * len(points))
+
+    def __add__(self, other: "NeighbourList") -> "NeighbourList":
+        return NeighbourList(np.concatenate([self.position, other.position]), np.concatenate([self.velocity, other.velocity]),
+                             np.concatenate([self.radius, other.radius]), self.kinds + other.kinds)
+
+    def __len__(self) -> int:
+        return len(self.kinds)
+
+    @overload
+    def __getitem__(self, i: int) -> Neighbour: ...
+    @overload
+    def __getitem__(self, i: slice) -> list[Neighbour]: ...
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return [self[k] for k in range(*i.indices(len(self)))]
+        return Neighbour(self.position[i], self.velocity[i], float(self.radius[i]), self.kinds[i])
+
+
 @dataclass(frozen=True)
 class Observation:
     position: np.ndarray
@@ -34,7 +67,7 @@ class Observation:
     waypoint: np.ndarray
     final_waypoint: bool
     dt: float
-    neighbours: tuple[Neighbour, ...] = field(default_factory=tuple)
+    neighbours: Sequence[Neighbour] = field(default_factory=tuple)
     # nearby static rectangles (obstacles and regions above zeta) as rows (x_min, y_min, x_max, y_max),
     # for exact checks; the policy sees their closest points among the neighbours
     blocked_rects: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
@@ -44,11 +77,14 @@ class Observation:
     def arrays(self) -> "NeighbourArrays":
         """The neighbours as arrays, built once per observation for whoever needs them."""
         n = self.neighbours
-        position = np.array([x.position for x in n], dtype=float).reshape(-1, 2)
-        velocity = np.array([x.velocity for x in n], dtype=float).reshape(-1, 2)
+        if isinstance(n, NeighbourList):
+            position, velocity, radius, kinds = n.position, n.velocity, n.radius, n.kinds
+        else:
+            position = np.array([x.position for x in n], dtype=float).reshape(-1, 2)
+            velocity = np.array([x.velocity for x in n], dtype=float).reshape(-1, 2)
+            radius, kinds = np.array([x.radius for x in n], dtype=float), [x.kind for x in n]
         offset = position - self.position
-        return NeighbourArrays(position, velocity, np.array([x.radius for x in n], dtype=float),
-                               np.array([x.kind == "static" for x in n], dtype=bool),
+        return NeighbourArrays(position, velocity, radius, np.array([k == "static" for k in kinds], dtype=bool),
                                offset, (offset * offset).sum(axis=1), (velocity * velocity).sum(axis=1), (offset * velocity).sum(axis=1))
 
 
