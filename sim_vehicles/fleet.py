@@ -38,7 +38,7 @@ from sim_vehicles.tracks import MAX_AHEAD_S
 from sim_vehicles.vehicle import Vehicle
 from utm_protocol.bus import DEFAULT_ENDPOINT, Bus, make_config
 from utm_protocol.credentials import Credentials
-from utm_protocol.messages import Forecast, Mission, State, implausible
+from utm_protocol.messages import Forecast, Mission, State, decode_state, implausible
 from utm_protocol.ports import Ports, networks_for
 
 
@@ -239,9 +239,9 @@ class Fleet:
             m.step(t, self.dt)
         lap = self._lap("other", lap)
         for v in self._answering(self.vehicles):
-            self.bus.publish_state(v.state())
+            self._publish(v.state())
         for m in self.movers:
-            self.bus.publish_state(m.state())
+            self._publish(m.state())
         wall = time.time()
         periodic = wall >= self._next_mission_publish  # for late joiners
         for v in self.vehicles:
@@ -251,6 +251,13 @@ class Fleet:
         if periodic:
             self._next_mission_publish = wall + 1.0
         self._lap("bus", lap)
+
+    def _publish(self, s: State) -> None:
+        """Put a state of this process's own on the bus for the others, and hear it as they do: decoded from
+        the same payload, never more exact than a vehicle of another process is heard."""
+        payload = self.bus.publish_state(s, remote_only=True)
+        if payload is not None:
+            self._heard.append(decode_state(payload))
 
     def _lap(self, part: str, since: float) -> float:
         """Add the time since `since` to `part` of the step's cost (``profile``), less the requests
@@ -270,12 +277,16 @@ class Fleet:
         where = np.array([s.position for s in heard])
         reach = np.array([s.radius for s in heard])
         believable = [implausible(s, t, MAX_AHEAD_S) is None for s in heard]  # the same for every vehicle here
-        for v in self._answering(self.vehicles):
-            gap = np.hypot(where[:, 0] - v.body.x, where[:, 1] - v.body.y)
-            chosen = set(np.flatnonzero(gap <= v.tracks.sensing_range + reach).tolist())
-            chosen.update(index[key] for key in v.tracks.keys if key in index)
-            if chosen:
-                picked = sorted(chosen)
+        here = np.array([(v.body.x, v.body.y) for v in self.vehicles])
+        ranges = np.array([v.tracks.sensing_range for v in self.vehicles])
+        near = np.hypot(where[:, 0] - here[:, 0, None], where[:, 1] - here[:, 1, None]) <= ranges[:, None] + reach  # (vehicles, heard)
+        for v, sensed in zip(self._answering(self.vehicles), near):
+            tracked = [index[key] for key in v.tracks.keys if key in index]
+            if tracked:
+                sensed = sensed.copy()
+                sensed[tracked] = True
+            picked = np.flatnonzero(sensed).tolist()
+            if picked:
                 v.observe_many([heard[i] for i in picked], t, [believable[i] for i in picked])
 
     def run(self, duration: float | None = None, until_finished: bool = False, on_second=None) -> FleetStats:

@@ -49,6 +49,9 @@ class Events:
         return out
 
 
+NO_NEIGHBOURS = NeighbourList.static(np.zeros((0, 2)))
+
+
 class Vehicle:
     def __init__(self, scenario: Scenario, uav: Uav, wind: np.ndarray, avoider: str = "drl") -> None:
         self.scenario, self.uav, self.wind = scenario, uav, np.asarray(wind, dtype=float)
@@ -278,7 +281,7 @@ class Vehicle:
         reach = self.tracks.sensing_range
         points = boundary_points(p, rects, reach)  # every rectangle in one pass: a city has hundreds
         if not circles and not polygons:
-            return NeighbourList.static(points)
+            return NeighbourList.static(points) if len(points) else NO_NEIGHBOURS
         points = list(points)
         for cx, cy, r in circles:
             d = math.hypot(p[0] - cx, p[1] - cy)
@@ -339,7 +342,7 @@ class Vehicle:
         tracked = self.tracks.neighbours(t)
         if b.status == Status.FLYING:
             self._fly(dt, tracked + self.static_neighbours())
-        elif self.hold_target is not None and math.dist(b.position, self.hold_target) > self.acceptance_radius:
+        elif self.hold_target is not None and math.dist((b.x, b.y), self.hold_target) > self.acceptance_radius:
             self._steer(self.hold_target, True, dt, tracked + self.static_neighbours())
         else:
             b.hold()
@@ -361,11 +364,11 @@ class Vehicle:
         item = self.items[self.current]
         target = self.target_of(item)
         acceptance = item.param2 if item.command == mavlink.MAV_CMD_NAV_WAYPOINT and item.param2 > 0 else self.acceptance_radius
-        if math.dist(b.position, target) <= acceptance:
+        if math.dist((b.x, b.y), target) <= acceptance:
             self._reached(item)
             return
         self._steer(target, self.current == len(self.items) - 1, dt, neighbours, self.leg_start())
-        if math.dist(b.position, target) <= acceptance:
+        if math.dist((b.x, b.y), target) <= acceptance:
             self._reached(item)
 
     def _steer(self, target: np.ndarray, final: bool, dt: float, neighbours: NeighbourList, leg_start: np.ndarray | None = None) -> None:

@@ -85,7 +85,7 @@ class Bus:
 
     def __init__(self, config: zenoh.Config) -> None:
         self.session = zenoh.open(config)
-        self._publishers: dict[str, Any] = {}
+        self._publishers: dict[tuple[str, bool], Any] = {}
         self._keep: list[Any] = []  # subscribers, tokens, queryables: alive as long as the bus
         self.rejected: collections.Counter[str] = collections.Counter()  # "<message>: <reason>" -> count
         self._lock = threading.Lock()
@@ -123,22 +123,28 @@ class Bus:
         self._keep.append(self.session.declare_subscriber(key, handler))
 
     # -- publishing ----------------------------------------------------------------------
-    def put(self, key: str, payload: bytes) -> None:
-        pub = self._publishers.get(key)
+    def put(self, key: str, payload: bytes, remote_only: bool = False) -> None:
+        """Put `payload` on `key`; `remote_only`: for other sessions only, not this one's own subscribers."""
+        pub = self._publishers.get((key, remote_only))
         if pub is None:
             # block rather than drop when a subscriber lags: monitoring needs every state
-            pub = self._publishers[key] = self.session.declare_publisher(
-                key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE
+            pub = self._publishers[(key, remote_only)] = self.session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE,
+                allowed_destination=zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY,
             )
         pub.put(payload)
 
-    def publish_state(self, s: State) -> None:
+    def publish_state(self, s: State, remote_only: bool = False) -> bytes | None:
+        """Put `s` on its key; the payload put, or None for a state that cannot be encoded. `remote_only`:
+        not to this session's own subscribers (a fleet hands its own vehicles' states round itself:
+        zenoh's delivery within a session costs several times the put)."""
         try:
             payload = encode_state(s)
         except MessageError as exc:  # a non-finite state of our own: never put on the wire
             self._reject("own state", str(exc))
-            return
-        self.put(keys.state_key(s.kind, s.id), payload)
+            return None
+        self.put(keys.state_key(s.kind, s.id), payload, remote_only)
+        return payload
 
     def publish_mission(self, m: Mission) -> None:
         self.put(keys.mission_key(m.id), encode_mission(m))

@@ -41,6 +41,8 @@ class NeighbourList(Sequence[Neighbour]):
         return cls(points, np.zeros_like(points), np.zeros(len(points)), ["static"] * len(points))
 
     def __add__(self, other: "NeighbourList") -> "NeighbourList":
+        if not other.kinds or not self.kinds:
+            return other if not self.kinds else self
         return NeighbourList(np.concatenate([self.position, other.position]), np.concatenate([self.velocity, other.velocity]),
                              np.concatenate([self.radius, other.radius]), self.kinds + other.kinds)
 

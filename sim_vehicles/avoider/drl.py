@@ -58,8 +58,9 @@ def pursuit_target(position: np.ndarray, leg_start: np.ndarray | None, waypoint:
     if leg_start is not None:
         leg = waypoint - leg_start
         length = float(np.hypot(*leg))
-        if length > 1e-9:
-            along = float(np.clip(np.dot(position - leg_start, leg) / length, 0.0, length)) + lookahead
+        if length > 1e-9:  # scalar arithmetic, the same numbers as numpy's dot and clip (this runs every control step)
+            dx, dy = float(position[0] - leg_start[0]), float(position[1] - leg_start[1])
+            along = min(max((dx * float(leg[0]) + dy * float(leg[1])) / length, 0.0), length) + lookahead
             return waypoint if along >= length else leg_start + leg * (along / length)
     gap = waypoint - position
     return position + gap * (lookahead / float(np.hypot(*gap)))
