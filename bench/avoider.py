@@ -25,7 +25,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import machine, median_seconds  # noqa: E402
 
-from sim_vehicles.avoider.base import Neighbour, Observation  # noqa: E402
+from sim_vehicles.avoider.base import NeighbourList, Observation  # noqa: E402
 from sim_vehicles.avoider.drl import WEIGHTS, load_policy, make_drl  # noqa: E402
 from sim_vehicles.avoider.network import PolicyNetwork, load_parameters  # noqa: E402
 
@@ -34,15 +34,16 @@ def onboard_decision(policy, others: np.ndarray, calls: int, rounds: int) -> tup
     """Seconds per decision of the filtered avoider (the median of `rounds` rounds), the neighbours
     heading at the host, and the share of decisions its filter overrode.
 
-    Each call gets a fresh observation, as on board, so its neighbour arrays are built inside the decision."""
+    Each call gets a fresh observation with its neighbours as a vehicle's tracks give them (``NeighbourList``),
+    as on board, so its neighbour arrays are built inside the decision."""
     avoider = make_drl(seed=0, policy=policy)
-    neighbours = tuple(Neighbour(row[:2], -1.5 * row[:2], float(row[4])) for row in others)
+    positions, radii, kinds = others[:, :2].copy(), others[:, 4].copy(), ["vehicle"] * len(others)
     # a UAV of our scenarios (0.6 m, 5 m/s, 20 Hz: the shipped policy decides at every call) among UAVs closing in
     host = (np.zeros(2), np.zeros(2), 0.6, 5.0, 0.0, np.array([20.0, 0.0]), True, 0.05)
 
     def one_round() -> None:
         for _ in range(calls):
-            avoider.decide(Observation(*host, neighbours))
+            avoider.decide(Observation(*host, NeighbourList(positions.copy(), -1.5 * positions, radii.copy(), kinds)))
 
     seconds, _ = median_seconds(one_round, rounds)
     return seconds / calls, avoider.override_rate
