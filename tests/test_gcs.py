@@ -129,7 +129,10 @@ def test_ctrl_c_during_a_flight_writes_the_partial_report_and_picture(tmp_path):
     out = tmp_path / "out"
     command = [sys.executable, "-m", "gcs", "fly", str(SMALL), "--spawn-sitl", "--speedup", "2", "--db", str(tmp_path / "h.sqlite"),
                "--out", str(out)]
-    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    # Ctrl-C as a terminal sends it, even when this test runs where SIGINT is ignored (a job started in the
+    # background by a script): Python keeps an inherited SIG_IGN and would never raise KeyboardInterrupt
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
+                               preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         lines = []
         deadline = time.time() + 120
