@@ -217,17 +217,12 @@ class Replanner:
             for uav_id in affected:
                 self._record(ReplanRecord(uav_id, forecast.seq, self.monitor.flight_time(), cause, "not replanned (--no-replan)", None))
             return
-        with ThreadPoolExecutor(max_workers=min(len(affected), 32)) as pool:
-            jobs = {}  # each UAV's upload starts as soon as its plan is ready, while the others are planned
-
-            def upload(uav_id: int, plan: UavPlan | NoPathError) -> None:
-                jobs[uav_id] = pool.submit(self._apply, uav_id, plan, forecast, cause, arrived, space_for)
-
-            began = time.perf_counter()
-            plans = self.service.replan(self.scenario, forecast.speeds, {k: tuple(v) for k, v in affected.items()}, self.retrieve,
-                                        on_plan=upload)
-            self.last_planning_s = time.perf_counter() - began
-            done = {uav_id: jobs[uav_id].result() for uav_id in plans}
+        began = time.perf_counter()
+        plans = self.service.replan(self.scenario, forecast.speeds, {k: tuple(v) for k, v in affected.items()}, self.retrieve)
+        self.last_planning_s = time.perf_counter() - began
+        with ThreadPoolExecutor(max_workers=min(len(plans), 32)) as pool:
+            jobs = {uav_id: pool.submit(self._apply, uav_id, plan, forecast, cause, arrived, space_for) for uav_id, plan in plans.items()}
+            done = {uav_id: job.result() for uav_id, job in jobs.items()}
         self.last_accepted_at = time.perf_counter()  # every affected UAV's new mission accepted (or its hold commanded)
         if self.retrieve:
             self._store(forecast, {k: p for k, p in plans.items() if isinstance(p, UavPlan) and done[k]})
