@@ -101,3 +101,15 @@ def test_a_scenario_with_a_20_m_sensing_range_shows_the_avoider_a_neighbour_at_1
         _, others = policy.observe(obs, obs.waypoint)
         seen[sensing] = (vehicle.tracks.sensing_range, policy.sensing_range, len(others))
     assert seen == {8.0: (8.0, 8.0, 0), 20.0: (20.0, 20.0, 1)}
+
+
+def test_the_onboard_pass_is_compiled_when_the_policy_is_loaded():
+    """Not at the first conflict in flight (a cold cache compiles for seconds, a fleet at 50x then falls silent)."""
+    import subprocess
+    import sys
+
+    code = ("from sim_vehicles.avoider.drl import load_policy; from sim_vehicles.avoider.inference import _forward; "
+            "load_policy(); print(len(_forward.signatures))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert int(out.stdout.split()[-1]) >= 1

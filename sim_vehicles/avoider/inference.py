@@ -44,6 +44,9 @@ class NumpyPolicy:
         settings = {k: float(np.asarray(state.get(k, v)).reshape(-1)[0]) for k, v in SETTINGS.items()}
         self.speed_normalised = settings["speed_normalised"] > 0.5  # it sees observation.in_seconds
         self.decision_period = settings["decision_period"]  # s: how often it was asked in training
+        # compiled now, not at the first conflict in flight: from a cold cache that takes seconds, in which a
+        # fleet at 50x sends no heartbeat and its station counts every vehicle lost
+        self.logits(np.zeros(len(HOST_SCALE)), np.zeros((1, len(OTHER_SCALE))))
 
     def logits(self, host: np.ndarray, others: np.ndarray) -> np.ndarray:
         (w1, b1), (w2, b2) = self.layers
