@@ -84,6 +84,16 @@ def generated_scenario(out: Path, count: int, size: float, seed: int) -> Path:
     return path
 
 
+def generated_city(out: Path, count: int, size: float, seed: int) -> Path:
+    """The project's large-scale world (`planner scenario generate`): a city of `size` metres on a street
+    grid, regions of 100 m, the paper's wind model, `count` random missions between free points."""
+    from planner.generate import CitySpec, generate, to_toml
+
+    path = out / f"city-{count}.toml"
+    path.write_text(to_toml(generate(CitySpec(size=size, regions=int(size // 100), uavs=count, seed=seed))))
+    return path
+
+
 def static_copy(path: Path, out: Path) -> Path:
     """The scenario with its wind held still in the fleet: the benchmark sends the forecasts itself."""
     lines = [line for line in path.read_text().splitlines() if not line.startswith(("update_period_s", "forecast_lead_s"))]
@@ -195,13 +205,20 @@ def main() -> None:
     parser.add_argument("--forecasts", type=int, default=20)
     parser.add_argument("--uavs", type=int, default=100)
     parser.add_argument("--world", type=float, default=1000.0, help="side of the generated world (m); regions are 100 m")
+    parser.add_argument("--city", type=float, default=3000.0, help="side of the generated city (m; 0: no city case)")
+    parser.add_argument("--cases", default="paper,world,city", help="which cases to run (comma-separated)")
     args = parser.parse_args()
     print(f"machine: {machine()}")
     print("paper (IV.B): 4-34 s to plan for new wind")
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
-        show(run_case(static_copy(ROOT / "scenarios" / "paper-dynamic.toml", work), 100, args.forecasts, work))
-        show(run_case(generated_scenario(work, args.uavs, args.world, seed=3), 30, args.forecasts, work))
+        cases = args.cases.split(",")
+        if "paper" in cases:
+            show(run_case(static_copy(ROOT / "scenarios" / "paper-dynamic.toml", work), 100, args.forecasts, work))
+        if "world" in cases:
+            show(run_case(generated_scenario(work, args.uavs, args.world, seed=3), 30, args.forecasts, work))
+        if "city" in cases and args.city:
+            show(run_case(generated_city(work, args.uavs, args.city, seed=3), 30, args.forecasts, work))
 
 
 if __name__ == "__main__":

@@ -8,9 +8,9 @@ A receiver thread parses every datagram (one parser per sender, so interleaved s
 corrupt each other), remembers each vehicle's address from its traffic, keeps its latest state
 (heartbeat, mode, position, mission progress, status texts) and hands messages to operations
 waiting for them. Operations follow the microservices on mavlink.io: commands are retried
-until a COMMAND_ACK comes; a mission upload sends MISSION_COUNT and answers each
-MISSION_REQUEST_INT, re-sending on timeout, until the MISSION_ACK. Several vehicles can be
-served from several threads at once.
+until a COMMAND_ACK comes; mission uploads and read-backs (``gcs.transfers``) are answered on
+the receiver thread itself, for many vehicles at once. Several vehicles can be served from
+several threads at once.
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
+from gcs.transfers import MissionJob, Transfer, TransferResult, Transfers  # noqa: E402
 from utm_protocol import modes, signing  # noqa: E402
 from utm_protocol.ports import SYSTEMS_PER_NETWORK, network_of, system_id_of, uav_id_of  # noqa: E402
 
@@ -105,6 +106,7 @@ class MavlinkClient:
         self.receive_failures = 0  # datagrams whose handling raised (a bug: counted, and the receiver goes on)
         self.vehicles: dict[int, VehicleState] = {}
         self._waiters: list[_Waiter] = []
+        self._transfers: dict[int, Transfer] = {}  # UAV id -> its mission transfer under way
         self._lock = threading.Lock()
         self._send_lock = threading.Lock()
         self._listeners: list[Callable[[int, Any], None]] = []
@@ -216,6 +218,9 @@ class MavlinkClient:
                 if math.isfinite(speed) and speed <= MAX_WIND_MPS:  # a measurement, not a number from the wire
                     state.wind_reports.append((t, speed))
             waiters = [w for w in self._waiters if w.system_id == sysid and w.match(msg)]
+            transfer = self._transfers.get(sysid)
+        if transfer is not None:
+            transfer.hear(msg)  # answered here, on the receiver thread
         for w in waiters:
             w.inbox.put(msg)
         for listener in self._listeners:
@@ -328,57 +333,39 @@ class MavlinkClient:
                               mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, modes.MAIN_AUTO, modes.AUTO_MISSION)
 
     # -- missions ------------------------------------------------------------------------
+    def transfers(self, timeout: float = TIMEOUT, retries: int = RETRIES) -> Transfers:
+        """Mission transfers to several vehicles at once, answered from the receiver thread (``gcs.transfers``)."""
+        return Transfers(self.encoder, self.send, self._attach, self._detach, timeout, retries,
+                         on_mode=lambda uav_id: self.commanded_mode.__setitem__(uav_id, modes.MISSION))
+
+    def transfer_missions(self, jobs: dict[int, MissionJob], timeout: float = TIMEOUT, retries: int = RETRIES) -> dict[int, TransferResult]:
+        """Run every vehicle's job side by side; the results by UAV id."""
+        transfers = self.transfers(timeout, retries)
+        for uav_id, job in jobs.items():
+            transfers.start(uav_id, job)
+        return transfers.wait()
+
+    def _attach(self, transfer: Transfer) -> None:
+        with self._lock:
+            self._transfers[transfer.uav_id] = transfer
+
+    def _detach(self, transfer: Transfer) -> None:
+        with self._lock:
+            if self._transfers.get(transfer.uav_id) is transfer:
+                del self._transfers[transfer.uav_id]
+
+    def _one_transfer(self, system_id: int, job: MissionJob, timeout: float, retries: int) -> TransferResult:
+        result = self.transfer_missions({system_id: job}, timeout, retries)[system_id]
+        if result.error is not None:
+            raise LinkError(result.error)
+        return result
+
     def upload_mission(self, system_id: int, items: list[Any], mission_type: int = 0, timeout: float = TIMEOUT, retries: int = RETRIES) -> None:
         """Upload MISSION_ITEM_INT messages (targets and seq already set); raises LinkError unless accepted."""
-        count = len(items)
-
-        def answer(m: Any) -> bool:
-            return getattr(m, "mission_type", 0) == mission_type and m.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK")
-
-        waiter = _Waiter(system_id, answer)
-        with self._lock:
-            self._waiters.append(waiter)
-        try:
-            last_sent: Any = self.encoder.mission_count_encode(system_id, 1, count, mission_type)
-            self.send(system_id, last_sent)
-            tries = 0
-            while True:
-                try:
-                    reply = waiter.inbox.get(timeout=timeout)
-                except queue.Empty:
-                    tries += 1
-                    if tries > retries:
-                        raise LinkError(f"vehicle {system_id}: mission upload timed out ({count} items)") from None
-                    self.send(system_id, last_sent)
-                    continue
-                tries = 0
-                if reply.get_type() == "MISSION_ACK":
-                    if reply.type == mavlink.MAV_MISSION_ACCEPTED:
-                        return
-                    name = mavlink.enums["MAV_MISSION_RESULT"][reply.type].name if reply.type in mavlink.enums["MAV_MISSION_RESULT"] else reply.type
-                    raise LinkError(f"vehicle {system_id}: mission refused ({name})")
-                if 0 <= reply.seq < count:
-                    last_sent = items[reply.seq]
-                    self.send(system_id, last_sent)
-        finally:
-            with self._lock:
-                self._waiters.remove(waiter)
+        self._one_transfer(system_id, MissionJob(items, read_back=False, mission_type=mission_type), timeout, retries)
 
     def download_mission(self, system_id: int, mission_type: int = 0, timeout: float = TIMEOUT, retries: int = RETRIES) -> list[Any]:
-        count_msg = self._exchange(
-            system_id, self.encoder.mission_request_list_encode(system_id, 1, mission_type),
-            lambda m: m.get_type() == "MISSION_COUNT" and getattr(m, "mission_type", 0) == mission_type,
-            timeout, retries, "MISSION_REQUEST_LIST",
-        )
-        items = []
-        for seq in range(count_msg.count):
-            items.append(self._exchange(
-                system_id, self.encoder.mission_request_int_encode(system_id, 1, seq, mission_type),
-                lambda m, s=seq: m.get_type() == "MISSION_ITEM_INT" and m.seq == s and getattr(m, "mission_type", 0) == mission_type,
-                timeout, retries, f"MISSION_REQUEST_INT {seq}",
-            ))
-        self.send(system_id, self.encoder.mission_ack_encode(system_id, 1, mavlink.MAV_MISSION_ACCEPTED, mission_type))
-        return items
+        return self._one_transfer(system_id, MissionJob(None, read_back=True, mission_type=mission_type), timeout, retries).items
 
     def clear_mission(self, system_id: int, mission_type: int = 0) -> int:
         ack = self._exchange(

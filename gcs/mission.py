@@ -26,9 +26,9 @@ def mission_items(encoder: Any, system_id: int, waypoints: np.ndarray, scenario:
     """MISSION_ITEM_INT messages for one UAV's path (its start included, so progress counts from 0)."""
     frame = frame_of(scenario)
     v = scenario.vehicles
+    points = np.asarray(waypoints, dtype=float).reshape(-1, 2)
     items = []
-    for seq, (x, y) in enumerate(np.asarray(waypoints, dtype=float)):
-        lat, lon = frame.to_int(x, y)
+    for seq, (lat, lon) in enumerate(zip(*frame.to_int_many(points[:, 0], points[:, 1]))):
         items.append(encoder.mission_item_int_encode(
             system_id, 1, seq, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_CMD_NAV_WAYPOINT, 1 if seq == 0 else 0, 1,
             0.0, v.acceptance_radius, 0.0, float("nan"), lat, lon, v.altitude, mavlink.MAV_MISSION_TYPE_MISSION,

@@ -34,8 +34,9 @@ import numpy as np
 
 from gcs.history import History
 from gcs.link import LinkError, MavlinkClient
-from gcs.mission import frame_of, mission_items, same_mission
+from gcs.mission import frame_of, mission_items
 from gcs.monitor import Monitor
+from gcs.transfers import MissionJob
 from planner.astar import NoPathError
 from planner.geometry import polyline_length
 from planner.scenario import Scenario
@@ -44,7 +45,6 @@ from planner.wind import implausible_regions
 from utm_protocol.messages import Forecast
 
 PAST_TOLERANCE_S = 1.0  # a forecast may arrive this late (simulated s) and still be planned on
-UPLOAD_TRIES = 2
 
 
 class ForecastGate:
@@ -218,14 +218,39 @@ class Replanner:
                 self._record(ReplanRecord(uav_id, forecast.seq, self.monitor.flight_time(), cause, "not replanned (--no-replan)", None))
             return
         began = time.perf_counter()
-        plans = self.service.replan(self.scenario, forecast.speeds, {k: tuple(v) for k, v in affected.items()}, self.retrieve)
+        transfers = self.client.transfers()
+        before: dict[int, tuple[np.ndarray, bool]] = {}  # UAV id -> (its way so far, holding), as its upload began
+
+        def upload(uav_id: int, plan: UavPlan | NoPathError) -> None:  # a planning thread: the UAV's upload begins at once
+            if isinstance(plan, UavPlan):
+                before[uav_id] = (self._passed(uav_id), self.monitor.uavs[uav_id].holding_since is not None)
+                self.monitor.expect_mission(uav_id, plan.waypoints)
+                transfers.start(uav_id, self._job(uav_id, plan.waypoints, before[uav_id][1]))
+
+        plans = self.service.replan(self.scenario, forecast.speeds, {k: tuple(v) for k, v in affected.items()}, self.retrieve, upload)
         self.last_planning_s = time.perf_counter() - began
-        with ThreadPoolExecutor(max_workers=min(len(plans), 32)) as pool:
-            jobs = {uav_id: pool.submit(self._apply, uav_id, plan, forecast, cause, arrived, space_for) for uav_id, plan in plans.items()}
-            done = {uav_id: job.result() for uav_id, job in jobs.items()}
-        self.last_accepted_at = time.perf_counter()  # every affected UAV's new mission accepted (or its hold commanded)
+        results = transfers.wait()
+        retried = {uav_id: self._job(uav_id, plans[uav_id].waypoints, before[uav_id][1]) for uav_id, r in results.items() if r.error}
+        if retried:  # refused or unanswered: once more, then reported
+            results.update(self.client.transfer_missions(retried))
+        self.last_accepted_at = max((r.ended for r in results.values()), default=time.perf_counter())
+        accepted = {}
+        for uav_id, result in results.items():
+            if result.error is None:
+                self._accepted(uav_id, plans[uav_id], forecast, cause, result.ended - arrived, *before[uav_id])
+                accepted[uav_id] = plans[uav_id]
+        refused = {uav_id: r.error for uav_id, r in results.items() if r.error is not None}
+        unplanned = {uav_id: plan for uav_id, plan in plans.items() if isinstance(plan, NoPathError)}
+        if refused or unplanned:  # holds: one command each, side by side
+            with ThreadPoolExecutor(max_workers=min(len(refused) + len(unplanned), 32)) as pool:
+                jobs = [pool.submit(self._refused, uav_id, error, forecast, cause, arrived, space_for) for uav_id, error in refused.items()]
+                jobs += [pool.submit(self._hold, uav_id, forecast, cause, arrived, space_for, f"no path: {plan.reason}")
+                         for uav_id, plan in unplanned.items()]
+                for job in jobs:
+                    job.result()
+            self.last_accepted_at = time.perf_counter()  # every affected UAV's new mission accepted, or its hold commanded
         if self.retrieve:
-            self._store(forecast, {k: p for k, p in plans.items() if isinstance(p, UavPlan) and done[k]})
+            self._store(forecast, accepted)
 
     def _current_item(self, uav_id: int) -> int:
         """The item of its mission the UAV flies to (MISSION_CURRENT), within the mission."""
@@ -237,33 +262,31 @@ class Replanner:
         return np.vstack([position, self.monitor.uavs[uav_id].planned[self._current_item(uav_id):]])
 
     # -- one UAV ------------------------------------------------------------------------
-    def _apply(self, uav_id: int, plan: UavPlan | NoPathError, forecast: Forecast, cause: str, arrived: float, space_for) -> bool:
-        holding = self.monitor.uavs[uav_id].holding_since is not None
-        if isinstance(plan, NoPathError):
-            self._hold(uav_id, forecast, cause, arrived, space_for, f"no path: {plan.reason}")
-            return False
-        passed = self._passed(uav_id)
-        self.monitor.expect_mission(uav_id, plan.waypoints)
-        error = self._upload(uav_id, plan.waypoints, resume=holding)
-        latency = time.perf_counter() - arrived
-        if error is not None:
-            self.monitor.expect_mission(uav_id, None)
-            self.monitor.note(f"UAV {uav_id}: replan for forecast {forecast.seq} not accepted ({error}); it keeps its mission")
-            self._record(ReplanRecord(uav_id, forecast.seq, self.monitor.flight_time(), cause, "failed", latency, detail=error))
-            position = self.monitor.position(uav_id)
-            if position is not None and not space_for(self.monitor.uavs[uav_id].radius).path_is_free(self.remaining(uav_id, position)):
-                self._hold(uav_id, forecast, cause, arrived, space_for, "its old mission is unsafe")
-            return False
+    def _job(self, uav_id: int, waypoints: np.ndarray, resume: bool) -> MissionJob:
+        """Upload, read back, fly on from item 1 (item 0 is where the UAV was), and AUTO.MISSION again after a hold."""
+        return MissionJob(mission_items(self.client.encoder, uav_id, waypoints, self.scenario), current=1, resume=resume)
+
+    def _accepted(self, uav_id: int, plan: UavPlan, forecast: Forecast, cause: str, latency: float, passed: np.ndarray,
+                  holding: bool) -> None:
         self._before[uav_id] = passed
         self.monitor.replace_plan(uav_id, plan.waypoints)
         self.monitor.expect_mission(uav_id, None)
         if holding:
             self.monitor.set_holding(uav_id, False)
         source = "database + tuning" if plan.method == "tuned" else "A*"
+        detail = plan.fresh_reason or (f"tuned from plan {plan.retrieved_plan}, {plan.repaired} repaired" if plan.method == "tuned" else "")
         self._record(ReplanRecord(uav_id, forecast.seq, self.monitor.flight_time(), cause, "resume" if holding else source, latency,
-                                  round(plan.length, 1), plan.fresh_reason or (f"tuned from plan {plan.retrieved_plan}, {plan.repaired} repaired"
-                                                                               if plan.method == "tuned" else "")))
-        return True
+                                  round(plan.length, 1), detail))
+
+    def _refused(self, uav_id: int, error: str, forecast: Forecast, cause: str, arrived: float, space_for) -> None:
+        """A replan the vehicle refused or did not answer, twice: reported; the UAV keeps its mission, held if that is unsafe."""
+        self.monitor.expect_mission(uav_id, None)
+        self.monitor.note(f"UAV {uav_id}: replan for forecast {forecast.seq} not accepted ({error}); it keeps its mission")
+        self._record(ReplanRecord(uav_id, forecast.seq, self.monitor.flight_time(), cause, "failed", time.perf_counter() - arrived,
+                                  detail=error))
+        position = self.monitor.position(uav_id)
+        if position is not None and not space_for(self.monitor.uavs[uav_id].radius).path_is_free(self.remaining(uav_id, position)):
+            self._hold(uav_id, forecast, cause, arrived, space_for, "its old mission is unsafe")
 
     def _passed(self, uav_id: int) -> np.ndarray:
         """The way a UAV has come: before its current mission, then that mission's items it has passed."""
@@ -272,23 +295,6 @@ class Replanner:
     def as_flown(self, uav_id: int) -> np.ndarray:
         """The UAV's plan as flown: its way so far, then its current mission."""
         return np.vstack([self._before[uav_id], self.monitor.uavs[uav_id].planned])
-
-    def _upload(self, uav_id: int, waypoints: np.ndarray, resume: bool) -> str | None:
-        """Upload, read back, set the current item (and mission mode after a hold); the error, or None."""
-        error = None
-        for _ in range(UPLOAD_TRIES):
-            try:
-                items = mission_items(self.client.encoder, uav_id, waypoints, self.scenario)
-                self.client.upload_mission(uav_id, items)
-                if not same_mission(items, self.client.download_mission(uav_id)):
-                    raise LinkError(f"vehicle {uav_id}: the mission read back differs from the one uploaded")
-                self.client.set_current_item(uav_id, 1)
-                if resume:
-                    self.client.set_mission_mode(uav_id)
-                return None
-            except LinkError as exc:
-                error = str(exc)
-        return error
 
     def _hold(self, uav_id: int, forecast: Forecast, cause: str, arrived: float, space_for, why: str) -> None:
         """AUTO.LOITER where the UAV is, or at the nearest point of C_free when where it is will be unsafe."""

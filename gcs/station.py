@@ -28,8 +28,9 @@ import zenoh
 
 from gcs.history import FIRST_PLAN, History
 from gcs.link import LinkError, MavlinkClient, mavlink
-from gcs.mission import mission_items, same_mission, write_plans
+from gcs.mission import mission_items, write_plans
 from gcs.monitor import Monitor
+from gcs.transfers import MissionJob
 from gcs.replanning import Replanner
 from gcs.report import report, timeline, trajectory_figure, write_report
 from planner import exits
@@ -329,16 +330,10 @@ class GroundStation:
 
     # -- missions ------------------------------------------------------------------------
     def upload(self, paths: dict[int, np.ndarray]) -> None:
-        client = self.client
-
-        def one(uav_id: int) -> None:
-            items = mission_items(client.encoder, uav_id, paths[uav_id], self.scenario)
-            client.upload_mission(uav_id, items)
-            back = client.download_mission(uav_id)
-            if not same_mission(items, back):
-                raise LinkError(f"vehicle {uav_id}: the mission read back differs from the one uploaded")
-
-        errors = link_errors(list(paths), one)
+        """Every vehicle's mission uploaded and read back, all side by side (``gcs.transfers``)."""
+        jobs = {uav_id: MissionJob(mission_items(self.client.encoder, uav_id, paths[uav_id], self.scenario)) for uav_id in paths}
+        results = self.client.transfer_missions(jobs)
+        errors = [results[uav_id].error for uav_id in sorted(results) if results[uav_id].error is not None]
         if errors:
             raise _failed(errors, len(paths), "missions not uploaded")
         self.say(f"missions uploaded and verified on {len(paths)} vehicles")

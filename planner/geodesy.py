@@ -47,6 +47,11 @@ class LocalFrame:
         lat, lon, _ = self.to_geodetic(x, y)
         return int(round(lat * 1e7)), int(round(lon * 1e7))
 
+    def to_int_many(self, x: np.ndarray, y: np.ndarray) -> tuple[list[int], list[int]]:
+        """``to_int`` for arrays of points, in one pymap3d call."""
+        lat, lon, _ = self.to_geodetic_many(x, y, np.zeros(np.shape(x)))
+        return np.round(lat * 1e7).astype(np.int64).tolist(), np.round(lon * 1e7).astype(np.int64).tolist()
+
     def from_int(self, lat_e7: int, lon_e7: int) -> tuple[float, float]:
         x, y, _ = self.to_local(lat_e7 / 1e7, lon_e7 / 1e7)
         return x, y

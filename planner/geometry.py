@@ -5,6 +5,8 @@ Rectangles are rows (x_min, y_min, x_max, y_max); polylines are (N, 2) arrays of
 
 from __future__ import annotations
 
+import math
+
 import numba
 import numpy as np
 
@@ -99,3 +101,44 @@ def near_rectangle(rects, margin, x, y):
         if dx * dx + dy * dy < margin * margin:
             return True
     return False
+
+
+class RectangleGrid:
+    """Rectangles (M, 4) bucketed on a uniform grid of `cell` metres (a spatial hash), so that the few
+    near a point are found without looking at all of them: a city has hundreds of buildings, and a
+    vehicle senses a few metres round itself, 20 times a second."""
+
+    FEW = 16  # up to this many, every one is looked at (quicker than the buckets)
+
+    def __init__(self, rects: np.ndarray, cell: float = 32.0) -> None:
+        self.rects = np.asarray(rects, dtype=float).reshape(-1, 4)
+        self.cell = cell
+        self._buckets: dict[tuple[int, int], np.ndarray] = {}
+        self._answers: dict[tuple[int, int, int, int], np.ndarray] = {}  # cells spanned -> their rectangles
+        if len(self.rects) <= self.FEW:
+            return
+        self._x0, self._y0 = float(self.rects[:, 0].min()), float(self.rects[:, 1].min())
+        lo = np.floor((self.rects[:, :2] - (self._x0, self._y0)) / cell).astype(int)
+        hi = np.floor((self.rects[:, 2:] - (self._x0, self._y0)) / cell).astype(int)
+        buckets: dict[tuple[int, int], list[int]] = {}
+        for k, ((i0, j0), (i1, j1)) in enumerate(zip(lo, hi)):
+            for i in range(i0, i1 + 1):
+                for j in range(j0, j1 + 1):
+                    buckets.setdefault((i, j), []).append(k)
+        self._buckets = {key: np.array(ks) for key, ks in buckets.items()}  # ascending: the rectangles keep their order
+
+    def near(self, point, reach: float) -> np.ndarray:
+        """The rectangles that may lie within `reach` of `point` (every one that does, in their order, and a few more)."""
+        if not self._buckets:
+            return self.rects
+        c = self.cell
+        i0, i1 = math.floor((point[0] - reach - self._x0) / c), math.floor((point[0] + reach - self._x0) / c)
+        j0, j1 = math.floor((point[1] - reach - self._y0) / c), math.floor((point[1] + reach - self._y0) / c)
+        key = (i0, i1, j0, j1)
+        near = self._answers.get(key)
+        if near is None:
+            found = [b for i in range(i0, i1 + 1) for j in range(j0, j1 + 1) if (b := self._buckets.get((i, j))) is not None]
+            if len(self._answers) > 65536:  # a vehicle asks about the same few cells step after step: kept, within bounds
+                self._answers.clear()
+            near = self._answers[key] = self.rects[np.unique(np.concatenate(found))] if found else self.rects[:0]
+        return near

@@ -19,6 +19,7 @@ import os
 import time
 import weakref
 from collections import OrderedDict
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, is_dataclass
 
@@ -236,7 +237,8 @@ class PlanningService:
         return UavPlan(uav.id, path.waypoints, path.length, "astar", fresh_reason=reason), tuning_s, time.perf_counter() - t0
 
     def replan(self, scenario: Scenario, wind: np.ndarray, positions: dict[int, tuple[float, float]],
-               retrieve: bool = True) -> dict[int, UavPlan | NoPathError]:
+               retrieve: bool = True, on_plan: Callable[[int, UavPlan | NoPathError], None] | None = None,
+               ) -> dict[int, UavPlan | NoPathError]:
         """Mid-flight plans from where UAVs are to their goals under new wind (the online phase in flight).
 
         One query (eq. 5) finds the stored plan of this mission whose wind is nearest; each UAV's
@@ -244,6 +246,8 @@ class PlanningService:
         position, else planned fresh with A* from there. A UAV whose position has left C_free first
         flies to the nearest free point. A UAV with no way on gets its ``NoPathError`` back.
         ``retrieve=False`` plans every UAV fresh with A* (what the database saves, measured).
+        ``on_plan(uav_id, plan)`` is called with each UAV's answer as soon as it is ready, from the
+        planning thread (a station starts that UAV's upload while the others are still planned).
         """
         wind = np.asarray(wind, dtype=float)
         match, record = self.retrieve(scenario, wind) if retrieve else (None, None)
@@ -251,7 +255,14 @@ class PlanningService:
         for radius in {scenario.uav(uav_id).radius for uav_id in positions}:
             space_for(radius)  # built once, before the UAVs are planned side by side
         items = list(positions.items())
-        plans = parallel_map(lambda item: self._replan_uav(scenario, item[0], item[1], record, match, space_for), items)
+
+        def one(item: tuple[int, tuple[float, float]]) -> UavPlan | NoPathError:
+            plan = self._replan_uav(scenario, item[0], item[1], record, match, space_for)
+            if on_plan is not None:
+                on_plan(item[0], plan)
+            return plan
+
+        plans = parallel_map(one, items)
         return {uav_id: plan for (uav_id, _), plan in zip(items, plans)}
 
     @staticmethod

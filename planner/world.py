@@ -24,7 +24,7 @@ import numba
 import numpy as np
 from scipy import ndimage
 
-from planner.geometry import distance_to_rectangles, near_rectangle, nearest_on_segments, rectangle_distance
+from planner.geometry import RectangleGrid, distance_to_rectangles, near_rectangle, nearest_on_segments, rectangle_distance
 from planner.wind import RegionGrid
 
 
@@ -522,7 +522,7 @@ class World:
     zeta: float
     _static: dict[float, np.ndarray] = field(default_factory=dict, repr=False)
     _region_bounds: np.ndarray | None = field(default=None, repr=False)
-    _obstacle_parts: tuple[np.ndarray, tuple] | None = field(default=None, repr=False)
+    _obstacle_parts: tuple[RectangleGrid, tuple] | None = field(default=None, repr=False)  # (rectangles, other shapes)
     _strong_for: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)  # (a copy of the wind, its strong_bounds)
 
     @property
@@ -564,15 +564,22 @@ class World:
 
         return space_for
 
+    def _parts(self) -> tuple[RectangleGrid, tuple]:
+        if self._obstacle_parts is None:
+            rects = [o for o in self.obstacles if isinstance(o, Rectangle)]
+            self._obstacle_parts = (RectangleGrid(np.array([[r.x_min, r.y_min, r.x_max, r.y_max] for r in rects])),
+                                    tuple(o for o in self.obstacles if not isinstance(o, Rectangle)))
+        return self._obstacle_parts
+
+    def rectangle_grid(self) -> RectangleGrid:
+        """The static rectangles (a city's buildings), bucketed for the ones near a point."""
+        return self._parts()[0]
+
     def obstacle_distance(self, x: float, y: float) -> float:
         """From (x, y) to the nearest static obstacle (0 inside one, inf with none): the rectangles (a city's
         buildings) in one numpy call, the other shapes one by one."""
-        if self._obstacle_parts is None:
-            rects = [o for o in self.obstacles if isinstance(o, Rectangle)]
-            self._obstacle_parts = (np.array([[r.x_min, r.y_min, r.x_max, r.y_max] for r in rects]).reshape(-1, 4),
-                                    tuple(o for o in self.obstacles if not isinstance(o, Rectangle)))
-        rects, others = self._obstacle_parts
-        return min([distance_to_rectangles(x, y, rects)] + [o.distance(x, y) for o in others])
+        grid, others = self._parts()
+        return min([distance_to_rectangles(x, y, grid.rects)] + [o.distance(x, y) for o in others])
 
     def strong_wind_distance(self, x: float, y: float, wind: np.ndarray) -> float:
         """From (x, y) to the nearest region whose wind exceeds zeta (0 inside one, inf with none)."""
@@ -588,4 +595,7 @@ class World:
 
     def in_obstacle(self, x: float, y: float) -> bool:
         """Whether a point lies inside a static obstacle itself (no clearance)."""
-        return any(obstacle.contains(x, y) for obstacle in self.obstacles)
+        grid, others = self._parts()
+        if any(x0 <= x <= x1 and y0 <= y <= y1 for x0, y0, x1, y1 in grid.near((x, y), 0.0).tolist()):
+            return True
+        return any(obstacle.contains(x, y) for obstacle in others)

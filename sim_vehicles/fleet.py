@@ -1,9 +1,9 @@
 """A software-in-the-loop fleet: a scenario's vehicles and dynamic obstacles in one process.
 
 One loop steps everything at the scenario's control rate in simulated time. Between steps it
-serves the vehicles' MAVLink links, and during a step it answers the requests that arrived (every
-``ANSWER_EVERY`` vehicles handled), as PX4's MAVLink thread does beside its controllers, so that a
-mission upload's round trip never waits for a whole step of a large fleet; at every step it drains the states heard on the zenoh bus
+serves the vehicles' MAVLink links, and during a step (and its telemetry) it answers the requests
+that arrived at least every ``LOOK_EVERY_S``, as PX4's MAVLink thread does beside its
+controllers, so that a mission upload's round trip never waits for a whole step of a large fleet; at every step it drains the states heard on the zenoh bus
 into the vehicles' tracks and the movers, steps them, and publishes their new states. Vehicles
 in one process still hear each other only over zenoh. The fleet also provides the world side
 of the bus: the wind.
@@ -43,7 +43,7 @@ from utm_protocol.ports import Ports, networks_for
 
 
 TICK_S = 0.01  # telemetry is sent at most 50 Hz (SET_MESSAGE_INTERVAL's cap): sending checked every 10 ms
-ANSWER_EVERY = 4  # vehicles handled between two looks for MAVLink requests during a step (a look costs microseconds)
+LOOK_EVERY_S = 2e-4  # at most this long between two looks for MAVLink requests during a step (a look costs microseconds)
 
 
 @dataclass
@@ -124,6 +124,7 @@ class Fleet:
                 self._selector.register(link.sock, selectors.EVENT_READ, e)
         self._next_tick = 0.0
         self._answered_s = 0.0  # wall s of MAVLink answered inside the part of a step being timed
+        self._next_look = 0.0  # perf_counter() after which the work in hand looks for MAVLink requests
 
     def _forecast(self, seq: int, t_effective: float, speeds: np.ndarray) -> Forecast:
         w = self.scenario.wind
@@ -175,7 +176,7 @@ class Fleet:
             if wall >= self._next_tick:
                 self._next_tick = wall + TICK_S
                 convert_positions(self.endpoints, wall)
-                for e in self.endpoints:
+                for e in self._answering(self.endpoints):
                     self._guarded(e, e.tick, wall)
             remaining = until_wall - time.time()
             if remaining <= 0:
@@ -190,14 +191,15 @@ class Fleet:
         wall = time.time()
         for endpoint in {key.data for key, _ in ready}:
             self._guarded(endpoint, endpoint.poll, wall)
+        self._next_look = time.perf_counter() + LOOK_EVERY_S
         return wall
 
     def _answering(self, items: list):
-        """`items`, handling the MAVLink requests that arrived every ``ANSWER_EVERY`` of them."""
-        for k, item in enumerate(items, 1):
+        """`items`, handling the MAVLink requests that arrived whenever ``LOOK_EVERY_S`` has passed since the last look."""
+        for item in items:
             yield item
-            if k % ANSWER_EVERY == 0:
-                began = time.perf_counter()
+            began = time.perf_counter()
+            if began >= self._next_look:
                 self._answer()
                 spent = time.perf_counter() - began
                 self.profile["mavlink"] += spent
@@ -244,7 +246,7 @@ class Fleet:
             self._publish(m.state())
         wall = time.time()
         periodic = wall >= self._next_mission_publish  # for late joiners
-        for v in self.vehicles:
+        for v in self._answering(self.vehicles):
             if periodic or self._published_mission.get(v.id) != v.mission_version:
                 self._published_mission[v.id] = v.mission_version
                 self.bus.publish_mission(Mission(v.id, v.waypoints()))

@@ -23,7 +23,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from planner.geodesy import LocalFrame
 from planner.geometry import boundary_points, nearest_on_segments, rectangle_distance
 from planner.scenario import Scenario, Uav
-from planner.world import Circle, Polygon, Rectangle
+from planner.world import Circle, Polygon
 from sim_vehicles.avoider import AvoiderSettings, NeighbourList, Observation, SafetyFilter, make_avoider
 from sim_vehicles.dynamics import PointMass, Status, separation_lost, wind_crash_reason
 from sim_vehicles.mission import MissionItem
@@ -255,18 +255,24 @@ class Vehicle:
 
     # -- world ---------------------------------------------------------------------------
     def _static_shapes(self) -> tuple[np.ndarray, list[tuple[float, float, float]], list[np.ndarray]]:
-        """Rectangles (static ones and the regions above zeta), circles and polygons of the true world."""
-        rects = [[o.x_min, o.y_min, o.x_max, o.y_max] for o in self.scenario.obstacles if isinstance(o, Rectangle)]
-        rects += self.scenario.world.region_bounds()[self.scenario.world.strong_regions(self.wind)].tolist()
+        """The regions above zeta (rectangles), and the circles and polygons of the true world (its
+        rectangles are the world's ``rectangle_grid``)."""
+        strong = self.scenario.world.region_bounds()[self.scenario.world.strong_regions(self.wind)]
         circles = [(o.x, o.y, o.radius) for o in self.scenario.obstacles if isinstance(o, Circle)]
         polygons = [np.asarray(o.vertices, dtype=float) for o in self.scenario.obstacles if isinstance(o, Polygon)]
-        return np.asarray(rects, dtype=float).reshape(-1, 4), circles, polygons
+        return np.asarray(strong, dtype=float).reshape(-1, 4), circles, polygons
+
+    def _near_rects(self) -> np.ndarray:
+        """The static rectangles that may be within sensing range, then the strong-wind regions."""
+        if self._shapes is None:
+            self._shapes = self._static_shapes()
+        static = self.scenario.world.rectangle_grid().near(self.body.position, self.tracks.sensing_range)
+        strong = self._shapes[0]
+        return np.concatenate([static, strong]) if len(strong) else static
 
     def blocked_rects(self) -> np.ndarray:
         """The static and strong-wind rectangles within sensing range (for exact safety checks)."""
-        if self._shapes is None:
-            self._shapes = self._static_shapes()
-        rects = self._shapes[0]
+        rects = self._near_rects()
         if len(rects) == 0:
             return rects
         return rects[rectangle_distance(self.body.position, rects) <= self.tracks.sensing_range]
@@ -274,12 +280,11 @@ class Vehicle:
     def static_neighbours(self) -> NeighbourList:
         """Paper III.C: static obstacles and strong-wind areas enter as zero-velocity objects,
         here the closest point of each boundary within sensing range."""
-        if self._shapes is None:
-            self._shapes = self._static_shapes()
-        rects, circles, polygons = self._shapes
+        rects = self._near_rects()
+        _, circles, polygons = self._shapes
         p = self.body.position
         reach = self.tracks.sensing_range
-        points = boundary_points(p, rects, reach)  # every rectangle in one pass: a city has hundreds
+        points = boundary_points(p, rects, reach)  # the rectangles near, in one pass
         if not circles and not polygons:
             return NeighbourList.static(points) if len(points) else NO_NEIGHBOURS
         points = list(points)

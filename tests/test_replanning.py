@@ -5,14 +5,16 @@ replaced in flight."""
 from __future__ import annotations
 
 import dataclasses
+import time
 import types
 
 import numpy as np
 import pytest
 
-from gcs.link import LinkError, VehicleState
+from gcs.link import VehicleState
 from gcs.monitor import Monitor
 from gcs.replanning import ForecastGate, Replanner
+from gcs.transfers import TransferResult
 from planner.database import open_store
 from planner.scenario import ScenarioError, load_scenario
 from planner.service import PlanningService
@@ -92,6 +94,21 @@ def test_a_flagged_forecast_of_calm_never_calms_a_strong_region(replanner_over):
     assert replanner.report()["flagged_forecasts"][0]["seq"] == 1
 
 
+class FakeTransfers:
+    """The client's mission transfers: every upload counted, refused when the client refuses."""
+
+    def __init__(self, client) -> None:
+        self.client, self.started = client, []
+
+    def start(self, uav_id, job):
+        self.client.uploads += 1
+        self.started.append(uav_id)
+
+    def wait(self):
+        error = "vehicle {}: mission refused (MAV_MISSION_DENIED)" if self.client.refuse else None
+        return {u: TransferResult(error and error.format(u), ended=time.perf_counter()) for u in self.started}
+
+
 class FakeClient:
     """The station's MAVLink client, as far as the replanner uses it; uploads can be refused."""
 
@@ -101,10 +118,14 @@ class FakeClient:
         self.encoder = types.SimpleNamespace(mission_item_int_encode=lambda *a: types.SimpleNamespace(
             seq=a[2], command=a[4], frame=a[3], x=a[11], y=a[12], z=a[13]))
 
-    def upload_mission(self, system_id, items):
-        self.uploads += 1
-        if self.refuse:
-            raise LinkError(f"vehicle {system_id}: mission refused (MAV_MISSION_DENIED)")
+    def transfers(self):
+        return FakeTransfers(self)
+
+    def transfer_missions(self, jobs):
+        transfers = self.transfers()
+        for uav_id, job in jobs.items():
+            transfers.start(uav_id, job)
+        return transfers.wait()
 
     def hold(self, system_id):
         self.holds.append(system_id)
