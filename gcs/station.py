@@ -71,7 +71,7 @@ def id_list(ids: list[int], shown: int = 12) -> str:
     return str(list(ids)) if len(ids) <= shown else f"{len(ids)} UAVs, ids {min(ids)}-{max(ids)}"
 
 
-PARALLEL_LINKS = 32  # vehicles served at once when uploading or setting up (threads waiting on their answers)
+PARALLEL_LINKS = 32  # vehicles set up at once (threads waiting on their answers); missions go up through gcs.transfers
 UNREAD_STREAMS = (  # telemetry a UTM station does not read: positions come from the zenoh bus, progress from MISSION_CURRENT
     mavlink.MAVLINK_MSG_ID_SYS_STATUS, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE,
     mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, mavlink.MAVLINK_MSG_ID_HOME_POSITION,
