@@ -39,6 +39,10 @@ MAX_WIND_MPS = 200.0  # a WIND_COV above this is no measurement
 MAX_SOURCES = 512  # senders with a parser of their own (the oldest forgotten first)
 TIMEOUT = 1.0  # seconds per try (mavlink.io suggests 1.5 s for missions; loopback links are faster)
 RETRIES = 6
+# one socket hears every vehicle of its network: the default buffer (208 KiB, about 150 small datagrams)
+# overflows when hundreds of vehicles answer a burst of mission transfers while the receiver waits
+# for the GIL; the kernel caps this at net.core.rmem_max
+RECEIVE_BUFFER = 4 * 1024 * 1024
 
 
 class LinkError(Exception):
@@ -87,6 +91,7 @@ class MavlinkClient:
             for n in range(networks):
                 sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # no SO_REUSEADDR: another process cannot share the port
                 self.socks.append(sock)
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER)
                 sock.bind((host, port + n if port else 0))
                 sock.settimeout(0.1)
         except OSError:

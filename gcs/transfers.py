@@ -54,6 +54,7 @@ class TransferResult:
     error: str | None = None  # None: every step was accepted
     items: list[Any] = field(default_factory=list)  # what was read back
     ended: float = 0.0  # time.perf_counter() when the job ended
+    resent: int = 0  # messages sent again after a timeout
 
 
 class Transfer:
@@ -97,6 +98,7 @@ class Transfer:
             if self.finished.is_set() or now < self._deadline:
                 return
             self._tries += 1
+            self.result.resent += 1
             if self._tries > self.retries:
                 self._finish(self._timed_out())
                 return

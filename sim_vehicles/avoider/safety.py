@@ -118,13 +118,11 @@ class ConflictGeometry:
     @classmethod
     def of(cls, obs: Observation, margin: float) -> "ConflictGeometry":
         n = obs.arrays
-        hard = n.radius + obs.radius
-        moving = ~n.static & (n.speed_sq > STOPPED_SPEED**2)
+        hard, moving, basis, speed_sq, closing, c_hard = _margin_free_terms(obs)
         reach = np.where(n.static, hard * 0.999, hard + np.where(moving, margin, 0.1 * margin))
         c_reach = n.distance_sq - reach * reach
         touching = c_reach < 0
-        return cls(hard, reach, touching & ~n.static, moving, touching, np.concatenate([-2.0 * n.velocity, n.offset]),
-                   n.speed_sq[:, None], n.closing[:, None], c_reach[:, None], (n.distance_sq - hard * hard)[:, None])
+        return cls(hard, reach, touching & ~n.static, moving, touching, basis, speed_sq, closing, c_reach[:, None], c_hard)
 
     def first_conflict(self, velocities: np.ndarray) -> np.ndarray:
         """For each candidate velocity (K, 2), the earliest conflict time over all neighbours."""
@@ -145,6 +143,20 @@ class ConflictGeometry:
             escape = np.where(self.inside[:, None] & (opening <= 0) & (self.c_hard >= 0), np.inf, 0.0)
             t = np.where(self.touching[:, None], escape, t)
         return t.T
+
+
+def _margin_free_terms(obs: Observation) -> tuple[np.ndarray, ...]:
+    """The terms of ``ConflictGeometry`` that no margin changes, built once per observation (the
+    course and the filter both ask, with margins of their own), kept as functools.cached_property
+    keeps its value: in the instance's __dict__."""
+    terms = obs.__dict__.get("_conflict_terms")
+    if terms is None:
+        n = obs.arrays
+        hard = n.radius + obs.radius
+        moving = ~n.static & (n.speed_sq > STOPPED_SPEED**2)
+        terms = obs.__dict__["_conflict_terms"] = (hard, moving, np.concatenate([-2.0 * n.velocity, n.offset]), n.speed_sq[:, None],
+                                                  n.closing[:, None], (n.distance_sq - hard * hard)[:, None])
+    return terms
 
 
 class SafetyFilter:
