@@ -9,7 +9,9 @@ every affected UAV (the peer: what a station without the database runs). Each an
 from the forecast reaching the replanner to the last affected UAV's new mission uploaded, read
 back and its current item set. The forecasts are successive snapshots of the influence model
 (eq. 1, the flight's own timeline) with one region on some UAV's remaining path raised above zeta,
-so that every forecast affects at least one UAV.
+so that every forecast affects at least one UAV. Each UAV's upload begins as soon as its plan is
+ready, so the planning is also timed alone (the planning service only, the same positions), with
+nothing uploaded beside it, before the answers (whose plans are stored for the forecast's wind).
 
 Two cases: 3 UAVs (scenarios/paper-dynamic.toml, its 100-snapshot database) and 100 UAVs (a
 generated scenario in the same world, random missions, a 30-snapshot database). The paper reports
@@ -154,6 +156,12 @@ def run_case(scenario_path: Path, snapshots: int, forecasts: int, work: Path, se
                 if not affected:
                     continue
                 timings, lengths = {}, {}
+                positions = {u: tuple(p) for u, p in affected.items()}
+                for name, retrieve in (("database", True), ("fresh A*", False)):  # the planning alone, first: no upload beside it,
+                    began = time.perf_counter()  # and nothing stored yet for this wind
+                    replanner.service.replan(scenario, speeds, positions, retrieve)
+                    timings[name + " planning alone"] = time.perf_counter() - began
+                replanner.service._plans.clear()  # the answer loads its stored plan again
                 for name, retrieve in (("database", True), ("fresh A*", False)):
                     seq += 1
                     replanner.retrieve = retrieve
@@ -190,9 +198,10 @@ def show(case: dict) -> None:
     print(f"  {'database + tuning (project)':<28}{percentile(db, 50) * 1e3:>10.1f}{percentile(db, 99) * 1e3:>10.1f}")
     print(f"  {'fresh A* (peer)':<28}{percentile(fresh, 50) * 1e3:>10.1f}{percentile(fresh, 99) * 1e3:>10.1f}")
     print(f"  ratio fresh A* / database: p50 {percentile(fresh, 50) / percentile(db, 50):.1f}x, p99 {percentile(fresh, 99) / percentile(db, 99):.1f}x")
-    plan_db, plan_fresh = [r["database planning"] for r in rows], [r["fresh A* planning"] for r in rows]
-    print(f"  of which planning (query + tuning, or A*): p50 {percentile(plan_db, 50) * 1e3:.1f} ms against "
-          f"{percentile(plan_fresh, 50) * 1e3:.1f} ms ({percentile(plan_fresh, 50) / percentile(plan_db, 50):.1f}x)")
+    for label, key in (("until every plan is ready, the first uploads beside it", "planning"), ("planning alone, no upload beside it", "planning alone")):
+        plan_db, plan_fresh = [r[f"database {key}"] for r in rows], [r[f"fresh A* {key}"] for r in rows]
+        print(f"  {label}: p50 {percentile(plan_db, 50) * 1e3:.1f} ms against "
+              f"{percentile(plan_fresh, 50) * 1e3:.1f} ms ({percentile(plan_fresh, 50) / percentile(plan_db, 50):.1f}x)")
     if ratios:
         print(f"  replanned length over fresh A*'s: mean {statistics.mean(ratios):.3f}, max {max(ratios):.3f} ({len(ratios)} paths)")
     tuned = sum(s == "database + tuning" for s in case["sources"])
