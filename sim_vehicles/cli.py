@@ -217,7 +217,7 @@ def _policy_list(text: str) -> tuple[str, ...]:
 
 
 def add_avoider_commands(p: argparse.ArgumentParser) -> None:
-    sub = p.add_subparsers(dest="action", required=True, metavar="{train,eval,cases,select}")
+    sub = p.add_subparsers(dest="action", required=True, metavar="{train,distill,eval,cases,select}")
     train_p = sub.add_parser("train", help="train the policy with PPO (resumes from DIR/checkpoint.pt)")
     train_p.add_argument("--out", default="avoider-training", help="directory for the checkpoint, snapshots/, log.csv and curve.png")
     train_p.add_argument("--iterations", type=int, default=400)
@@ -235,6 +235,17 @@ def add_avoider_commands(p: argparse.ArgumentParser) -> None:
     train_p.add_argument("--collision-reward", type=float, default=-0.25, help="reward of a collision (default GA3C-CADRL's -0.25)")
     add_regime_options(train_p, "train for")
     train_p.add_argument("--quiet", action="store_true")
+    distill_p = sub.add_parser("distill", help="teach the bare policy what the drl avoider does (DAgger; resumes from DIR/checkpoint.pt)")
+    distill_p.add_argument("--out", default="avoider-distill", help="directory for the checkpoint, labels.npz, snapshots/ and log.csv")
+    distill_p.add_argument("--rounds", type=int, default=16)
+    distill_p.add_argument("--steps", type=int, default=300, help="environment steps per round and agent count (default 300)")
+    distill_p.add_argument("--envs", type=int, default=16, help="environments side by side (default 16)")
+    distill_p.add_argument("--seed", type=int, default=31)
+    distill_p.add_argument("--init", default=None, metavar="WEIGHTS",
+                           help="the network to start from (default: the regime's shipped bare policy); ignored when resuming")
+    distill_p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    add_regime_options(distill_p, "distill for")
+    distill_p.add_argument("--quiet", action="store_true")
     eval_p = sub.add_parser("eval", help="evaluate a policy on a case file")
     eval_p.add_argument("--cases", required=True, help="JSON {\"cases\": [[[sx, sy, gx, gy, pref_speed, radius], ...], ...]}")
     eval_p.add_argument("--policy", default="drl", choices=POLICIES,
@@ -291,7 +302,7 @@ def _regime(args: argparse.Namespace):
 
 
 def run_avoider(args: argparse.Namespace) -> int:
-    handler = {"train": _train, "eval": _evaluate, "cases": _write_cases, "select": _select}[args.action]
+    handler = {"train": _train, "distill": _distill, "eval": _evaluate, "cases": _write_cases, "select": _select}[args.action]
     try:
         return handler(args, args.argv[1:])
     except (OSError, ValueError) as exc:
@@ -319,6 +330,28 @@ def _train(args: argparse.Namespace, argv: list[str]) -> int:
     checkpoint = train(Path(args.out), cfg, not args.quiet, Path(args.weights) if args.weights else None, _provenance(argv),
                        Path(args.init) if args.init else None)
     print(f"checkpoint {checkpoint}; log {Path(args.out) / 'log.csv'}; curve {Path(args.out) / 'curve.png'}")
+    return 0
+
+
+def _distill(args: argparse.Namespace, argv: list[str]) -> int:
+    import json
+    from pathlib import Path
+
+    from sim_vehicles.avoider.distill import DistillConfig, distill
+    from sim_vehicles.avoider.drl import weights_for
+
+    regime = _regime(args)  # a bad --scenario is refused before anything is written
+    init = Path(args.init) if args.init else weights_for(course=False, regime=args.regime).with_suffix(".pt")
+    if not init.is_file():
+        raise ValueError(f"--init {init}: no such weights file")
+    if min(args.rounds, args.steps, args.envs, args.threads) < 1:
+        raise ValueError("--rounds, --steps, --envs and --threads must be at least 1")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "provenance.json").write_text(json.dumps(_provenance(argv), indent=2))
+    cfg = DistillConfig(rounds=args.rounds, steps=args.steps, envs=args.envs, seed=args.seed, threads=args.threads)
+    checkpoint = distill(out, regime, cfg, init, progress=(lambda _: None) if args.quiet else print)
+    print(f"checkpoint {checkpoint}; snapshots {out / 'snapshots'}; log {out / 'log.csv'}")
     return 0
 
 

@@ -182,7 +182,8 @@ class DrlPolicy:
         return Command(speed, observation.heading + turn)
 
 
-def make_drl(seed: int = 0, policy: NumpyPolicy | None = None, sensing_range: float = Vehicles.sensing_range) -> SafetyFilter:
+def make_drl(seed: int = 0, policy: NumpyPolicy | None = None, sensing_range: float = Vehicles.sensing_range,
+             temperature: float = TEMPERATURE, detour: bool = True) -> SafetyFilter:
     """The ``drl`` avoider: the learned policy behind conflict detection, with its detour, inside the safety filter.
     A policy of the UAV regime (speed-normalised) was trained among static rectangles and still agents:
     it resolves those conflicts too, where GA3C-CADRL's regime leaves them to the course's turns, and
@@ -190,4 +191,4 @@ def make_drl(seed: int = 0, policy: NumpyPolicy | None = None, sensing_range: fl
     policy = policy or load_policy(weights_for(course=True))
     uav = policy.speed_normalised
     course = ClearCourse(turn_round_static=not uav)
-    return SafetyFilter(DrlPolicy(policy, sensing_range, seed=seed, detour=True, course=course), name="drl", dodge=uav)
+    return SafetyFilter(DrlPolicy(policy, sensing_range, temperature, seed, detour=detour, course=course), name="drl", dodge=uav)

@@ -1,0 +1,151 @@
+"""Distilling the ``drl`` avoider into the bare policy (DAgger), beyond the paper.
+
+The ``drl`` avoider (the policy behind conflict detection, inside its safety filter) is safe in
+the UAV regime; the bare network is not. Here the bare network learns what the whole avoider
+does: the agents of the training environment (``env.MultiAgentEnv``, the regime's cases) fly,
+and at every decision of a learner the whole avoider, run on that learner's view as a vehicle
+runs it, names its command; the network is fitted by cross-entropy (``imitation.warm_start``)
+to the discrete action nearest to it. The teacher is what the student can learn: it draws no
+random actions (temperature 0) and has no detour (whose memory the network cannot see). The
+labels are the decisions whose straight course was in conflict, where avoiding happens, and a
+tenth of the others (a network fitted to every decision learns mostly to fly straight on).
+
+In the first round the teacher flies the learners (behaviour cloning); from then on the
+student flies them and the teacher only labels what it meets (DAgger, Ross, Gordon and Bagnell
+2011: the student is taught in the states its own mistakes lead to). Every round's labels are
+kept and the network refitted on all of them; a checkpoint, a snapshot and a log line follow
+each round, so a stopped run loses at most one round and resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from sim_vehicles.avoider.drl import load_policy, make_drl, weights_for
+from sim_vehicles.avoider.env import LEARNER, MultiAgentEnv
+from sim_vehicles.avoider.imitation import nearest_action, warm_start
+from sim_vehicles.avoider.network import PolicyNetwork, load_parameters
+from sim_vehicles.avoider.regime import Regime
+
+
+@dataclass(frozen=True)
+class DistillConfig:
+    rounds: int = 16
+    steps: int = 300  # environment steps per round and agent count
+    envs: int = 16
+    agents: tuple[int, ...] = (2, 3, 4, 6, 8, 10)
+    epochs: int = 3
+    lr: float = 3e-4
+    seed: int = 31
+    threads: int = 1
+
+
+class Teachers:
+    """One ``drl`` avoider per agent slot of an environment, renewed with each new case; ``conflict`` marks
+    the learners whose straight course was in conflict at the last ``commands``."""
+
+    def __init__(self, env: MultiAgentEnv, seed: int) -> None:
+        self.env, self.seed = env, seed
+        self.policy = load_policy(weights_for(course=True))
+        self._cases = [None] * env.E
+        self._avoiders: dict[tuple[int, int], object] = {}
+
+    def commands(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(learner mask, speed, heading), each (E, N): what the whole avoider commands every learner now."""
+        env = self.env
+        learner = env.active & (env.kind == LEARNER)
+        speed, heading = np.zeros((env.E, env.N)), np.zeros((env.E, env.N))
+        self.conflict = np.zeros((env.E, env.N), dtype=bool)
+        rect_points = env.rect_points()
+        for e in range(env.E):
+            case = env.goal[e].tobytes()
+            if case != self._cases[e]:
+                self._cases[e] = case
+                for i in range(env.N):
+                    self._avoiders[e, i] = make_drl(seed=self.seed + 1000 * e + i, policy=self.policy, sensing_range=env.sensing_range,
+                                                    temperature=0.0, detour=False)
+        for e, i in zip(*np.nonzero(learner)):
+            a = self._avoiders[e, i]
+            before = a.inner.conflicts
+            command = a.decide(env._observation(e, i, rect_points))
+            self.conflict[e, i] = a.inner.conflicts > before
+            speed[e, i], heading[e, i] = command.speed, command.heading
+        return learner, speed, heading
+
+
+def labelled_steps(env: MultiAgentEnv, teachers: Teachers, student: PolicyNetwork | None, steps: int) -> dict[str, np.ndarray]:
+    """`steps` of the environment: the teacher's label for every learner's decision; the student flies
+    (the most likely action) unless it is None, then the teacher does."""
+    normalised = bool(student.speed_normalised) if student is not None else env.regime.speed_normalised
+    hosts, others, counts, labels = [], [], [], []
+    for _ in range(steps):
+        host, other, count = env.observe(normalised)
+        learner, speed, heading = teachers.commands()
+        velocity = np.stack([speed * np.cos(heading), speed * np.sin(heading)], axis=-1)
+        label = nearest_action(velocity.reshape(-1, 2), env.heading.reshape(-1), env.speed.reshape(-1)).reshape(env.E, env.N)
+        keep = learner & (teachers.conflict | (env.rng.random(learner.shape) < 0.1))  # the encounters, and a tenth of the rest
+        hosts.append(host[keep])
+        others.append(other[keep])
+        counts.append(count[keep])
+        labels.append(label[keep])
+        if student is None:
+            env.step(label, (learner, speed, heading))
+            continue
+        with torch.no_grad():
+            logits, _ = student(torch.as_tensor(host.reshape(-1, 4), dtype=torch.float32),
+                                torch.as_tensor(other.reshape(-1, *other.shape[2:]), dtype=torch.float32),
+                                torch.as_tensor(count.reshape(-1)))
+        env.step(logits.argmax(dim=1).numpy().reshape(env.E, env.N))
+    width = max(o.shape[1] for o in others)
+    padded = [np.pad(o, ((0, 0), (0, width - o.shape[1]), (0, 0))) for o in others]
+    return {"host": np.concatenate(hosts), "others": np.concatenate(padded), "counts": np.concatenate(counts),
+            "labels": np.concatenate(labels)}
+
+
+def _merge(data: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    width = max(d["others"].shape[1] for d in data)
+    return {"host": np.concatenate([d["host"] for d in data]),
+            "others": np.concatenate([np.pad(d["others"], ((0, 0), (0, width - d["others"].shape[1]), (0, 0))) for d in data]),
+            "counts": np.concatenate([d["counts"] for d in data]), "labels": np.concatenate([d["labels"] for d in data])}
+
+
+def distill(out: Path, regime: Regime, cfg: DistillConfig, init: Path, progress=print) -> Path:
+    """DAgger into `out`: after every round checkpoint.pt (the network, the round), labels.npz (every
+    label so far), snapshots/round-NN.pt and a line of log.csv; resumes from checkpoint.pt."""
+    torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    (out / "snapshots").mkdir(parents=True, exist_ok=True)
+    checkpoint, labels = out / "checkpoint.pt", out / "labels.npz"
+    net = PolicyNetwork(speed_normalised=regime.speed_normalised, decision_period=regime.decision_period)
+    load_parameters(net, torch.load(init, map_location="cpu", weights_only=True))
+    done, data = 0, []
+    if checkpoint.exists():
+        state = torch.load(checkpoint, weights_only=True)  # tensors and plain data only, never code
+        net.load_state_dict(state["net"])
+        done = state["round"]
+        with np.load(labels) as stored:
+            data = [{k: stored[k] for k in ("host", "others", "counts", "labels")}]
+    for round_ in range(done, cfg.rounds):
+        began = time.time()
+        rng = np.random.default_rng([cfg.seed, round_])
+        for agents in cfg.agents:
+            env = MultiAgentEnv(cfg.envs, agents, rng, regime)
+            data.append(labelled_steps(env, Teachers(env, cfg.seed + round_), None if round_ == 0 else net.eval(), cfg.steps))
+        data = [_merge(data)]
+        net.train()
+        accuracy = warm_start(net, data[0], epochs=cfg.epochs, lr=cfg.lr, rng=rng)
+        np.savez(labels, **data[0])
+        torch.save({"net": net.state_dict(), "round": round_ + 1}, checkpoint)
+        torch.save(net.state_dict(), out / "snapshots" / f"round-{round_ + 1:02d}.pt")
+        count = len(data[0]["labels"])
+        with open(out / "log.csv", "a", newline="") as f:
+            csv.writer(f).writerow([round_ + 1, count, round(accuracy, 4), round(time.time() - began, 1)])
+        progress(f"round {round_ + 1} of {cfg.rounds}: {count} labelled decisions, training accuracy {accuracy:.3f}, "
+                 f"{time.time() - began:.0f} s")
+    return checkpoint

@@ -1,0 +1,70 @@
+"""Distilling the drl avoider into the bare policy (sim_vehicles.avoider.distill): labels, rounds, resuming."""
+
+from __future__ import annotations
+
+import csv
+import subprocess
+import sys
+
+import numpy as np
+
+from sim_vehicles.avoider.distill import Teachers, labelled_steps
+from sim_vehicles.avoider.drl import load_policy
+from sim_vehicles.avoider.env import LEARNER, MultiAgentEnv
+from sim_vehicles.avoider.regime import uav_regime
+
+
+def distill(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "sim_vehicles", "avoider", "distill", "--regime", "uav", "--quiet", *args],
+                          capture_output=True, text=True, timeout=600)
+
+
+def test_the_teacher_labels_the_encounters_and_a_tenth_of_the_rest():
+    env = MultiAgentEnv(4, 4, np.random.default_rng(3), uav_regime())
+    teachers = Teachers(env, seed=1)
+    learners = conflicts = labelled = 0
+    for _ in range(40):
+        data = labelled_steps(env, teachers, None, 1)  # the teacher flies
+        learner = env.active & (env.kind == LEARNER)
+        learners += int(learner.sum())
+        conflicts += int(teachers.conflict.sum())
+        labelled += len(data["labels"])
+        assert data["host"].shape == (len(data["labels"]), 4) and len(data["counts"]) == len(data["labels"])
+    assert conflicts > 0  # the cases have encounters
+    assert conflicts <= labelled < learners  # every encounter, and not every decision
+
+
+def test_the_teacher_draws_nothing_at_random():
+    """Temperature 0 and no detour: what the student is taught depends on what it sees, not on a seed."""
+    commands = []
+    for seed in (1, 2):
+        env = MultiAgentEnv(3, 4, np.random.default_rng(5), uav_regime())
+        teachers = Teachers(env, seed=seed)
+        for _ in range(30):
+            learner, speed, heading = teachers.commands()
+            commands.append((speed[learner].copy(), heading[learner].copy()))
+            env.step(np.full((env.E, env.N), 2), (learner, speed, heading))
+    half = len(commands) // 2
+    assert all(np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1]) for a, b in zip(commands[:half], commands[half:]))
+
+
+def test_rounds_are_checkpointed_resumed_and_their_snapshots_fly(tmp_path):
+    out = tmp_path / "distill"
+    first = distill("--rounds", "2", "--steps", "12", "--envs", "2", "--out", str(out))
+    assert first.returncode == 0, first.stderr
+    rows = list(csv.reader(open(out / "log.csv")))
+    assert [r[0] for r in rows] == ["1", "2"] and int(rows[1][1]) > int(rows[0][1])  # every round's labels are kept
+    again = distill("--rounds", "3", "--steps", "12", "--envs", "2", "--out", str(out))  # resumes at round 3
+    assert again.returncode == 0, again.stderr
+    rows = list(csv.reader(open(out / "log.csv")))
+    assert [r[0] for r in rows] == ["1", "2", "3"] and int(rows[2][1]) > int(rows[1][1])
+    policy = load_policy(out / "snapshots" / "round-03.pt")
+    assert policy.speed_normalised and abs(policy.decision_period - 0.05) < 1e-6
+    assert policy.logits(np.array([10.0, 0.1, 1.0, 0.12]), np.zeros((1, 7))).shape == (11,)
+
+
+def test_bad_distill_options_are_refused_with_a_message(tmp_path):
+    missing = distill("--init", str(tmp_path / "none.pt"), "--out", str(tmp_path / "x"))
+    assert missing.returncode != 0 and "no such weights file" in missing.stderr and "Traceback" not in missing.stderr
+    zero = distill("--rounds", "0", "--out", str(tmp_path / "y"))
+    assert zero.returncode != 0 and "at least 1" in zero.stderr and "Traceback" not in zero.stderr
