@@ -412,6 +412,7 @@ def _select(args: argparse.Namespace, argv: list[str]) -> int:
         from sim_vehicles.avoider import weights
 
         out = Path(args.weights)
+        out.parent.mkdir(parents=True, exist_ok=True)
         if scores[0].snapshot.suffix == out.suffix:
             shutil.copyfile(scores[0].snapshot, out)
         weights.save_numpy(weights.load(scores[0].snapshot), out)  # the copy the vehicles fly

@@ -25,7 +25,7 @@ def test_weights_load_into_the_network_and_say_how_they_were_made(weights):
     net = PolicyNetwork()
     load_parameters(net, torch.load(weights.with_suffix(".pt"), weights_only=True))  # every tensor present, every shape right
     provenance = json.loads(weights.with_suffix(".json").read_text())
-    assert provenance["command"].startswith("sim-vehicles avoider train") and len(provenance["commit"]) == 40
+    assert provenance["command"].startswith(("sim-vehicles avoider train", "sim-vehicles avoider distill")) and len(provenance["commit"]) == 40
     assert provenance["command"] == provenance["stages"][-1]["command"]
     assert weights.stat().st_size < 5_000_000
     policy = load_policy(weights)
