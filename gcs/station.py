@@ -333,7 +333,6 @@ class GroundStation:
         """Every vehicle's mission uploaded and read back, all side by side (``gcs.transfers``)."""
         jobs = {uav_id: MissionJob(mission_items(self.client.encoder, uav_id, paths[uav_id], self.scenario)) for uav_id in paths}
         results = self.client.transfer_missions(jobs)
-        self.last_upload_resent = sum(r.resent for r in results.values())
         errors = [results[uav_id].error for uav_id in sorted(results) if results[uav_id].error is not None]
         if errors:
             raise _failed(errors, len(paths), "missions not uploaded")

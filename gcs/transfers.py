@@ -98,10 +98,10 @@ class Transfer:
             if self.finished.is_set() or now < self._deadline:
                 return
             self._tries += 1
-            self.result.resent += 1
             if self._tries > self.retries:
                 self._finish(self._timed_out())
                 return
+            self.result.resent += 1
             self._guarded(lambda: self._transmit(self._last, self._what, fresh=False))
 
     def _guarded(self, work: Callable[[], None]) -> None:

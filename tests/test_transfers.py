@@ -148,6 +148,7 @@ def test_lost_datagrams_are_sent_again_until_every_transfer_completes(scripted):
     jobs = {uav: MissionJob(items_for(uav, 8, fleet.station), current=1, resume=True) for uav in fleet.vehicles}
     results = run(fleet, jobs, timeout=0.03, retries=20)  # 21 losses in a row: about 1 in 10^7
     assert fleet.dropped > 10
+    assert sum(r.resent for r in results.values()) > 0  # the losses were made good by sending again
     for uav, job in jobs.items():
         assert results[uav].error is None, results[uav].error
         assert [(i.x, i.y) for i in fleet.plan(uav)] == [(i.x, i.y) for i in job.items]
@@ -163,6 +164,7 @@ def test_a_refusal_or_a_silent_vehicle_fails_that_transfer_alone_with_its_reason
     assert time.monotonic() - began < 2.0  # (retries + 1) timeouts for the silent one, not more
     assert results[2].error == "vehicle 2: mission refused (MAV_MISSION_INVALID_PARAM5_X)"
     assert results[3].error == "vehicle 3: mission upload timed out (5 items)"
+    assert results[3].resent == 3  # MISSION_COUNT once, then once per retry
     assert results[1].error is None and results[4].error is None
     assert fleet.plan(2) == [] and fleet.plan(3) == []  # nothing half-stored
     assert {uav for uav, _, _ in fleet.commands} == {1, 4}  # no current item set where the upload failed

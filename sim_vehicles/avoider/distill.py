@@ -55,6 +55,7 @@ class Teachers:
         self.policy = load_policy(weights_for(course=True))
         self._cases = [None] * env.E
         self._avoiders: dict[tuple[int, int], object] = {}
+        self.conflict = np.zeros((env.E, env.N), dtype=bool)
 
     def commands(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(learner mask, speed, heading), each (E, N): what the whole avoider commands every learner now."""
@@ -83,17 +84,14 @@ def labelled_steps(env: MultiAgentEnv, teachers: Teachers, student: PolicyNetwor
     """`steps` of the environment: the teacher's label for every learner's decision; the student flies
     (the most likely action) unless it is None, then the teacher does."""
     normalised = bool(student.speed_normalised) if student is not None else env.regime.speed_normalised
-    hosts, others, counts, labels = [], [], [], []
+    data = []
     for _ in range(steps):
         host, other, count = env.observe(normalised)
         learner, speed, heading = teachers.commands()
         velocity = np.stack([speed * np.cos(heading), speed * np.sin(heading)], axis=-1)
         label = nearest_action(velocity.reshape(-1, 2), env.heading.reshape(-1), env.speed.reshape(-1)).reshape(env.E, env.N)
         keep = learner & (teachers.conflict | (env.rng.random(learner.shape) < 0.1))  # the encounters, and a tenth of the rest
-        hosts.append(host[keep])
-        others.append(other[keep])
-        counts.append(count[keep])
-        labels.append(label[keep])
+        data.append({"host": host[keep], "others": other[keep], "counts": count[keep], "labels": label[keep]})
         if student is None:
             env.step(label, (learner, speed, heading))
             continue
@@ -102,13 +100,11 @@ def labelled_steps(env: MultiAgentEnv, teachers: Teachers, student: PolicyNetwor
                                 torch.as_tensor(other.reshape(-1, *other.shape[2:]), dtype=torch.float32),
                                 torch.as_tensor(count.reshape(-1)))
         env.step(logits.argmax(dim=1).numpy().reshape(env.E, env.N))
-    width = max(o.shape[1] for o in others)
-    padded = [np.pad(o, ((0, 0), (0, width - o.shape[1]), (0, 0))) for o in others]
-    return {"host": np.concatenate(hosts), "others": np.concatenate(padded), "counts": np.concatenate(counts),
-            "labels": np.concatenate(labels)}
+    return _merge(data)
 
 
 def _merge(data: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """Labelled decisions of several batches as one, the others' rows padded to the widest batch's."""
     width = max(d["others"].shape[1] for d in data)
     return {"host": np.concatenate([d["host"] for d in data]),
             "others": np.concatenate([np.pad(d["others"], ((0, 0), (0, width - d["others"].shape[1]), (0, 0))) for d in data]),
