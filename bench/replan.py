@@ -13,11 +13,12 @@ so that every forecast affects at least one UAV. Each UAV's upload begins as soo
 ready, so the planning is also timed alone (the planning service only, the same positions), with
 nothing uploaded beside it, before the answers (whose plans are stored for the forecast's wind).
 
-Two cases: 3 UAVs (scenarios/paper-dynamic.toml, its 100-snapshot database) and 100 UAVs (a
-generated scenario in the same world, random missions, a 30-snapshot database). The paper reports
-4-34 s to plan for new wind (IV.B).
+The cases: 3 UAVs (scenarios/paper-dynamic.toml, its 100-snapshot database), and 100 UAVs with
+random missions and a 30-snapshot database in a generated world of the paper's kind (1 km) and in
+generated cities (`planner scenario generate`, 3 km and 5 km: the large-scale case, where fresh
+A* is dear and a repair stays local). The paper reports 4-34 s to plan for new wind (IV.B).
 
-Run: python bench/replan.py [--forecasts N] [--uavs 100]
+Run: python bench/replan.py [--forecasts N] [--uavs 100] [--city 3000 5000] [--cases paper,world,city]
 """
 
 from __future__ import annotations
@@ -91,7 +92,7 @@ def generated_city(out: Path, count: int, size: float, seed: int) -> Path:
     grid, regions of 100 m, the paper's wind model, `count` random missions between free points."""
     from planner.generate import CitySpec, generate, to_toml
 
-    path = out / f"city-{count}.toml"
+    path = out / f"city-{size:g}-{count}.toml"
     path.write_text(to_toml(generate(CitySpec(size=size, regions=int(size // 100), uavs=count, seed=seed))))
     return path
 
@@ -214,7 +215,8 @@ def main() -> None:
     parser.add_argument("--forecasts", type=int, default=20)
     parser.add_argument("--uavs", type=int, default=100)
     parser.add_argument("--world", type=float, default=1000.0, help="side of the generated world (m); regions are 100 m")
-    parser.add_argument("--city", type=float, default=3000.0, help="side of the generated city (m; 0: no city case)")
+    parser.add_argument("--city", type=float, nargs="+", default=[3000.0, 5000.0],
+                        help="sides of the generated cities (m), one case each")
     parser.add_argument("--cases", default="paper,world,city", help="which cases to run (comma-separated)")
     args = parser.parse_args()
     print(f"machine: {machine()}")
@@ -226,8 +228,8 @@ def main() -> None:
             show(run_case(static_copy(ROOT / "scenarios" / "paper-dynamic.toml", work), 100, args.forecasts, work))
         if "world" in cases:
             show(run_case(generated_scenario(work, args.uavs, args.world, seed=3), 30, args.forecasts, work))
-        if "city" in cases and args.city:
-            show(run_case(generated_city(work, args.uavs, args.city, seed=3), 30, args.forecasts, work))
+        for side in args.city if "city" in cases else []:
+            show(run_case(generated_city(work, args.uavs, side, seed=3), 30, args.forecasts, work))
 
 
 if __name__ == "__main__":

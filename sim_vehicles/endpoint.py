@@ -81,7 +81,7 @@ class Endpoint:
         self.unsigned_refused = 0  # commands, missions and parameter writes refused for want of a good signature
         self._unsigned_sources: set[tuple[int, int]] = set()
         self.mav = self.links[0].mav  # message encoder (sequence numbers are per link)
-        self.missions = MissionServer(self.mav, vehicle.validate, self._on_plan_replaced)
+        self.missions = MissionServer(self.mav, vehicle.validate, self._on_plan_replaced, vehicle.validate_plan)
         self.params = ParamTable(
             vehicle_params(self.system_id, vehicle.uav.max_speed, vehicle.acceptance_radius, vehicle.uav.radius,
                            vehicle.scenario.vehicles.sensing_range, vehicle.avoider.name),

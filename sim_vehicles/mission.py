@@ -4,8 +4,9 @@ Upload: MISSION_COUNT -> MISSION_REQUEST_INT(seq) ... -> MISSION_ITEM_INT(seq) -
 The vehicle re-requests an item that does not come within ``REQUEST_TIMEOUT`` and gives up
 (MAV_MISSION_OPERATION_CANCELLED) after ``MAX_RETRIES``; a duplicate item is answered by
 requesting the expected one again. A new plan replaces the old one only once every item has
-arrived and passed validation: an invalid item ends the upload with its MISSION_ACK error and
-the old plan stays. Download: MISSION_REQUEST_LIST -> MISSION_COUNT, MISSION_REQUEST_INT(seq)
+arrived and passed validation: an invalid item ends the upload with its MISSION_ACK error, as
+does a whole plan that fails the plan's own check once it has arrived (PX4 checks a mission's
+feasibility then), and the old plan stays. Download: MISSION_REQUEST_LIST -> MISSION_COUNT, MISSION_REQUEST_INT(seq)
 -> MISSION_ITEM_INT. Clear: MISSION_CLEAR_ALL -> MISSION_ACK. The mission, fence and rally
 plans are kept apart by mission_type. Pure protocol logic: messages in, messages out; the
 endpoint owns the sockets.
@@ -73,14 +74,17 @@ class _Upload:
 
 
 Validator = Callable[[MissionItem], int | None]  # a MAV_MISSION_RESULT error, or None when valid
+PlanValidator = Callable[[list[MissionItem]], int | None]  # the same for a whole plan, once it has arrived
 
 
 class MissionServer:
     """Holds the plans and runs one upload at a time."""
 
-    def __init__(self, mav: Any, validate: Validator, on_replaced: Callable[[int], None] = lambda t: None) -> None:
+    def __init__(self, mav: Any, validate: Validator, on_replaced: Callable[[int], None] = lambda t: None,
+                 validate_plan: PlanValidator = lambda items: None) -> None:
         self.mav = mav
         self.validate = validate
+        self.validate_plan = validate_plan
         self.on_replaced = on_replaced
         self.plans: dict[int, list[MissionItem]] = {t: [] for t in TYPES}
         self.upload: _Upload | None = None
@@ -166,8 +170,11 @@ class MissionServer:
         up.last_request = now
         if len(up.items) < up.count:
             return [self._request(up)]
-        self.plans[mission_type] = up.items
         self.upload = None
+        error = self.validate_plan(up.items)
+        if error is not None:
+            return [self._ack(system, component, error, mission_type)]
+        self.plans[mission_type] = up.items
         self.last_ack = (peer, system, component, mission_type)
         self.on_replaced(mission_type)
         return [self._ack(system, component, mavlink.MAV_MISSION_ACCEPTED, mission_type)]

@@ -124,33 +124,47 @@ class Vehicle:
 
     # -- mission -------------------------------------------------------------------------
     def validate(self, item: MissionItem) -> int | None:
-        """The MISSION_ACK error for an item this vehicle cannot fly, or None."""
-        if item.mission_type != mavlink.MAV_MISSION_TYPE_MISSION:
+        """The MISSION_ACK error for an item this vehicle cannot fly, or None: what one item shows on
+        its own (its command, frame and latitude); where it lies is ``validate_plan``'s."""
+        if item.mission_type != mavlink.MAV_MISSION_TYPE_MISSION or item.command in DO_COMMANDS:
             return None  # fence and rally plans are stored, not flown
-        if item.command in DO_COMMANDS:
-            return None
         if item.command not in NAV_COMMANDS:
             return mavlink.MAV_MISSION_UNSUPPORTED
         if item.frame not in GLOBAL_FRAMES:
             return mavlink.MAV_MISSION_UNSUPPORTED_FRAME
-        if item.command == mavlink.MAV_CMD_NAV_TAKEOFF and item.x == 0 and item.y == 0:
-            return None  # take off where it stands
         if not (-90e7 <= item.x <= 90e7):
             return mavlink.MAV_MISSION_INVALID_PARAM5_X
-        x, y = self.frame.from_int(item.x, item.y)
+        return None
+
+    def validate_plan(self, items: list[MissionItem]) -> int | None:
+        """The MISSION_ACK error for a whole uploaded plan, or None: every position inside the world.
+        The positions are converted in one pymap3d call (its cost is per call) and kept for ``target_of``,
+        as PX4 checks a mission's feasibility once it has all of it."""
+        placed = [item for item in items if item.mission_type == mavlink.MAV_MISSION_TYPE_MISSION
+                  and item.command in NAV_COMMANDS and not self._takes_off_here(item)]
+        if not placed:
+            return None
+        xs, ys = self.frame.to_local_many([i.x / 1e7 for i in placed], [i.y / 1e7 for i in placed])
         x_min, x_max, y_min, y_max = self.scenario.bounds
         tolerance = 1.0
-        if not x_min - tolerance <= x <= x_max + tolerance:
-            return mavlink.MAV_MISSION_INVALID_PARAM6_Y  # longitude (east) outside the world
-        if not y_min - tolerance <= y <= y_max + tolerance:
-            return mavlink.MAV_MISSION_INVALID_PARAM5_X  # latitude (north) outside the world
+        for item, x, y in zip(placed, xs.tolist(), ys.tolist()):
+            if not x_min - tolerance <= x <= x_max + tolerance:
+                return mavlink.MAV_MISSION_INVALID_PARAM6_Y  # longitude (east) outside the world
+            if not y_min - tolerance <= y <= y_max + tolerance:
+                return mavlink.MAV_MISSION_INVALID_PARAM5_X  # latitude (north) outside the world
+        for item, x, y in zip(placed, xs.tolist(), ys.tolist()):
+            self._targets[(item.x, item.y)] = np.array([x, y])
         return None
+
+    @staticmethod
+    def _takes_off_here(item: MissionItem) -> bool:
+        return item.command == mavlink.MAV_CMD_NAV_TAKEOFF and item.x == 0 and item.y == 0
 
     def target_of(self, item: MissionItem) -> np.ndarray | None:
         """An item's position in local metres (converted once per item and cached)."""
         if item.command not in NAV_COMMANDS:
             return None
-        if item.command == mavlink.MAV_CMD_NAV_TAKEOFF and item.x == 0 and item.y == 0:
+        if self._takes_off_here(item):
             return self.body.position.copy()
         key = (item.x, item.y)
         if key not in self._targets:
