@@ -140,6 +140,7 @@ class DrlPolicy:
         self.drawn = 0  # decisions the policy made (the others were clear courses)
         self.conflicts = 0  # decisions whose straight course was in conflict (all of them for the bare policy)
         self.last = "policy"  # who made the last decision: "policy" or "course"
+        build(np.zeros(2), 0.0, np.ones(2), 1.0, 0.5, np.ones((1, 2)), np.zeros((1, 2)), np.ones(1), 1.0)  # compiled now, as the forward pass
 
     def decide(self, observation: Observation) -> Command:
         self._since += observation.dt

@@ -62,8 +62,9 @@ def _forward(others, host, w_ih, b, w_hh, w1, b1, w2, b2, w_pi, b_pi):
     H = w_hh.shape[1]
     h = np.zeros(H, dtype=np.float32)
     c = np.zeros(H, dtype=np.float32)
+    inputs = np.dot(others, w_ih.T)  # every step's input term in one product
     for t in range(others.shape[0]):
-        gates = np.dot(w_ih, others[t]) + b
+        gates = inputs[t] + b
         if t:  # h = 0 before the first step
             gates += np.dot(w_hh, h)
         for k in range(H):

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
 HOST_SIZE = 4
@@ -40,26 +41,55 @@ def build(
     host = np.array([math.hypot(to_goal[0], to_goal[1]), wrap(heading - angle), pref_speed, radius])
     if len(others_p) == 0:
         return host, np.zeros((0, OTHER_SIZE))
-    rel = others_p - position
-    dist = np.hypot(rel[:, 0], rel[:, 1])
-    order = np.argsort(-dist, kind="stable")  # farthest first
-    order = order[dist[order] - others_r[order] <= sensing_range][-MAX_OTHERS:]  # in range, the closest MAX_OTHERS
-    to_goal_frame = np.array([[c, -s], [s, c]])
-    rows = np.empty((len(order), OTHER_SIZE))
-    np.matmul(rel[order], to_goal_frame, out=rows[:, 0:2])
-    np.matmul(others_v[order], to_goal_frame, out=rows[:, 2:4])
-    rows[:, 4] = others_r[order]
-    np.add(rows[:, 4], radius, out=rows[:, 5])  # combined radius
-    np.subtract(dist[order], rows[:, 5], out=rows[:, 6])  # gap
+    as_float = lambda a: np.ascontiguousarray(a, dtype=float)  # noqa: E731  (one compiled signature)
+    rows = _others_rows(as_float(position), as_float(others_p), as_float(others_v), as_float(others_r), float(radius), c, s,
+                        float(sensing_range), MAX_OTHERS)
     return host, rows
+
+
+@numba.njit(cache=True)
+def _others_rows(position, others_p, others_v, others_r, radius, c, s, sensing_range, max_others):
+    """``build``'s others matrix, compiled (a vehicle builds one every decision, and a numpy expression
+    per column cost more than its arithmetic): the closest ``max_others`` within range, farthest first,
+    rotated by (c, s) into the goal frame."""
+    m = others_p.shape[0]
+    rel = np.empty((m, 2))
+    dist = np.empty(m)
+    for j in range(m):
+        rel[j, 0], rel[j, 1] = others_p[j, 0] - position[0], others_p[j, 1] - position[1]
+        dist[j] = math.hypot(rel[j, 0], rel[j, 1])
+    seen = np.empty(m, dtype=np.int64)  # those in range, farthest first, ties in their given order (an insertion
+    count = 0  # sort: a vehicle sees a few dozen at most, and numba compiles argsort slowly)
+    for j in range(m):
+        if dist[j] - others_r[j] > sensing_range:
+            continue
+        k = count
+        while k > 0 and dist[seen[k - 1]] < dist[j]:
+            seen[k] = seen[k - 1]
+            k -= 1
+        seen[k] = j
+        count += 1
+    seen = seen[max(count - max_others, 0):count]  # the closest max_others
+    rows = np.empty((len(seen), 7))
+    for row in range(len(seen)):
+        j = seen[row]
+        px, py, vx, vy = rel[j, 0], rel[j, 1], others_v[j, 0], others_v[j, 1]
+        rows[row, 0], rows[row, 1] = px * c + py * s, -px * s + py * c
+        rows[row, 2], rows[row, 3] = vx * c + vy * s, -vx * s + vy * c
+        rows[row, 4] = others_r[j]
+        rows[row, 5] = others_r[j] + radius  # combined radius
+        rows[row, 6] = dist[j] - rows[row, 5]  # gap
+    return rows
 
 
 def in_seconds(host: np.ndarray, others: np.ndarray, pref_speed: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
     """The speed-normalised observation of ``build`` or ``build_batch`` (host (..., 4), others (..., k, 7)):
     lengths and velocities divided by the host's preferred speed (its own becomes 1)."""
     v = np.maximum(np.asarray(pref_speed, dtype=float), 1e-6)[..., None]
-    host = np.concatenate([host[..., :1] / v, host[..., 1:2], np.ones_like(v), host[..., 3:4] / v], axis=-1)
-    return host, others / v[..., None]
+    scaled = host / v
+    scaled[..., 1] = host[..., 1]  # the heading is an angle
+    scaled[..., 2] = 1.0  # its own preferred speed
+    return scaled, others / v[..., None]
 
 
 def build_batch(

@@ -17,14 +17,16 @@ move its own width aside, (2 radius + margin) / max speed: a 1 m/s UAV needs 1.3
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from planner.geometry import rectangle_distance
 
-from sim_vehicles.avoider.base import Avoider, Command, Observation
+from sim_vehicles.avoider.base import Avoider, Command, NeighbourList, Observation
 
 # How far ahead and how wide: 0.5 s and 0.1 m, chosen on cases of env.sample_case (10 agents: at
 # 1 s and 0.2 m the filter overrode the policy in 6% of decisions, extra time to goal p50/p75
@@ -46,10 +48,15 @@ CHECKED_SPEEDS = np.append(1.0, CANDIDATE_SPEEDS)
 CHECKED_UNITS = np.column_stack([np.cos(CHECKED_TURNS), np.sin(CHECKED_TURNS)])
 
 
+@numba.njit(cache=True)
 def turned(units: np.ndarray, heading: float) -> np.ndarray:
     """Unit vectors (K, 2) of turns from heading 0, rotated to `heading`: the directions of the candidates."""
     c, s = math.cos(heading), math.sin(heading)
-    return units @ np.array([[c, s], [-s, c]])
+    out = np.empty_like(units)
+    for k in range(units.shape[0]):
+        out[k, 0] = units[k, 0] * c - units[k, 1] * s
+        out[k, 1] = units[k, 0] * s + units[k, 1] * c
+    return out
 
 
 def time_to_conflict(rel_position: np.ndarray, rel_velocity: np.ndarray, distance: np.ndarray | float) -> np.ndarray:
@@ -87,7 +94,7 @@ def first_rect_entry(position: np.ndarray, radius: float, rects: np.ndarray, vel
     return np.where(inside.any(axis=1), times[np.argmax(inside, axis=1)], np.inf)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class ConflictGeometry:
     """The neighbours of one decision as arrays: relative positions, velocities, conflict distances.
 
@@ -99,9 +106,10 @@ class ConflictGeometry:
 
     For candidate velocities w against neighbours at p moving at u, the relative velocity is
     u - w, so the quadratic of ``time_to_conflict`` expands into terms of one neighbour
-    (|u|^2, p.u, |p|^2 - d^2, kept here as (M, 1) columns) and the products w.u, w.p that one
-    matrix product gives for every pair: a decision costs a handful of array operations on
-    (M, K) arrays, whatever the number of candidates K.
+    (|u|^2, p.u, |p|^2 - d^2, kept here) and the products w.u and w.p of each pair. A compiled
+    kernel (``_conflict_kernel``) walks the (K, M) pairs: a decision checks dozens of candidates
+    against its neighbours every control step, and a numpy expression per term cost more than
+    the arithmetic.
     """
 
     hard: np.ndarray  # (M,) both radii
@@ -109,20 +117,20 @@ class ConflictGeometry:
     inside: np.ndarray  # (M,) bool
     moving: np.ndarray  # (M,) bool: a vehicle faster than STOPPED_SPEED
     touching: np.ndarray  # (M,) bool: within reach now (inside, or overlapping a static point)
-    basis: np.ndarray  # (2M, 2): the rows -2u, then the rows p, for -2 w.u and w.p in one product
-    speed_sq: np.ndarray  # (M, 1) |u|^2
-    closing: np.ndarray  # (M, 1) p.u
-    c_reach: np.ndarray  # (M, 1) |p|^2 - reach^2
-    c_hard: np.ndarray  # (M, 1) |p|^2 - hard^2
+    velocity: np.ndarray  # (M, 2) u
+    offset: np.ndarray  # (M, 2) p
+    speed_sq: np.ndarray  # (M,) |u|^2
+    closing: np.ndarray  # (M,) p.u
+    c_reach: np.ndarray  # (M,) |p|^2 - reach^2
+    c_hard: np.ndarray  # (M,) |p|^2 - hard^2
 
     @classmethod
     def of(cls, obs: Observation, margin: float) -> "ConflictGeometry":
         n = obs.arrays
-        hard, moving, basis, speed_sq, closing, c_hard = _margin_free_terms(obs)
-        reach = np.where(n.static, hard * 0.999, hard + np.where(moving, margin, 0.1 * margin))
-        c_reach = n.distance_sq - reach * reach
-        touching = c_reach < 0
-        return cls(hard, reach, touching & ~n.static, moving, touching, basis, speed_sq, closing, c_reach[:, None], c_hard)
+        hard, moving, c_hard = _margin_free_terms(obs)
+        reach, c_reach, touching, inside = _reach_terms(hard, n.static, moving, n.distance_sq, float(margin))
+        return cls(hard, reach, inside, moving, touching, np.ascontiguousarray(n.velocity), n.offset, n.speed_sq, n.closing,
+                   c_reach, c_hard)
 
     def first_conflict(self, velocities: np.ndarray) -> np.ndarray:
         """For each candidate velocity (K, 2), the earliest conflict time over all neighbours."""
@@ -132,17 +140,50 @@ class ConflictGeometry:
 
     def conflict_times(self, velocities: np.ndarray) -> np.ndarray:
         """(K, M): when each candidate velocity (K, 2) first conflicts with each neighbour."""
-        m = len(self.hard)
-        products = self.basis @ velocities.T  # (2M, K): -2 w.u, then w.p
-        rel_speed_sq = (self.speed_sq + (velocities * velocities).sum(axis=1)) + products[:m]  # |u - w|^2
-        opening = products[m:] - self.closing  # -p.(u - w): positive while closing in
-        t = _entry_from_outside(rel_speed_sq, opening, self.c_reach)
-        if self.touching.any():
-            # inside already: a candidate that closes the distance conflicts now, one that opens it never
-            # (unless already overlapping); overlapping a static point: now
-            escape = np.where(self.inside[:, None] & (opening <= 0) & (self.c_hard >= 0), np.inf, 0.0)
-            t = np.where(self.touching[:, None], escape, t)
-        return t.T
+        out = np.empty((len(velocities), len(self.hard)))
+        _conflict_kernel(np.ascontiguousarray(velocities, dtype=float), self.velocity, self.offset, self.speed_sq, self.closing,
+                         self.c_reach, self.c_hard, self.inside, self.touching, out)
+        return out
+
+
+@numba.njit(cache=True)
+def _reach_terms(hard, static, moving, distance_sq, margin):
+    """Each neighbour's conflict distance (``ConflictGeometry``'s rule), |p|^2 minus its square, and whether
+    the host is within it already (touching) and, of a thing that is not static, inside."""
+    m = hard.shape[0]
+    reach, c_reach = np.empty(m), np.empty(m)
+    touching, inside = np.empty(m, dtype=np.bool_), np.empty(m, dtype=np.bool_)
+    for j in range(m):
+        if static[j]:
+            reach[j] = hard[j] * 0.999
+        else:
+            reach[j] = hard[j] + (margin if moving[j] else 0.1 * margin)
+        c_reach[j] = distance_sq[j] - reach[j] * reach[j]
+        touching[j] = c_reach[j] < 0
+        inside[j] = touching[j] and not static[j]
+    return reach, c_reach, touching, inside
+
+
+@numba.njit(cache=True)
+def _conflict_kernel(w, u, p, speed_sq, closing, c_reach, c_hard, inside, touching, out):
+    """``_entry_from_outside`` for every pair of candidate velocity w (K, 2) and neighbour (M): the
+    relative speed |u - w|^2 = |u|^2 + |w|^2 - 2 w.u and the opening -p.(u - w) = w.p - p.u, into `out`
+    (K, M). A neighbour within reach already (``touching``) conflicts now, unless it is ``inside`` and the
+    candidate opens the distance (and they do not overlap)."""
+    for k in range(w.shape[0]):
+        wx, wy = w[k, 0], w[k, 1]
+        w_sq = wx * wx + wy * wy
+        for m in range(u.shape[0]):
+            opening = (wx * p[m, 0] + wy * p[m, 1]) - closing[m]
+            if touching[m]:
+                out[k, m] = np.inf if inside[m] and opening <= 0 and c_hard[m] >= 0 else 0.0
+                continue
+            a = (speed_sq[m] + w_sq) - 2.0 * (wx * u[m, 0] + wy * u[m, 1])
+            disc = opening * opening - a * c_reach[m]
+            if disc >= 0 and opening > 0:
+                out[k, m] = (opening - math.sqrt(disc)) / max(a, 1e-12)
+            else:
+                out[k, m] = np.inf
 
 
 def _margin_free_terms(obs: Observation) -> tuple[np.ndarray, ...]:
@@ -154,13 +195,22 @@ def _margin_free_terms(obs: Observation) -> tuple[np.ndarray, ...]:
         n = obs.arrays
         hard = n.radius + obs.radius
         moving = ~n.static & (n.speed_sq > STOPPED_SPEED**2)
-        terms = obs.__dict__["_conflict_terms"] = (hard, moving, np.concatenate([-2.0 * n.velocity, n.offset]), n.speed_sq[:, None],
-                                                  n.closing[:, None], (n.distance_sq - hard * hard)[:, None])
+        terms = obs.__dict__["_conflict_terms"] = (hard, moving, n.distance_sq - hard * hard)
     return terms
+
+
+@functools.cache
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the conflict kernels now, not at a vehicle's first conflict in
+    flight: from a cold cache that takes a second or more, in which a fleet at 50x would fall behind."""
+    obs = Observation(np.zeros(2), np.zeros(2), 0.5, 1.0, 0.0, np.ones(2), False, 0.05,
+                      NeighbourList(np.array([[1.0, 0.0]]), np.array([[-1.0, 0.0]]), np.array([0.5]), ["vehicle"]))
+    ConflictGeometry.of(obs, MARGIN).first_conflict(turned(CHECKED_UNITS, 0.0))
 
 
 class SafetyFilter:
     def __init__(self, inner: Avoider, horizon: float = HORIZON, margin: float = MARGIN, name: str | None = None, dodge: bool = False) -> None:
+        warm_up()
         self.inner, self.horizon, self.margin, self.dodge = inner, horizon, margin, dodge
         self.name = name or f"safe-{inner.name}"
         self.decisions = 0
