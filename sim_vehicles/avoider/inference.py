@@ -58,21 +58,24 @@ class NumpyPolicy:
 def _forward(others, host, w_ih, b, w_hh, w1, b1, w2, b2, w_pi, b_pi):
     """The whole forward pass, compiled (the recurrence is ten small steps and the layers three matrix-vector
     products, each too short for numpy's per-call cost): the LSTM's last hidden state, gates ordered input,
-    forget, output, cell, then the two ReLU layers and the action logits."""
+    forget, output, cell, then the two ReLU layers and the action logits. All in float32, as torch; tanh is
+    taken as 2 sigmoid(2x) - 1, so each gate costs one expf (tanhf costs several times as much)."""
     H = w_hh.shape[1]
     h = np.zeros(H, dtype=np.float32)
     c = np.zeros(H, dtype=np.float32)
+    one, two = np.float32(1.0), np.float32(2.0)
     inputs = np.dot(others, w_ih.T)  # every step's input term in one product
     for t in range(others.shape[0]):
         gates = inputs[t] + b
         if t:  # h = 0 before the first step
             gates += np.dot(w_hh, h)
         for k in range(H):
-            i = 1.0 / (1.0 + np.exp(-gates[k]))
-            f = 1.0 / (1.0 + np.exp(-gates[H + k]))
-            o = 1.0 / (1.0 + np.exp(-gates[2 * H + k]))
-            c[k] = f * c[k] + i * np.tanh(gates[3 * H + k])
-            h[k] = o * np.tanh(c[k])
+            i = one / (one + np.exp(-gates[k]))
+            f = one / (one + np.exp(-gates[H + k]))
+            o = one / (one + np.exp(-gates[2 * H + k]))
+            g = two / (one + np.exp(-two * gates[3 * H + k])) - one
+            c[k] = f * c[k] + i * g
+            h[k] = o * (two / (one + np.exp(-two * c[k])) - one)
     z = np.concatenate((h, host))
     z = np.maximum(np.dot(w1, z) + b1, np.float32(0.0))
     z = np.maximum(np.dot(w2, z) + b2, np.float32(0.0))
