@@ -41,6 +41,8 @@ from sim_vehicles.avoider.course import ClearCourse
 from sim_vehicles.avoider.inference import ACTIONS, NumpyPolicy
 from sim_vehicles.avoider.observation import build, in_seconds
 from sim_vehicles.avoider.safety import SafetyFilter
+from sim_vehicles.avoider.way_round import REACHED, way_round
+from sim_vehicles.avoider.way_round import warm_up as way_round_warm_up
 
 SHIPPED = Path(__file__).resolve().parent / "weights"
 WEIGHTS = SHIPPED / "policy-uav.npz"  # drl: the UAV regime, trained behind the course (torch's copy: .pt)
@@ -69,12 +71,15 @@ def pursuit_target(position: np.ndarray, leg_start: np.ndarray | None, waypoint:
 @dataclass
 class Detour:
     """Beyond the paper: a way round a local minimum. A vehicle that has not come ``progress``
-    metres closer to its waypoint for ``patience`` seconds (typically facing a wall of vehicles
-    parked at their goals, which the policy will not squeeze through) is shown its goal turned
-    ``angle`` to the left for ``length`` seconds, so it skirts the obstacle. Always the left, on
-    every vehicle, like a rule of the road: two detouring vehicles do not mirror each other (on
-    GA3C-CADRL's 10-agent cases, turning the same way freed 14 of 17 stuck cases; alternating
-    sides, which undoes the last detour, freed 8).
+    metres closer to its waypoint for ``patience`` seconds is shown another goal for a while.
+    Facing static things it senses (buildings, strong-wind regions) it is shown the first corner
+    of a way round them (``way_round``: a local search over what it senses, as PX4's local planner
+    does) until it is within reach of it or twice the time the corner is away has passed. Else
+    (typically a wall of vehicles parked at their goals, which the policy will not squeeze
+    through, or no way round in sight) its goal is turned ``angle`` to the left for ``length``
+    seconds, so it skirts the obstacle. Always the left, on every vehicle, like a rule of the road:
+    two detouring vehicles do not mirror each other (on GA3C-CADRL's 10-agent cases, turning the
+    same way freed 14 of 17 stuck cases; alternating sides, which undoes the last detour, freed 8).
     """
 
     patience: float = 4.0
@@ -85,24 +90,37 @@ class Detour:
     stalled: float = 0.0
     remaining: float = 0.0
     waypoint: tuple[float, float] | None = None
+    via: np.ndarray | None = None  # the corner of a way round static things, while it is flown to
 
-    def target(self, position: np.ndarray, waypoint: np.ndarray, shown: np.ndarray, elapsed: float) -> np.ndarray:
-        """The goal to show the policy instead of `shown` (the waypoint or its pursuit point)."""
+    def target(self, position: np.ndarray, waypoint: np.ndarray, shown: np.ndarray, elapsed: float,
+               rects: np.ndarray = np.zeros((0, 4)), radius: float = 0.0, speed: float = 1.0) -> np.ndarray:
+        """The goal to show the policy instead of `shown` (the waypoint or its pursuit point), given the
+        static rectangles the vehicle senses and its radius and preferred speed."""
         key = (float(waypoint[0]), float(waypoint[1]))
         distance = float(np.hypot(*(waypoint - position)))
         if key != self.waypoint:
-            self.waypoint, self.best, self.stalled, self.remaining = key, distance, 0.0, 0.0
+            self.waypoint, self.best, self.stalled, self.remaining, self.via = key, distance, 0.0, 0.0, None
             return shown
         if distance < self.best - self.progress:
             self.best, self.stalled = distance, 0.0
         else:
             self.stalled += elapsed
-        if self.remaining <= 0 and self.stalled >= self.patience:
-            self.remaining, self.stalled = self.length, 0.0
+        reached = self.via is not None and float(np.hypot(*(self.via - position))) <= REACHED
+        if reached or (self.remaining <= 0 and self.stalled >= self.patience):
+            # a corner reached leads to the next one, if the target is still out of sight
+            self.remaining, self.stalled = (0.0 if reached else self.length), 0.0
+            self.via = way_round(position, shown, rects, radius)
+            if self.via is not None:
+                self.remaining = max(self.length, 2 * float(np.hypot(*(self.via - position))) / max(speed, 1e-6))
+            if reached:
+                self.best = distance
         if self.remaining <= 0:
+            self.via = None
             return shown
         self.remaining -= elapsed
         self.best = min(self.best, distance)
+        if self.via is not None:
+            return self.via
         c, s = math.cos(self.angle), math.sin(self.angle)
         gap = shown - position
         return position + np.array([c * gap[0] - s * gap[1], s * gap[0] + c * gap[1]])
@@ -135,6 +153,8 @@ class DrlPolicy:
         self._held: Command | None = None
         self._since = math.inf
         self.detour = Detour() if detour else None
+        if detour:
+            way_round_warm_up()
         self.course = course
         self.decisions = 0
         self.drawn = 0  # decisions the policy made (the others were clear courses)
@@ -152,7 +172,8 @@ class DrlPolicy:
         if distance > LOOKAHEAD:
             target = pursuit_target(observation.position, observation.leg_start, target)
         if self.detour is not None:
-            target = self.detour.target(observation.position, observation.waypoint, target, min(self._since, period))
+            target = self.detour.target(observation.position, observation.waypoint, target, min(self._since, period),
+                                        observation.blocked_rects, observation.radius, observation.max_speed)
         command, conflict = (None, True) if self.course is None else self.course.resolve(observation, target)
         self.conflicts += conflict
         self.last = "course" if command is not None else "policy"

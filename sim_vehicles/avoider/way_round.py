@@ -1,0 +1,61 @@
+"""A way round the static things a vehicle senses, for a vehicle that has stalled (beyond the paper).
+
+The learned policy and the conflict detection look a couple of seconds ahead: in front of a wall
+of buildings or strong-wind regions between a vehicle and its goal (a pocket of two blocks that
+touch, say) they keep it pressed against the wall, which is a local minimum. PX4's local planner
+searches a small map of what its sensors see; ``way_round`` does the same with the planner's
+own search (Algorithm 1's A*, ``planner.astar``) on a fine grid over the rectangles the vehicle
+senses, inflated by its radius, and returns the first corner of the shortcut path: the point to
+fly to before the goal can be seen. Only the rectangles within sensing range are known, so the
+way is local: from the corner the vehicle looks again.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+from planner.astar import NoPathError, astar, shortcut
+from planner.world import FreeSpace, Grid, clearance_margin
+
+BETA = 0.25  # m: the local grid's cells
+PAD = 10.0  # m of room round the vehicle and its target
+NEAR = 1.0  # m: a corner this close is passed over for the next one
+REACHED = 0.3  # m: a vehicle this close to its corner has reached it
+
+
+def way_round(position: np.ndarray, target: np.ndarray, rects: np.ndarray, radius: float) -> np.ndarray | None:
+    """The first corner of a shortest way from `position` to `target` round `rects` (x0, y0, x1, y1),
+    keeping `radius`; None when the target is in sight, unreachable, or there is nothing to go round."""
+    rects = np.asarray(rects, dtype=float).reshape(-1, 4)
+    if not len(rects):
+        return None
+    lo, hi = np.minimum(position, target) - PAD, np.maximum(position, target) + PAD
+    grid = Grid.over((float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1])), BETA)
+    space = FreeSpace(grid, np.zeros((grid.ny, grid.nx), dtype=bool), radius, rects, clearance_margin(radius, BETA))
+    ends = [_free_point(space, p) for p in (position, target)]
+    if ends[0] is None or ends[1] is None:
+        return None
+    try:
+        path = shortcut(space, astar(space, ends[0], ends[1], search="jps"))
+    except NoPathError:
+        return None
+    if ends[0] != (float(position[0]), float(position[1])):
+        return np.array(ends[0])  # within the clearance of a wall: out to the free point first, and look again from there
+    corners = path.waypoints[1:-1]  # the way's own ends are the vehicle and the target
+    far = corners[np.hypot(*(corners - position).T) > NEAR]
+    return far[0].copy() if len(far) else None
+
+
+def _free_point(space: FreeSpace, point: np.ndarray) -> tuple[float, float] | None:
+    """`point`, or the nearest free cell's centre when it lies within the clearance (a vehicle pressed against a wall)."""
+    if space.point_is_free(float(point[0]), float(point[1])):
+        return float(point[0]), float(point[1])
+    return space.nearest_free(float(point[0]), float(point[1]))
+
+
+@functools.cache
+def warm_up() -> None:
+    """Load the planner's compiled search now, not at the first stall in flight."""
+    way_round(np.zeros(2), np.array([6.0, 0.0]), np.array([[2.0, -2.0, 3.0, 2.0]]), 0.5)

@@ -1,0 +1,50 @@
+"""A way round the static things a stalled vehicle senses (`sim_vehicles.avoider.way_round`, the drl avoider's detour)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from planner.geometry import rectangle_distance
+from sim_vehicles.avoider.env import LEARNER
+from sim_vehicles.avoider.evaluate import run_case
+from sim_vehicles.avoider.regime import Case
+from sim_vehicles.avoider.way_round import way_round
+
+# two blocks that touch: a wall from y = -0.8 to 18.2 with a pocket on its east side
+POCKET = np.array([[-7.0, -0.8, 4.2, 9.1], [-5.2, 6.8, 1.8, 18.2]])
+RADIUS = 0.6
+
+
+def clear_of(points: np.ndarray, rects: np.ndarray, radius: float) -> bool:
+    return bool((rectangle_distance(points, rects) >= radius).all())
+
+
+def test_the_first_corner_is_round_the_wall_and_in_sight():
+    here, goal = np.array([3.5, 12.5]), np.array([-8.8, 12.5])
+    assert not clear_of(np.linspace(here, goal, 200), POCKET, RADIUS)  # the straight line runs into the wall
+    corner = way_round(here, goal, POCKET, RADIUS)
+    assert corner is not None
+    assert corner[1] > POCKET[1, 3]  # at the top of the wall, the short way (not down into the pocket)
+    assert clear_of(corner, POCKET, RADIUS)
+    assert clear_of(np.linspace(here, corner, 200), POCKET, RADIUS)  # flown straight, it keeps the radius
+
+
+def test_nothing_to_go_round_when_the_target_is_in_sight():
+    assert way_round(np.array([3.5, 20.0]), np.array([-8.8, 20.0]), POCKET, RADIUS) is None
+    assert way_round(np.array([3.5, 12.5]), np.array([-8.8, 12.5]), np.zeros((0, 4)), RADIUS) is None
+
+
+def test_a_vehicle_pressed_against_the_wall_is_first_led_out_to_free_space():
+    pressed = np.array([2.45, 12.5])  # 0.65 m from the wall: outside its radius, inside the grid's clearance
+    out = way_round(pressed, np.array([-8.8, 12.5]), POCKET, RADIUS)
+    assert out is not None and np.hypot(*(out - pressed)) < 1.0 and rectangle_distance(out, POCKET).min() > 0.65
+
+
+def test_the_drl_avoider_gets_out_of_the_pocket():
+    # case 47 of the 4-agent test set (seed 7704): the 1 m/s UAV from the east meets the others and ends in the
+    # pocket, where turning left (the detour without a way round) led it down into the pocket until time ran out
+    start = np.array([[-8.7738, -12.4792], [8.7738, -4.1597], [-8.7738, 4.1597], [8.7738, 12.4792]])
+    rects = np.array([[-6.9826, -0.8047, 4.1847, 9.1241], [-5.2375, 6.7847, 1.8192, 18.1738], [-5.5518, -0.5654, 5.3445, 8.8849]])
+    case = Case(start, start * [-1.0, 1.0], np.array([5.0, 5.0, 5.0, 1.0]), np.full(4, RADIUS), np.full(4, LEARNER), rects)
+    result = run_case(case, "drl", 0.05)
+    assert result["outcome"] == "success"
