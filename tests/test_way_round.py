@@ -8,7 +8,8 @@ from planner.geometry import rectangle_distance
 from sim_vehicles.avoider.env import LEARNER
 from sim_vehicles.avoider.evaluate import run_case
 from sim_vehicles.avoider.regime import Case
-from sim_vehicles.avoider.way_round import way_round
+from sim_vehicles.avoider.base import NeighbourList, Observation
+from sim_vehicles.avoider.way_round import sensed_obstacles, way_round
 
 # two blocks that touch: a wall from y = -0.8 to 18.2 with a pocket on its east side
 POCKET = np.array([[-7.0, -0.8, 4.2, 9.1], [-5.2, 6.8, 1.8, 18.2]])
@@ -48,3 +49,16 @@ def test_the_drl_avoider_gets_out_of_the_pocket():
     case = Case(start, start * [-1.0, 1.0], np.array([5.0, 5.0, 5.0, 1.0]), np.full(4, RADIUS), np.full(4, LEARNER), rects)
     result = run_case(case, "drl", 0.05)
     assert result["outcome"] == "success"
+
+
+def test_a_vehicle_parked_by_the_wall_is_part_of_the_map():
+    # parked at (-6, -1) next to the block's corner (-5.5, 0.2): the gap between them is too narrow to pass
+    near = NeighbourList(np.array([[-6.0, -1.0], [-2.0, -3.0]]), np.array([[0.0, 0.0], [1.0, 0.0]]), np.full(2, RADIUS), ["vehicle"] * 2)
+    block = np.array([[-5.5, 0.2, -0.1, 3.3]])
+    obs = Observation(np.array([-4.2, -1.6]), np.zeros(2), RADIUS, 1.0, 0.0, np.array([-6.6, 4.6]), True, 0.05, near, block)
+    obstacles = sensed_obstacles(obs)
+    np.testing.assert_allclose(obstacles, [block[0], [-6.6, -1.6, -5.4, -0.4]])  # the mover is not an obstacle
+    corner = way_round(obs.position, obs.waypoint, obstacles, RADIUS)
+    assert corner is not None and corner[1] < -1.0 - 2 * RADIUS  # round the parked vehicle's far side
+    bare = Observation(obs.position, obs.velocity, RADIUS, 1.0, 0.0, obs.waypoint, True, 0.05, near)
+    assert len(sensed_obstacles(bare)) == 0  # no building or strong wind in sight: nothing to go round

@@ -29,6 +29,7 @@ flight never imports torch); training and the benchmark use the ``.pt`` files.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -41,7 +42,7 @@ from sim_vehicles.avoider.course import ClearCourse
 from sim_vehicles.avoider.inference import ACTIONS, NumpyPolicy
 from sim_vehicles.avoider.observation import build, in_seconds
 from sim_vehicles.avoider.safety import SafetyFilter
-from sim_vehicles.avoider.way_round import REACHED, way_round
+from sim_vehicles.avoider.way_round import REACHED, sensed_obstacles, way_round
 from sim_vehicles.avoider.way_round import warm_up as way_round_warm_up
 
 SHIPPED = Path(__file__).resolve().parent / "weights"
@@ -93,9 +94,10 @@ class Detour:
     via: np.ndarray | None = None  # the corner of a way round static things, while it is flown to
 
     def target(self, position: np.ndarray, waypoint: np.ndarray, shown: np.ndarray, elapsed: float,
-               rects: np.ndarray = np.zeros((0, 4)), radius: float = 0.0, speed: float = 1.0) -> np.ndarray:
-        """The goal to show the policy instead of `shown` (the waypoint or its pursuit point), given the
-        static rectangles the vehicle senses and its radius and preferred speed."""
+               obstacles: Callable[[], np.ndarray] = lambda: np.zeros((0, 4)), radius: float = 0.0, speed: float = 1.0) -> np.ndarray:
+        """The goal to show the policy instead of `shown` (the waypoint or its pursuit point), given what a way
+        round must keep clear of (``way_round.sensed_obstacles``, asked only when one is searched) and the
+        vehicle's radius and preferred speed."""
         key = (float(waypoint[0]), float(waypoint[1]))
         distance = float(np.hypot(*(waypoint - position)))
         if key != self.waypoint:
@@ -109,7 +111,7 @@ class Detour:
         if reached or (self.remaining <= 0 and self.stalled >= self.patience):
             # a corner reached leads to the next one, if the target is still out of sight
             self.remaining, self.stalled = (0.0 if reached else self.length), 0.0
-            self.via = way_round(position, shown, rects, radius)
+            self.via = way_round(position, shown, obstacles(), radius)
             if self.via is not None:
                 self.remaining = max(self.length, 2 * float(np.hypot(*(self.via - position))) / max(speed, 1e-6))
             if reached:
@@ -173,7 +175,7 @@ class DrlPolicy:
             target = pursuit_target(observation.position, observation.leg_start, target)
         if self.detour is not None:
             target = self.detour.target(observation.position, observation.waypoint, target, min(self._since, period),
-                                        observation.blocked_rects, observation.radius, observation.max_speed)
+                                        lambda: sensed_obstacles(observation), observation.radius, observation.max_speed)
         command, conflict = (None, True) if self.course is None else self.course.resolve(observation, target)
         self.conflicts += conflict
         self.last = "course" if command is not None else "policy"

@@ -18,6 +18,8 @@ import numpy as np
 
 from planner.astar import NoPathError, astar, shortcut
 from planner.world import FreeSpace, Grid, clearance_margin
+from sim_vehicles.avoider.base import Observation
+from sim_vehicles.avoider.safety import STOPPED_SPEED
 
 BETA = 0.25  # m: the local grid's cells
 PAD = 10.0  # m of room round the vehicle and its target
@@ -46,6 +48,19 @@ def way_round(position: np.ndarray, target: np.ndarray, rects: np.ndarray, radiu
     corners = path.waypoints[1:-1]  # the way's own ends are the vehicle and the target
     far = corners[np.hypot(*(corners - position).T) > NEAR]
     return far[0].copy() if len(far) else None
+
+
+def sensed_obstacles(obs: Observation) -> np.ndarray:
+    """What a way round must keep clear of, as rectangles: the static ones the vehicle senses and, when
+    there are any, the vehicles stopped near it (squares of their radius: a UAV parked at its goal by a
+    building can close the only gap). With no static rectangle in sight there is nothing to go round."""
+    rects = obs.blocked_rects
+    if not len(rects):
+        return rects
+    n = obs.arrays
+    stopped = ~n.static & (n.speed_sq <= STOPPED_SPEED**2)
+    p, r = n.position[stopped], n.radius[stopped, None]
+    return np.vstack([rects, np.column_stack([p - r, p + r])])
 
 
 def _free_point(space: FreeSpace, point: np.ndarray) -> tuple[float, float] | None:
