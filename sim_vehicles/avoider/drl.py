@@ -41,6 +41,7 @@ from sim_vehicles.avoider.base import Command, Observation
 from sim_vehicles.avoider.course import ClearCourse
 from sim_vehicles.avoider.inference import ACTIONS, NumpyPolicy
 from sim_vehicles.avoider.observation import build, in_seconds
+from sim_vehicles.avoider.observation import warm_up as observation_warm_up
 from sim_vehicles.avoider.safety import SafetyFilter
 from sim_vehicles.avoider.way_round import REACHED, sensed_obstacles, way_round
 from sim_vehicles.avoider.way_round import warm_up as way_round_warm_up
@@ -162,7 +163,7 @@ class DrlPolicy:
         self.drawn = 0  # decisions the policy made (the others were clear courses)
         self.conflicts = 0  # decisions whose straight course was in conflict (all of them for the bare policy)
         self.last = "policy"  # who made the last decision: "policy" or "course"
-        build(np.zeros(2), 0.0, np.ones(2), 1.0, 0.5, np.ones((1, 2)), np.zeros((1, 2)), np.ones(1), 1.0)  # compiled now, as the forward pass
+        observation_warm_up()  # compiled now, as the forward pass
 
     def decide(self, observation: Observation) -> Command:
         self._since += observation.dt

@@ -15,6 +15,7 @@ same under that scaling at a fixed decision period). A policy trained so flies a
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numba
@@ -80,6 +81,13 @@ def _others_rows(position, others_p, others_v, others_r, radius, c, s, sensing_r
         rows[row, 5] = others_r[j] + radius  # combined radius
         rows[row, 6] = dist[j] - rows[row, 5]  # gap
     return rows
+
+
+@functools.cache
+def warm_up() -> None:
+    """Compile (or load from numba's cache) ``build``'s kernel now, once per process, not at a vehicle's
+    first neighbour in flight."""
+    build(np.zeros(2), 0.0, np.ones(2), 1.0, 0.5, np.ones((1, 2)), np.zeros((1, 2)), np.ones(1), 1.0)
 
 
 def in_seconds(host: np.ndarray, others: np.ndarray, pref_speed: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
