@@ -244,6 +244,9 @@ def add_avoider_commands(p: argparse.ArgumentParser) -> None:
     distill_p.add_argument("--init", default=None, metavar="WEIGHTS",
                            help="the network to start from (default: the regime's shipped bare policy); ignored when resuming")
     distill_p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    distill_p.add_argument("--epochs", type=int, default=3, help="passes over every label so far in each round (default 3)")
+    distill_p.add_argument("--override-weight", type=float, default=1.0, metavar="W",
+                           help="weight of the labels where the teacher's safety filter overrode its policy (default 1)")
     add_regime_options(distill_p, "distill for")
     distill_p.add_argument("--quiet", action="store_true")
     eval_p = sub.add_parser("eval", help="evaluate a policy on a case file")
@@ -344,12 +347,15 @@ def _distill(args: argparse.Namespace, argv: list[str]) -> int:
     init = Path(args.init) if args.init else weights_for(course=False, regime=args.regime).with_suffix(".pt")
     if not init.is_file():
         raise ValueError(f"--init {init}: no such weights file")
-    if min(args.rounds, args.steps, args.envs, args.threads) < 1:
-        raise ValueError("--rounds, --steps, --envs and --threads must be at least 1")
+    if min(args.rounds, args.steps, args.envs, args.threads, args.epochs) < 1:
+        raise ValueError("--rounds, --steps, --envs, --threads and --epochs must be at least 1")
+    if not args.override_weight > 0:
+        raise ValueError(f"--override-weight {args.override_weight}: must be positive")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "provenance.json").write_text(json.dumps(_provenance(argv), indent=2))
-    cfg = DistillConfig(rounds=args.rounds, steps=args.steps, envs=args.envs, seed=args.seed, threads=args.threads)
+    cfg = DistillConfig(rounds=args.rounds, steps=args.steps, envs=args.envs, seed=args.seed, threads=args.threads,
+                        epochs=args.epochs, override_weight=args.override_weight)
     checkpoint = distill(out, regime, cfg, init, progress=(lambda _: None) if args.quiet else print)
     print(f"checkpoint {checkpoint}; snapshots {out / 'snapshots'}; log {out / 'log.csv'}")
     return 0

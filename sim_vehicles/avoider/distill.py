@@ -44,11 +44,13 @@ class DistillConfig:
     lr: float = 3e-4
     seed: int = 31
     threads: int = 1
+    override_weight: float = 1.0  # weight of a label where the teacher's safety filter overrode its policy
 
 
 class Teachers:
     """One ``drl`` avoider per agent slot of an environment, renewed with each new case; ``conflict`` marks
-    the learners whose straight course was in conflict at the last ``commands``."""
+    the learners whose straight course was in conflict at the last ``commands``, ``overridden`` those
+    whose safety filter replaced the policy's command."""
 
     def __init__(self, env: MultiAgentEnv, seed: int) -> None:
         self.env, self.seed = env, seed
@@ -56,6 +58,7 @@ class Teachers:
         self._cases = [None] * env.E
         self._avoiders: dict[tuple[int, int], object] = {}
         self.conflict = np.zeros((env.E, env.N), dtype=bool)
+        self.overridden = np.zeros((env.E, env.N), dtype=bool)
 
     def commands(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(learner mask, speed, heading), each (E, N): what the whole avoider commands every learner now."""
@@ -63,6 +66,7 @@ class Teachers:
         learner = env.active & (env.kind == LEARNER)
         speed, heading = np.zeros((env.E, env.N)), np.zeros((env.E, env.N))
         self.conflict = np.zeros((env.E, env.N), dtype=bool)
+        self.overridden = np.zeros((env.E, env.N), dtype=bool)
         rect_points = env.rect_points()
         for e in range(env.E):
             case = env.goal[e].tobytes()
@@ -73,16 +77,19 @@ class Teachers:
                                                     temperature=0.0, detour=False)
         for e, i in zip(*np.nonzero(learner)):
             a = self._avoiders[e, i]
-            before = a.inner.conflicts
+            conflicts, overrides = a.inner.conflicts, a.overrides
             command = a.decide(env._observation(e, i, rect_points))
-            self.conflict[e, i] = a.inner.conflicts > before
+            self.conflict[e, i] = a.inner.conflicts > conflicts
+            self.overridden[e, i] = a.overrides > overrides
             speed[e, i], heading[e, i] = command.speed, command.heading
         return learner, speed, heading
 
 
-def labelled_steps(env: MultiAgentEnv, teachers: Teachers, student: PolicyNetwork | None, steps: int) -> dict[str, np.ndarray]:
-    """`steps` of the environment: the teacher's label for every learner's decision; the student flies
-    (the most likely action) unless it is None, then the teacher does."""
+def labelled_steps(env: MultiAgentEnv, teachers: Teachers, student: PolicyNetwork | None, steps: int,
+                   override_weight: float = 1.0) -> dict[str, np.ndarray]:
+    """`steps` of the environment: the teacher's label (and its weight: `override_weight` where the teacher's
+    filter overrode its policy, else 1) for every learner's decision; the student flies (the most likely
+    action) unless it is None, then the teacher does."""
     normalised = bool(student.speed_normalised) if student is not None else env.regime.speed_normalised
     data = []
     for _ in range(steps):
@@ -91,7 +98,8 @@ def labelled_steps(env: MultiAgentEnv, teachers: Teachers, student: PolicyNetwor
         velocity = np.stack([speed * np.cos(heading), speed * np.sin(heading)], axis=-1)
         label = nearest_action(velocity.reshape(-1, 2), env.heading.reshape(-1), env.speed.reshape(-1)).reshape(env.E, env.N)
         keep = learner & (teachers.conflict | (env.rng.random(learner.shape) < 0.1))  # the encounters, and a tenth of the rest
-        data.append({"host": host[keep], "others": other[keep], "counts": count[keep], "labels": label[keep]})
+        weight = np.where(teachers.overridden, override_weight, 1.0)
+        data.append({"host": host[keep], "others": other[keep], "counts": count[keep], "labels": label[keep], "weights": weight[keep]})
         if student is None:
             env.step(label, (learner, speed, heading))
             continue
@@ -108,7 +116,8 @@ def _merge(data: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     width = max(d["others"].shape[1] for d in data)
     return {"host": np.concatenate([d["host"] for d in data]),
             "others": np.concatenate([np.pad(d["others"], ((0, 0), (0, width - d["others"].shape[1]), (0, 0))) for d in data]),
-            "counts": np.concatenate([d["counts"] for d in data]), "labels": np.concatenate([d["labels"] for d in data])}
+            "counts": np.concatenate([d["counts"] for d in data]), "labels": np.concatenate([d["labels"] for d in data]),
+            "weights": np.concatenate([d.get("weights", np.ones(len(d["labels"]))) for d in data])}
 
 
 def distill(out: Path, regime: Regime, cfg: DistillConfig, init: Path, progress=print) -> Path:
@@ -126,13 +135,14 @@ def distill(out: Path, regime: Regime, cfg: DistillConfig, init: Path, progress=
         net.load_state_dict(state["net"])
         done = state["round"]
         with np.load(labels) as stored:
-            data = [{k: stored[k] for k in ("host", "others", "counts", "labels")}]
+            data = [{k: stored[k] for k in ("host", "others", "counts", "labels", "weights") if k in stored}]
     for round_ in range(done, cfg.rounds):
         began = time.time()
         rng = np.random.default_rng([cfg.seed, round_])
         for agents in cfg.agents:
             env = MultiAgentEnv(cfg.envs, agents, rng, regime)
-            data.append(labelled_steps(env, Teachers(env, cfg.seed + round_), None if round_ == 0 else net.eval(), cfg.steps))
+            data.append(labelled_steps(env, Teachers(env, cfg.seed + round_), None if round_ == 0 else net.eval(), cfg.steps,
+                                       cfg.override_weight))
         data = [_merge(data)]
         net.train()
         accuracy = warm_start(net, data[0], epochs=cfg.epochs, lr=cfg.lr, rng=rng)

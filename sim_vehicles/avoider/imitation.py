@@ -74,14 +74,16 @@ def demonstrations(envs: int, agents: int, steps: int, rng: np.random.Generator)
 
 def warm_start(net: PolicyNetwork, data: dict[str, np.ndarray], epochs: int = 4, batch: int = 1024, lr: float = 1e-3,
                rng: np.random.Generator | None = None) -> float:
-    """Fit the policy head to the demonstrated actions; returns the final training accuracy."""
+    """Fit the policy head to the demonstrated actions (each weighted by `data["weights"]`, if given); returns
+    the final training accuracy."""
     rng = rng or np.random.default_rng(0)
     optim = torch.optim.Adam(net.parameters(), lr=lr)
     host = torch.as_tensor(data["host"], dtype=torch.float32)
     others = torch.as_tensor(data["others"], dtype=torch.float32)
     counts = torch.as_tensor(data["counts"])
     labels = torch.as_tensor(data["labels"])
-    loss_fn = nn.CrossEntropyLoss()
+    weights = torch.as_tensor(data["weights"], dtype=torch.float32) if "weights" in data else torch.ones(len(labels))
+    loss_fn = nn.CrossEntropyLoss(reduction="none")
     correct = 0
     for _ in range(epochs):
         order = torch.as_tensor(rng.permutation(len(labels)))
@@ -89,7 +91,7 @@ def warm_start(net: PolicyNetwork, data: dict[str, np.ndarray], epochs: int = 4,
         for start in range(0, len(labels), batch):
             idx = order[start:start + batch]
             logits, _ = net(host[idx], others[idx], counts[idx])
-            loss = loss_fn(logits, labels[idx])
+            loss = (loss_fn(logits, labels[idx]) * weights[idx]).sum() / weights[idx].sum()
             optim.zero_grad()
             loss.backward()
             optim.step()
