@@ -122,6 +122,10 @@ class Detour:
             return shown
         self.remaining -= elapsed
         self.best = min(self.best, distance)
+        if self.remaining <= 0:
+            # the detour is over: patience counts again from where it left the vehicle (measured from the
+            # best distance before it, a vehicle pushed back from near its goal detoured again and again)
+            self.best, self.stalled = distance, 0.0
         if self.via is not None:
             return self.via
         c, s = math.cos(self.angle), math.sin(self.angle)
@@ -177,7 +181,8 @@ class DrlPolicy:
         if self.detour is not None:
             target = self.detour.target(observation.position, observation.waypoint, target, min(self._since, period),
                                         lambda: sensed_obstacles(observation), observation.radius, observation.max_speed)
-        command, conflict = (None, True) if self.course is None else self.course.resolve(observation, target)
+        at_corner = self.detour is not None and self.detour.via is not None
+        command, conflict = (None, True) if self.course is None else self.course.resolve(observation, target, at_corner)
         self.conflicts += conflict
         self.last = "course" if command is not None else "policy"
         if command is None:

@@ -246,7 +246,8 @@ class SafetyFilter:
         speeds = CHECKED_SPEEDS * max(wanted.speed, 0.25 * observation.max_speed)
         speeds[0] = wanted.speed
         velocities = turned(CHECKED_UNITS, wanted.heading) * speeds[:, None]
-        conflict = self._first_conflict(observation, ConflictGeometry.of(observation, self.margin), velocities, ESCAPE * look)
+        geometry = ConflictGeometry.of(observation, self.margin)
+        conflict = self._first_conflict(observation, geometry, velocities, ESCAPE * look)
         if conflict[0] > horizon:
             return wanted
         self.overrides += 1
@@ -254,11 +255,25 @@ class SafetyFilter:
         self.overridden[maker] = self.overridden.get(maker, 0) + 1
         # a replacement must stay clear for twice the horizon where one can: one clear for just the
         # horizon may only postpone the conflict (slowing down before a head-on mover)
-        safe = np.flatnonzero(conflict[1:] > min(ESCAPE * look, arrival))
+        escape = min(ESCAPE * look, arrival)
+        safe = np.flatnonzero(conflict[1:] > escape)
+        if not len(safe) and wanted.speed < observation.max_speed:
+            # the candidates are fractions of the wanted speed; a vehicle that slowed down may have to
+            # speed up again to get out of a mover's way (a 1.6 m/s mover catches a 2.6 m/s UAV fleeing at half speed)
+            faster = self._faster(observation, geometry, wanted, look, escape)
+            if faster is not None:
+                return faster
         if not len(safe):
             safe = np.flatnonzero(conflict[1:] > horizon)
         best = 1 + (int(safe[0]) if len(safe) else int(np.argmax(conflict[1:])))  # candidates are ordered by preference
         return Command(float(speeds[best]), wanted.heading + float(CHECKED_TURNS[best]))
+
+    def _faster(self, obs: Observation, geometry: "ConflictGeometry", wanted: Command, look: float, escape: float) -> Command | None:
+        """The preferred moving candidate at fractions of the full speed that stays clear for `escape`, if any."""
+        speeds = CANDIDATE_SPEEDS[:-1] * obs.max_speed  # the last candidate stops
+        velocities = turned(CHECKED_UNITS[1:-1], wanted.heading) * speeds[:, None]
+        clear = np.flatnonzero(self._first_conflict(obs, geometry, velocities, ESCAPE * look) > escape)
+        return Command(float(speeds[clear[0]]), wanted.heading + float(CANDIDATE_TURNS[clear[0]])) if len(clear) else None
 
     @staticmethod
     def _arrival(obs: Observation, wanted: Command) -> float:

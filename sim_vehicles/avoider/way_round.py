@@ -29,11 +29,15 @@ REACHED = 0.3  # m: a vehicle this close to its corner has reached it
 
 def way_round(position: np.ndarray, target: np.ndarray, rects: np.ndarray, radius: float) -> np.ndarray | None:
     """The first corner of a shortest way from `position` to `target` round `rects` (x0, y0, x1, y1),
-    keeping `radius`; None when the target is in sight, unreachable, or there is nothing to go round."""
+    keeping `radius` (to the free point nearest the target when it lies within a rectangle's clearance); None
+    when the target is in sight, unreachable, or there is nothing to go round."""
     rects = np.asarray(rects, dtype=float).reshape(-1, 4)
     if not len(rects):
         return None
-    lo, hi = np.minimum(position, target) - PAD, np.maximum(position, target) + PAD
+    # the grid's cells lie on one lattice wherever the vehicle is, so the free cell nearest it does not
+    # jump from side to side as it moves (a vehicle within the clearance was led back and forth)
+    lo = np.floor((np.minimum(position, target) - PAD) / BETA) * BETA
+    hi = np.ceil((np.maximum(position, target) + PAD) / BETA) * BETA
     grid = Grid.over((float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1])), BETA)
     space = FreeSpace(grid, np.zeros((grid.ny, grid.nx), dtype=bool), radius, rects, clearance_margin(radius, BETA))
     ends = [_free_point(space, p) for p in (position, target)]
@@ -46,8 +50,25 @@ def way_round(position: np.ndarray, target: np.ndarray, rects: np.ndarray, radiu
     if ends[0] != (float(position[0]), float(position[1])):
         return np.array(ends[0])  # within the clearance of a wall: out to the free point first, and look again from there
     corners = path.waypoints[1:-1]  # the way's own ends are the vehicle and the target
-    far = corners[np.hypot(*(corners - position).T) > NEAR]
-    return far[0].copy() if len(far) else None
+    if ends[1] != (float(target[0]), float(target[1])):
+        # a target within the clearance (a pursuit point inside a building) is flown to as the free point
+        # nearest it: the vehicle follows the wall, where the target itself would press it into the wall
+        corners = path.waypoints[1:]
+    return _first_corner(space, position, corners)
+
+
+def _first_corner(space: FreeSpace, position: np.ndarray, corners: np.ndarray) -> np.ndarray | None:
+    """The first of `corners` to fly to: one within NEAR is passed over for the next, if that is in sight
+    (a corner just missed is not skipped when the way on cuts the block's edge)."""
+    here = (float(position[0]), float(position[1]))
+    for k, corner in enumerate(corners):
+        if np.hypot(*(corner - position)) > NEAR:
+            return corner.copy()
+        if k + 1 == len(corners):
+            return None
+        if not space.segment_is_free(here, (float(corners[k + 1][0]), float(corners[k + 1][1]))):
+            return corner.copy()  # near, but the way on is not in sight from here
+    return None
 
 
 def sensed_obstacles(obs: Observation) -> np.ndarray:
