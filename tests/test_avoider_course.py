@@ -63,3 +63,14 @@ def test_a_wall_ahead_turns_it_and_a_goal_reached_first_does_not():
     # a parked vehicle beyond the final waypoint does not count: the vehicle stops first
     beyond = Neighbour(np.array([2.5, 0.0]), np.zeros(2), 0.5, "vehicle")
     assert course.command(observation([beyond], waypoint=(1.0, 0.0)), np.array([1.0, 0.0])).heading == 0.0
+
+
+def test_the_course_to_a_detours_corner_is_looked_at_no_farther_than_the_corner():
+    # a vehicle parked 1.5 m beyond the corner: flown on past it, the course would meet it; but the vehicle
+    # turns at the corner, so the course is clear
+    parked = Neighbour(np.array([5.5, 0.0]), np.zeros(2), RADIUS)
+    obs = Observation(np.zeros(2), np.zeros(2), RADIUS, 3.0, 0.0, np.array([10.0, 10.0]), True, 0.05, (parked,))
+    course, corner = ClearCourse(turn_round_static=False), np.array([4.0, 0.0])
+    assert course.resolve(obs, corner) == (None, True)
+    command, conflict = course.resolve(obs, corner, turn_at_target=True)
+    assert not conflict and command.heading == pytest.approx(0.0) and command.speed == pytest.approx(3.0)

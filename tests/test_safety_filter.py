@@ -80,3 +80,27 @@ def test_conflict_times_for_many_candidates_match_the_plain_quadratic():
         else:
             expected = time_to_conflict(np.broadcast_to(n.position, rel_v.shape), rel_v, geometry.reach[j])
         np.testing.assert_allclose(times[:, j], expected, rtol=1e-9, atol=1e-12)
+
+
+class HalfSpeedAhead:
+    """An inner avoider that flies straight on at half the vehicle's speed."""
+
+    name = "half"
+
+    def decide(self, obs: Observation):
+        from sim_vehicles.avoider import Command
+
+        return Command(0.5 * obs.max_speed, 0.0)
+
+
+def test_a_vehicle_that_slowed_down_may_speed_up_to_get_out_of_a_movers_way():
+    # a 1.6 m/s mover 0.2 m behind a 2.6 m/s UAV that flies on at 1.3 m/s: at half speed or less every way
+    # is caught within the look, at full speed straight on it gets away
+    mover = Neighbour(np.array([-1.4, 0.0]), np.array([1.6, 0.0]), 0.6, "obstacle")
+    obs = Observation(np.zeros(2), np.array([1.3, 0.0]), 0.6, 2.6, 0.0, np.array([30.0, 0.0]), False, 0.05, (mover,))
+    f = SafetyFilter(HalfSpeedAhead(), dodge=True)
+    command = f.decide(obs)
+    assert f.overrides == 1 and command.speed > 1.3
+    velocity = np.array([[command.speed * math.cos(command.heading), command.speed * math.sin(command.heading)]])
+    escape = 2 * f.horizon_for(obs)
+    assert time_to_conflict(mover.position[None], mover.velocity - velocity, 1.2 + f.margin)[0] > escape

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from planner.geometry import rectangle_distance
 from sim_vehicles.avoider.env import LEARNER
@@ -62,3 +63,32 @@ def test_a_vehicle_parked_by_the_wall_is_part_of_the_map():
     assert corner is not None and corner[1] < -1.0 - 2 * RADIUS  # round the parked vehicle's far side
     bare = Observation(obs.position, obs.velocity, RADIUS, 1.0, 0.0, obs.waypoint, True, 0.05, near)
     assert len(sensed_obstacles(bare)) == 0  # no building or strong wind in sight: nothing to go round
+
+
+def test_the_lead_out_point_stays_put_as_the_vehicle_moves():
+    # two nearby positions inside the clearance of a wall: the same free cell leads both out (the local grid
+    # once moved with the vehicle, and the nearest free cell jumped from one side of it to the other)
+    wall, goal = np.array([[0.0, -5.0, 2.0, 5.0]]), np.array([6.0, 0.0])
+    first = way_round(np.array([-0.66, 0.03]), goal, wall, RADIUS)
+    second = way_round(np.array([-0.70, 0.06]), goal, wall, RADIUS)
+    assert first is not None and second is not None
+    np.testing.assert_allclose(first, second)
+
+
+def test_a_target_inside_a_block_is_flown_to_along_the_wall():
+    # the pursuit point of a leg through a building lies inside it: the vehicle is led along the wall to the
+    # free point nearest it (once it was shown nothing, and the target pressed it into the wall)
+    wall, here, inside = np.array([[-10.0, 0.0, 10.0, 4.0]]), np.array([-5.0, -1.5]), np.array([3.0, 1.0])
+    along = way_round(here, inside, wall, RADIUS)
+    assert along is not None
+    assert along[0] == pytest.approx(3.0, abs=0.25) and -1.5 < along[1] < -RADIUS
+    assert clear_of(np.linspace(here, along, 200), wall, RADIUS)
+
+
+def test_a_near_corner_is_kept_when_the_way_on_cuts_the_block():
+    # just past the block's south-east corner, the next corner (south-west) is not in sight: cutting across
+    # would graze the block, so the near corner comes first
+    block, here = np.array([[0.0, 0.0, 4.0, 4.0]]), np.array([4.85, -0.1])
+    corner = way_round(here, np.array([-2.0, 2.0]), block, RADIUS)
+    assert corner is not None and np.hypot(*(corner - here)) < 1.0
+    assert clear_of(np.linspace(here, corner, 200), block, RADIUS)
