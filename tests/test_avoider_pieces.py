@@ -243,7 +243,6 @@ def test_a_stalled_vehicle_is_shown_its_goal_turned_left_for_a_while():
     assert math.atan2(turned[1], turned[0]) == pytest.approx(math.radians(75)) and np.hypot(*turned) == pytest.approx(5.0)
     later = [detour.target(here, waypoint, waypoint, 0.1) for _ in range(6)]
     np.testing.assert_allclose(later[-1], waypoint)  # the detour lasts `length`, then the goal is shown again
-    assert detour.stalled == pytest.approx(0.1) and detour.best == pytest.approx(5.0)  # and patience counts from its end
     progressed = detour.target(np.array([1.0, 0.0]), waypoint, waypoint, 0.1)
     np.testing.assert_allclose(progressed, waypoint)
     assert detour.stalled == 0.0  # getting closer restarts the patience

@@ -122,10 +122,6 @@ class Detour:
             return shown
         self.remaining -= elapsed
         self.best = min(self.best, distance)
-        if self.remaining <= 0:
-            # the detour is over: patience counts again from where it left the vehicle (measured from the
-            # best distance before it, a vehicle pushed back from near its goal detoured again and again)
-            self.best, self.stalled = distance, 0.0
         if self.via is not None:
             return self.via
         c, s = math.cos(self.angle), math.sin(self.angle)
