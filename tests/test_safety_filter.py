@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from sim_vehicles.avoider import Neighbour, Observation, SafetyFilter, StraightAvoider
+from sim_vehicles.avoider import Command, Neighbour, Observation, SafetyFilter, StraightAvoider
 from sim_vehicles.avoider.safety import ConflictGeometry, time_to_conflict
 
 
@@ -87,9 +87,7 @@ class HalfSpeedAhead:
 
     name = "half"
 
-    def decide(self, obs: Observation):
-        from sim_vehicles.avoider import Command
-
+    def decide(self, obs: Observation) -> Command:
         return Command(0.5 * obs.max_speed, 0.0)
 
 

@@ -54,14 +54,15 @@ class ClearCourse:
         `turn_at_target`: the target is a corner the vehicle turns at (a detour's way round), so the course is
         looked at no farther than it (beyond, it may run into what the corner leads round)."""
         gap = target - obs.position
-        if math.hypot(gap[0], gap[1]) < 1e-9:
+        to_target = math.hypot(gap[0], gap[1])
+        if to_target < 1e-9:
             return None, False
         to_waypoint = math.hypot(*(obs.waypoint - obs.position))
         speed = min(obs.max_speed, to_waypoint / obs.dt)
         course = math.atan2(gap[1], gap[0])
         look = min(self.horizon, to_waypoint / max(speed, 1e-9)) if obs.final_waypoint else self.horizon
         if turn_at_target:
-            look = min(look, math.hypot(gap[0], gap[1]) / max(speed, 1e-9))
+            look = min(look, to_target / max(speed, 1e-9))
         if not obs.neighbours and not len(obs.blocked_rects):
             return Command(speed, course), False
         units = UNITS if self.turn_round_static else UNITS[:1]  # without turns of its own only the straight course matters

@@ -49,12 +49,11 @@ def way_round(position: np.ndarray, target: np.ndarray, rects: np.ndarray, radiu
         return None
     if ends[0] != (float(position[0]), float(position[1])):
         return np.array(ends[0])  # within the clearance of a wall: out to the free point first, and look again from there
-    corners = path.waypoints[1:-1]  # the way's own ends are the vehicle and the target
-    if ends[1] != (float(target[0]), float(target[1])):
-        # a target within the clearance (a pursuit point inside a building) is flown to as the free point
-        # nearest it: the vehicle follows the wall, where the target itself would press it into the wall
-        corners = path.waypoints[1:]
-    return _first_corner(space, position, corners)
+    # the way's own ends are the vehicle and the target; but a target within the clearance (a pursuit point
+    # inside a building) is flown to as the free point nearest it, so the vehicle follows the wall, where the
+    # target itself would press it into the wall
+    target_moved = ends[1] != (float(target[0]), float(target[1]))
+    return _first_corner(space, position, path.waypoints[1:] if target_moved else path.waypoints[1:-1])
 
 
 def _first_corner(space: FreeSpace, position: np.ndarray, corners: np.ndarray) -> np.ndarray | None:
