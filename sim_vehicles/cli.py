@@ -247,6 +247,11 @@ def add_avoider_commands(p: argparse.ArgumentParser) -> None:
     distill_p.add_argument("--epochs", type=int, default=3, help="passes over every label so far in each round (default 3)")
     distill_p.add_argument("--override-weight", type=float, default=1.0, metavar="W",
                            help="weight of the labels where the teacher's safety filter overrode its policy (default 1)")
+    distill_p.add_argument("--teacher", choices=("drl", "geometric"), default="drl",
+                           help="drl: the drl avoider (default); geometric: its course turning round every conflict itself")
+    distill_p.add_argument("--course", action="store_true",
+                           help="the student flies behind the drl avoider's course and learns only the decisions in conflict "
+                                "(the network of drl; --init defaults to its shipped weights)")
     add_regime_options(distill_p, "distill for")
     distill_p.add_argument("--quiet", action="store_true")
     eval_p = sub.add_parser("eval", help="evaluate a policy on a case file")
@@ -344,7 +349,7 @@ def _distill(args: argparse.Namespace, argv: list[str]) -> int:
     from sim_vehicles.avoider.drl import weights_for
 
     regime = _regime(args)  # a bad --scenario is refused before anything is written
-    init = Path(args.init) if args.init else weights_for(course=False, regime=args.regime).with_suffix(".pt")
+    init = Path(args.init) if args.init else weights_for(course=args.course, regime=args.regime).with_suffix(".pt")
     if not init.is_file():
         raise ValueError(f"--init {init}: no such weights file")
     if min(args.rounds, args.steps, args.envs, args.threads, args.epochs) < 1:
@@ -355,7 +360,7 @@ def _distill(args: argparse.Namespace, argv: list[str]) -> int:
     out.mkdir(parents=True, exist_ok=True)
     (out / "provenance.json").write_text(json.dumps(_provenance(argv), indent=2))
     cfg = DistillConfig(rounds=args.rounds, steps=args.steps, envs=args.envs, seed=args.seed, threads=args.threads,
-                        epochs=args.epochs, override_weight=args.override_weight)
+                        epochs=args.epochs, override_weight=args.override_weight, teacher=args.teacher, course=args.course)
     checkpoint = distill(out, regime, cfg, init, progress=(lambda _: None) if args.quiet else print)
     print(f"checkpoint {checkpoint}; snapshots {out / 'snapshots'}; log {out / 'log.csv'}")
     return 0

@@ -74,3 +74,17 @@ def test_the_course_to_a_detours_corner_is_looked_at_no_farther_than_the_corner(
     assert course.resolve(obs, corner) == (None, True)
     command, conflict = course.resolve(obs, corner, turn_at_target=True)
     assert not conflict and command.heading == pytest.approx(0.0) and command.speed == pytest.approx(3.0)
+
+
+def test_the_geometric_course_turns_round_a_mover_too():
+    # distill's geometric teacher: the smallest left turn clear of the mover for the horizon, at the preferred speed
+    head_on = Neighbour(np.array([3.0, 0.0]), np.array([-1.0, 0.0]), 0.5, "vehicle")
+    geometric = ClearCourse(turn_round_movers=True)
+    command, conflict = geometric.resolve(observation([head_on]), np.array([10.0, 0.0]))
+    assert conflict and command.heading > 0 and command.speed == SPEED
+    reach = RADIUS + 0.5 + geometric.margin
+    clears = lambda heading: time_to_conflict(head_on.position[None], (head_on.velocity - SPEED * np.array(  # noqa: E731
+        [math.cos(heading), math.sin(heading)]))[None], reach)[0] > geometric.horizon
+    assert clears(command.heading) and not clears(command.heading - math.radians(15))
+    # and with the policy's course (the UAV regime's: nothing turned round) the same encounter is the policy's
+    assert ClearCourse(turn_round_static=False).resolve(observation([head_on]), np.array([10.0, 0.0])) == (None, True)

@@ -3,14 +3,19 @@
 from __future__ import annotations
 
 import csv
+import math
 import subprocess
 import sys
 
 import numpy as np
 
+from sim_vehicles.avoider.course import ClearCourse
 from sim_vehicles.avoider.distill import Teachers, labelled_steps
 from sim_vehicles.avoider.drl import load_policy
 from sim_vehicles.avoider.env import LEARNER, MultiAgentEnv
+from sim_vehicles.avoider.imitation import nearest_action
+from sim_vehicles.avoider.inference import ACTIONS
+from sim_vehicles.avoider.network import PolicyNetwork
 from sim_vehicles.avoider.regime import uav_regime
 
 
@@ -68,3 +73,26 @@ def test_bad_distill_options_are_refused_with_a_message(tmp_path):
     assert missing.returncode != 0 and "no such weights file" in missing.stderr and "Traceback" not in missing.stderr
     zero = distill("--rounds", "0", "--out", str(tmp_path / "y"))
     assert zero.returncode != 0 and "at least 1" in zero.stderr and "Traceback" not in zero.stderr
+
+
+def test_a_stop_to_turn_is_labelled_with_the_turn_the_teacher_wants():
+    heading, pref = np.zeros(3), np.full(3, 2.0)
+    behind_left, behind_right = np.array([-1.0, 1.0]), np.array([-1.0, -1.0])  # beyond any moving action: stop
+    labels = nearest_action(np.stack([behind_left, behind_right, np.zeros(2)]), heading, pref)
+    assert [ACTIONS[k] for k in labels] == [(0.0, math.pi / 6), (0.0, -math.pi / 6), (0.0, 0.0)]
+    wanted = nearest_action(np.zeros((1, 2)), heading[:1], pref[:1], np.array([1.0]))  # stopped, told to head 1 rad left
+    assert ACTIONS[int(wanted[0])] == (0.0, math.pi / 6)
+
+
+def test_a_student_behind_the_course_is_taught_only_the_encounters_by_the_geometric_teacher():
+    env = MultiAgentEnv(4, 4, np.random.default_rng(3), uav_regime(), course=ClearCourse(turn_round_static=False))
+    teachers = Teachers(env, seed=1, kind="geometric")
+    student = PolicyNetwork(speed_normalised=True, decision_period=env.dt)
+    conflicts = labelled = turned_round = 0
+    for _ in range(40):
+        data = labelled_steps(env, teachers, student, 1)  # the student flies behind the course
+        conflicts += int(teachers.conflict.sum())
+        labelled += len(data["labels"])
+        turned_round += sum(a.inner.last == "course" for a in teachers._avoiders.values())
+    assert conflicts > 0 and labelled == conflicts  # the encounters and nothing else
+    assert turned_round > 0  # the geometric teacher resolves encounters itself

@@ -44,6 +44,7 @@ class ClearCourse:
     horizon: float = 2.0  # s of constant-velocity projection
     margin: float = 0.2  # m beyond both radii for a mover (a tenth of it for a stopped vehicle, none for static things)
     turn_round_static: bool = True  # False: conflicts with things standing still go to the policy too
+    turn_round_movers: bool = False  # True: every conflict is turned round, movers too (the geometric teacher of ``distill``)
 
     def command(self, obs: Observation, target: np.ndarray) -> Command | None:
         """Fly straight to `target`, or round what stands in the way; None hands over to the policy."""
@@ -65,14 +66,15 @@ class ClearCourse:
             look = min(look, to_target / max(speed, 1e-9))
         if not obs.neighbours and not len(obs.blocked_rects):
             return Command(speed, course), False
-        units = UNITS if self.turn_round_static else UNITS[:1]  # without turns of its own only the straight course matters
+        turns = self.turn_round_static or self.turn_round_movers
+        units = UNITS if turns else UNITS[:1]  # without turns of its own only the straight course matters
         velocities = turned(units, course) * speed  # the straight course, then each turn from it
         neighbours = ConflictGeometry.of(obs, self.margin)
         conflicts = neighbours.conflict_times(velocities) <= look  # (K, M)
         walled = first_rect_entry(obs.position, obs.radius, obs.blocked_rects, velocities, look) <= look
         if not walled[0] and not conflicts[0].any():
             return Command(speed, course), False
-        if not self.turn_round_static or neighbours.moving[conflicts[0]].any():
+        if not turns or (not self.turn_round_movers and neighbours.moving[conflicts[0]].any()):
             return None, True
         clear = np.flatnonzero(~walled & ~conflicts.any(axis=1))
         return (Command(speed, course + float(TURNS[clear[0]])) if len(clear) else None), True

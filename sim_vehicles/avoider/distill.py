@@ -27,11 +27,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from sim_vehicles.avoider.course import ClearCourse
 from sim_vehicles.avoider.drl import load_policy, make_drl, weights_for
 from sim_vehicles.avoider.env import LEARNER, MultiAgentEnv
 from sim_vehicles.avoider.imitation import nearest_action, warm_start
+from sim_vehicles.avoider.inference import NumpyPolicy
 from sim_vehicles.avoider.network import PolicyNetwork, load_parameters
 from sim_vehicles.avoider.regime import Regime
+from sim_vehicles.avoider.safety import SafetyFilter
 
 
 @dataclass(frozen=True)
@@ -45,15 +48,30 @@ class DistillConfig:
     seed: int = 31
     threads: int = 1
     override_weight: float = 1.0  # weight of a label where the teacher's safety filter overrode its policy
+    teacher: str = "drl"  # "drl": the drl avoider; "geometric": its course resolving every conflict itself (TEACHERS)
+    course: bool = False  # the student flies behind the drl avoider's course and learns only the decisions in conflict
+
+
+TEACHERS = ("drl", "geometric")
+
+
+def make_teacher(kind: str, seed: int, policy: NumpyPolicy, sensing_range: float) -> SafetyFilter:
+    """A teacher for one agent: the ``drl`` avoider without its detour, drawing no random actions; "geometric"
+    is the same avoider whose course turns round every conflict itself, movers too (the smallest clear turn,
+    left first, at the preferred speed: velocity obstacles), and leaves the policy only what it cannot clear."""
+    teacher = make_drl(seed=seed, policy=policy, sensing_range=sensing_range, temperature=0.0, detour=False)
+    if kind == "geometric":
+        teacher.inner.course = ClearCourse(turn_round_movers=True)
+    return teacher
 
 
 class Teachers:
-    """One ``drl`` avoider per agent slot of an environment, renewed with each new case; ``conflict`` marks
-    the learners whose straight course was in conflict at the last ``commands``, ``overridden`` those
+    """One teacher (``make_teacher``) per agent slot of an environment, renewed with each new case; ``conflict``
+    marks the learners whose straight course was in conflict at the last ``commands``, ``overridden`` those
     whose safety filter replaced the policy's command."""
 
-    def __init__(self, env: MultiAgentEnv, seed: int) -> None:
-        self.env, self.seed = env, seed
+    def __init__(self, env: MultiAgentEnv, seed: int, kind: str = "drl") -> None:
+        self.env, self.seed, self.kind = env, seed, kind
         self.policy = load_policy(weights_for(course=True))
         self._cases = [None] * env.E
         self._avoiders: dict[tuple[int, int], object] = {}
@@ -73,8 +91,7 @@ class Teachers:
             if case != self._cases[e]:
                 self._cases[e] = case
                 for i in range(env.N):
-                    self._avoiders[e, i] = make_drl(seed=self.seed + 1000 * e + i, policy=self.policy, sensing_range=env.sensing_range,
-                                                    temperature=0.0, detour=False)
+                    self._avoiders[e, i] = make_teacher(self.kind, self.seed + 1000 * e + i, self.policy, env.sensing_range)
         for e, i in zip(*np.nonzero(learner)):
             a = self._avoiders[e, i]
             conflicts, overrides = a.inner.conflicts, a.overrides
@@ -89,15 +106,18 @@ def labelled_steps(env: MultiAgentEnv, teachers: Teachers, student: PolicyNetwor
                    override_weight: float = 1.0) -> dict[str, np.ndarray]:
     """`steps` of the environment: the teacher's label (and its weight: `override_weight` where the teacher's
     filter overrode its policy, else 1) for every learner's decision; the student flies (the most likely
-    action) unless it is None, then the teacher does."""
+    action) unless it is None, then the teacher does. With the environment's course the student flies behind
+    it, as the ``drl`` avoider does, and only the decisions in conflict are labelled (the others are the course's)."""
     normalised = bool(student.speed_normalised) if student is not None else env.regime.speed_normalised
     data = []
     for _ in range(steps):
         host, other, count = env.observe(normalised)
         learner, speed, heading = teachers.commands()
         velocity = np.stack([speed * np.cos(heading), speed * np.sin(heading)], axis=-1)
-        label = nearest_action(velocity.reshape(-1, 2), env.heading.reshape(-1), env.speed.reshape(-1)).reshape(env.E, env.N)
-        keep = learner & (teachers.conflict | (env.rng.random(learner.shape) < 0.1))  # the encounters, and a tenth of the rest
+        label = nearest_action(velocity.reshape(-1, 2), env.heading.reshape(-1), env.speed.reshape(-1),
+                               heading.reshape(-1)).reshape(env.E, env.N)
+        rest = 0.0 if env.course is not None else 0.1
+        keep = learner & (teachers.conflict | (env.rng.random(learner.shape) < rest))  # the encounters, and a tenth of the rest
         weight = np.where(teachers.overridden, override_weight, 1.0)
         data.append({"host": host[keep], "others": other[keep], "counts": count[keep], "labels": label[keep], "weights": weight[keep]})
         if student is None:
@@ -107,7 +127,7 @@ def labelled_steps(env: MultiAgentEnv, teachers: Teachers, student: PolicyNetwor
             logits, _ = student(torch.as_tensor(host.reshape(-1, 4), dtype=torch.float32),
                                 torch.as_tensor(other.reshape(-1, *other.shape[2:]), dtype=torch.float32),
                                 torch.as_tensor(count.reshape(-1)))
-        env.step(logits.argmax(dim=1).numpy().reshape(env.E, env.N))
+        env.step(logits.argmax(dim=1).numpy().reshape(env.E, env.N), env.course_commands() if env.course is not None else None)
     return _merge(data)
 
 
@@ -140,8 +160,8 @@ def distill(out: Path, regime: Regime, cfg: DistillConfig, init: Path, progress=
         began = time.time()
         rng = np.random.default_rng([cfg.seed, round_])
         for agents in cfg.agents:
-            env = MultiAgentEnv(cfg.envs, agents, rng, regime)
-            data.append(labelled_steps(env, Teachers(env, cfg.seed + round_), None if round_ == 0 else net.eval(), cfg.steps,
+            env = MultiAgentEnv(cfg.envs, agents, rng, regime, course=ClearCourse(turn_round_static=False) if cfg.course else None)
+            data.append(labelled_steps(env, Teachers(env, cfg.seed + round_, cfg.teacher), None if round_ == 0 else net.eval(), cfg.steps,
                                        cfg.override_weight))
         data = [_merge(data)]
         net.train()

@@ -30,11 +30,18 @@ def _orca(env: MultiAgentEnv, e: int):
     return sim
 
 
-def nearest_action(velocity: np.ndarray, heading: np.ndarray, pref: np.ndarray) -> np.ndarray:
-    """(M,) indices of the actions closest to the (M, 2) target velocities."""
+def nearest_action(velocity: np.ndarray, heading: np.ndarray, pref: np.ndarray, wanted: np.ndarray | None = None) -> np.ndarray:
+    """(M,) indices of the actions closest to the (M, 2) target velocities. The three actions that stop have
+    the same velocity; of them the one whose turn comes closest to `wanted` (the commanded heading; by default
+    the target velocity's direction, or straight on for a zero one), so a vehicle that stops to turn left
+    turns left."""
     h = heading[:, None] + TURN[None, :]
     candidates = np.stack([SPEED[None] * pref[:, None] * np.cos(h), SPEED[None] * pref[:, None] * np.sin(h)], axis=-1)
-    return np.argmin(np.hypot(*(candidates - velocity[:, None, :]).transpose(2, 0, 1)), axis=1)
+    gap = np.hypot(*(candidates - velocity[:, None, :]).transpose(2, 0, 1))
+    if wanted is None:
+        wanted = np.where(np.hypot(velocity[:, 0], velocity[:, 1]) > 1e-9, np.arctan2(velocity[:, 1], velocity[:, 0]), heading)
+    off = np.abs((h - wanted[:, None] + np.pi) % (2 * np.pi) - np.pi)
+    return np.argmin(gap + 1e-6 * off, axis=1)  # the turn only breaks ties: gaps differ by far more than a micro-radian
 
 
 def demonstrations(envs: int, agents: int, steps: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
