@@ -1,4 +1,4 @@
-"""Distilling the ``drl`` avoider into the bare policy (DAgger), beyond the paper.
+"""Distilling a teacher into the policy network (DAgger), beyond the paper.
 
 The ``drl`` avoider (the policy behind conflict detection, inside its safety filter) is safe in
 the UAV regime; the bare network is not. Here the bare network learns what the whole avoider
@@ -9,6 +9,15 @@ to the discrete action nearest to it. The teacher is what the student can learn:
 random actions (temperature 0) and has no detour (whose memory the network cannot see). The
 labels are the decisions whose straight course was in conflict, where avoiding happens, and a
 tenth of the others (a network fitted to every decision learns mostly to fly straight on).
+
+The network of ``drl`` itself (``--course``) is taught the same way behind the course it flies
+behind: the course steers the student where its straight course is clear, and only the
+decisions in conflict, the ones that network makes, are labelled. Its teacher (``--teacher
+geometric``) is the ``drl`` avoider whose course turns round every conflict itself, movers too:
+the smallest turn, left first, whose straight course at the preferred speed stays clear for the
+course's horizon (a velocity obstacle search over the course's 13 turns). Flown as it is, that
+teacher is faster than ORCA, but it is geometry, not the learned policy; distilled, the network
+makes those decisions from what it sees.
 
 In the first round the teacher flies the learners (behaviour cloning); from then on the
 student flies them and the teacher only labels what it meets (DAgger, Ross, Gordon and Bagnell
