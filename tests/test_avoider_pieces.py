@@ -286,3 +286,16 @@ def test_select_keeps_the_snapshot_that_flies_best(tmp_path):
     missing = subprocess.run(run + ["select", str(tmp_path / "none.pt"), "--cases", str(cases)], capture_output=True, text=True,
                              cwd=ROOT, timeout=60)
     assert missing.returncode == 2 and "no such snapshot" in missing.stderr and "Traceback" not in missing.stderr
+
+
+def test_a_detour_remembers_the_blocks_it_has_seen_until_the_waypoint_changes():
+    from sim_vehicles.avoider.drl import Detour
+
+    detour, block, other = Detour(), np.array([[0.0, 0.0, 2.0, 2.0]]), np.array([[5.0, 5.0, 6.0, 9.0]])
+    waypoint = np.array([9.0, 0.0])
+    detour.target(np.zeros(2), waypoint, waypoint, 0.1)
+    np.testing.assert_array_equal(detour.remember(block), block)
+    np.testing.assert_array_equal(detour.remember(np.zeros((0, 4))), block)  # out of sensing range: still there
+    assert len(detour.remember(np.vstack([block, other]))) == 2  # seen twice, kept once
+    detour.target(np.zeros(2), np.array([0.0, 9.0]), np.array([0.0, 9.0]), 0.1)
+    assert len(detour.remember(np.zeros((0, 4)))) == 0  # a new waypoint: forgotten

@@ -92,3 +92,32 @@ def test_a_near_corner_is_kept_when_the_way_on_cuts_the_block():
     corner = way_round(here, np.array([-2.0, 2.0]), block, RADIUS)
     assert corner is not None and np.hypot(*(corner - here)) < 1.0
     assert clear_of(np.linspace(here, corner, 200), block, RADIUS)
+
+
+# three blocks: A and C merge into a wall, B meets C's bottom with a 0.1 m gap; under C, between A and B,
+# a pocket opens downwards (validation case 117 of 10 agents, seed 9910)
+THREE = np.array([[-10.0, -4.9, -6.6, 4.4], [-3.2, -12.4, 8.2, -1.9], [-7.6, -1.8, 2.2, 5.7]])
+
+
+def test_a_target_inside_a_block_is_replaced_by_where_the_line_to_the_waypoint_comes_out():
+    waypoint = np.array([20.8, 13.9])
+    # from either end of its run under A, the pursuit point 10 m on lies inside C: the free point nearest it
+    # is in the pocket, which the way round led the vehicle into from one end and out of from the other
+    corners = []
+    for here in (np.array([-10.11, -5.87]), np.array([-6.38, -5.87])):
+        inside = here + (waypoint - here) * (10.0 / np.hypot(*(waypoint - here)))
+        assert not clear_of(inside, THREE, RADIUS)
+        corners.append(way_round(here, inside, THREE, RADIUS, toward=waypoint))
+    assert all(c is not None and c[0] < THREE[0, 0] for c in corners)  # both go west, round A: one way, not back and forth
+    nearest = way_round(np.array([-10.11, -5.87]), np.array([-1.68, -0.48]), THREE, RADIUS)  # without the waypoint
+    assert nearest is not None and nearest[0] > THREE[0, 0]  # the nearest free point: east, into the pocket
+
+
+def test_the_last_corner_is_kept_until_the_target_is_in_sight():
+    # a vehicle within reach of the corner it was led to, but still below the block's top: shown nothing,
+    # it slid back down the wall (validation case 131 of 2 agents, seed 9902)
+    block, here, target = np.array([[0.1, -6.4, 4.2, 3.0]]), np.array([5.12, 3.35]), np.array([-4.88, 3.77])
+    assert not clear_of(np.linspace(here, target, 200), block, RADIUS)
+    corner = way_round(here, target, block, RADIUS)
+    assert corner is not None and np.hypot(*(corner - here)) < 1.0 and corner[1] > block[0, 3] + RADIUS
+    assert way_round(np.array([4.8, 3.9]), target, block, RADIUS) is None  # over the top the target is in sight

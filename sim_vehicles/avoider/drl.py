@@ -18,9 +18,12 @@ at 0 (the most probable action) symmetric encounters deadlock more often. Chosen
 our own generator (``env.sample_case``), not the shared test cases.
 Two regimes' weights ship in this package (``regime.Regime``), each pair with the commands and
 commits that made it in the ``.json`` beside it. The vehicles fly the UAV regime's:
-``weights/policy-uav`` for ``drl``, fine-tuned behind the course, and ``weights/policy-uav-alone``
-for ``drl-raw``, the stage before, trained to fly every decision itself; both see speed-normalised
-observations and decide every control step. GA3C-CADRL's regime (0.5-1.5 m/s agents at 10 Hz,
+``weights/policy-uav`` for ``drl``, trained behind the course (PPO, then taught the geometric
+teacher's decisions in conflict, ``distill --course --teacher geometric``), and
+``weights/policy-uav-alone`` for ``drl-raw``, taught what the whole ``drl`` avoider does
+(``distill``) to fly every decision itself; both see speed-normalised observations and decide
+every control step. The temperature was chosen for the PPO-trained weights; the distilled ones
+keep it (drawn at 0, the ``drl`` network collided in one of 150 4-agent validation cases). GA3C-CADRL's regime (0.5-1.5 m/s agents at 10 Hz,
 the shared test cases) keeps the first ones, ``weights/policy`` and ``weights/policy-alone``
 (``sim-vehicles avoider eval --regime ga3c``). Vehicles fly the ``.npz`` copies (numpy only, so
 flight never imports torch); training and the benchmark use the ``.pt`` files.
@@ -30,7 +33,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -74,7 +77,8 @@ def pursuit_target(position: np.ndarray, leg_start: np.ndarray | None, waypoint:
 class Detour:
     """Beyond the paper: a way round a local minimum. A vehicle that has not come ``progress``
     metres closer to its waypoint for ``patience`` seconds is shown another goal for a while.
-    Facing static things it senses (buildings, strong-wind regions) it is shown the first corner
+    Facing static things it senses (buildings, strong-wind regions; and those it sensed at its earlier
+    ways round to this waypoint, ``remember``) it is shown the first corner
     of a way round them (``way_round``: a local search over what it senses, as PX4's local planner
     does) until it is within reach of it or twice the time the corner is away has passed. Else
     (typically a wall of vehicles parked at their goals, which the policy will not squeeze
@@ -93,6 +97,15 @@ class Detour:
     remaining: float = 0.0
     waypoint: tuple[float, float] | None = None
     via: np.ndarray | None = None  # the corner of a way round static things, while it is flown to
+    seen: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))  # static rectangles seen at this waypoint's ways round
+
+    def remember(self, rects: np.ndarray) -> np.ndarray:
+        """The static rectangles a way round to this waypoint keeps clear of: `rects`, in sight now, and those
+        seen at its earlier ways round. A block just out of sensing range is still there: forgotten, the way
+        round went over a corner from one side and back from the other as a block came in and out of range."""
+        if len(rects):
+            self.seen = np.unique(np.vstack([self.seen, np.round(rects, 3)]), axis=0)
+        return self.seen
 
     def target(self, position: np.ndarray, waypoint: np.ndarray, shown: np.ndarray, elapsed: float,
                obstacles: Callable[[], np.ndarray] = lambda: np.zeros((0, 4)), radius: float = 0.0, speed: float = 1.0) -> np.ndarray:
@@ -103,6 +116,7 @@ class Detour:
         distance = float(np.hypot(*(waypoint - position)))
         if key != self.waypoint:
             self.waypoint, self.best, self.stalled, self.remaining, self.via = key, distance, 0.0, 0.0, None
+            self.seen = np.zeros((0, 4))
             return shown
         if distance < self.best - self.progress:
             self.best, self.stalled = distance, 0.0
@@ -112,7 +126,7 @@ class Detour:
         if reached or (self.remaining <= 0 and self.stalled >= self.patience):
             # a corner reached leads to the next one, if the target is still out of sight
             self.remaining, self.stalled = (0.0 if reached else self.length), 0.0
-            self.via = way_round(position, shown, obstacles(), radius)
+            self.via = way_round(position, shown, obstacles(), radius, toward=waypoint)
             if self.via is not None:
                 self.remaining = max(self.length, 2 * float(np.hypot(*(self.via - position))) / max(speed, 1e-6))
             if reached:
@@ -176,7 +190,8 @@ class DrlPolicy:
             target = pursuit_target(observation.position, observation.leg_start, target)
         if self.detour is not None:
             target = self.detour.target(observation.position, observation.waypoint, target, min(self._since, period),
-                                        lambda: sensed_obstacles(observation), observation.radius, observation.max_speed)
+                                        lambda: sensed_obstacles(observation, self.detour.remember(observation.blocked_rects)),
+                                        observation.radius, observation.max_speed)
         at_corner = self.detour is not None and self.detour.via is not None
         command, conflict = (None, True) if self.course is None else self.course.resolve(observation, target, at_corner)
         self.conflicts += conflict

@@ -27,10 +27,13 @@ NEAR = 1.0  # m: a corner this close is passed over for the next one
 REACHED = 0.3  # m: a vehicle this close to its corner has reached it
 
 
-def way_round(position: np.ndarray, target: np.ndarray, rects: np.ndarray, radius: float) -> np.ndarray | None:
+def way_round(position: np.ndarray, target: np.ndarray, rects: np.ndarray, radius: float,
+              toward: np.ndarray | None = None) -> np.ndarray | None:
     """The first corner of a shortest way from `position` to `target` round `rects` (x0, y0, x1, y1),
-    keeping `radius` (to the free point nearest the target when it lies within a rectangle's clearance); None
-    when the target is in sight, unreachable, or there is nothing to go round."""
+    keeping `radius`; None when the target is in sight, unreachable, or there is nothing to go round.
+    A target within a rectangle's clearance (a pursuit point on a leg through a building) is replaced by
+    the first free point past it on the line to `toward` (the waypoint: where the leg comes out of the
+    block), else by the free point nearest it."""
     rects = np.asarray(rects, dtype=float).reshape(-1, 4)
     if not len(rects):
         return None
@@ -40,7 +43,7 @@ def way_round(position: np.ndarray, target: np.ndarray, rects: np.ndarray, radiu
     hi = np.ceil((np.maximum(position, target) + PAD) / BETA) * BETA
     grid = Grid.over((float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1])), BETA)
     space = FreeSpace(grid, np.zeros((grid.ny, grid.nx), dtype=bool), radius, rects, clearance_margin(radius, BETA))
-    ends = [_free_point(space, p) for p in (position, target)]
+    ends = [_free_point(space, position), _beyond(space, target, toward) or _free_point(space, target)]
     if ends[0] is None or ends[1] is None:
         return None
     try:
@@ -50,37 +53,60 @@ def way_round(position: np.ndarray, target: np.ndarray, rects: np.ndarray, radiu
     if ends[0] != (float(position[0]), float(position[1])):
         return np.array(ends[0])  # within the clearance of a wall: out to the free point first, and look again from there
     # the way's own ends are the vehicle and the target; but a target within the clearance (a pursuit point
-    # inside a building) is flown to as the free point nearest it, so the vehicle follows the wall, where the
-    # target itself would press it into the wall
+    # inside a building) is flown to as a free point (where the target itself would press the vehicle into
+    # the wall), and that point is the way's last corner
     target_moved = ends[1] != (float(target[0]), float(target[1]))
-    return _first_corner(space, position, path.waypoints[1:] if target_moved else path.waypoints[1:-1])
+    if target_moved:
+        return _first_corner(space, position, path.waypoints[1:], None)
+    return _first_corner(space, position, path.waypoints[1:-1], path.waypoints[-1])
 
 
-def _first_corner(space: FreeSpace, position: np.ndarray, corners: np.ndarray) -> np.ndarray | None:
-    """The first of `corners` to fly to: one within NEAR is passed over for the next, if that is in sight
-    (a corner just missed is not skipped when the way on cuts the block's edge)."""
+def _first_corner(space: FreeSpace, position: np.ndarray, corners: np.ndarray, end: np.ndarray | None) -> np.ndarray | None:
+    """The first of `corners` to fly to before `end` (None: the last corner is the way's end): one within
+    NEAR is passed over for what follows it, if that is in sight (a corner just missed is not skipped when
+    the way on cuts the block's edge; nor is the last one when the end is not in sight from here: a vehicle
+    that had reached its corner but not yet rounded it was shown nothing and slid back along the wall)."""
     here = (float(position[0]), float(position[1]))
     for k, corner in enumerate(corners):
         if np.hypot(*(corner - position)) > NEAR:
             return corner.copy()
-        if k + 1 == len(corners):
+        after = corners[k + 1] if k + 1 < len(corners) else end
+        if after is None:
             return None
-        if not space.segment_is_free(here, (float(corners[k + 1][0]), float(corners[k + 1][1]))):
+        if not space.segment_is_free(here, (float(after[0]), float(after[1]))):
             return corner.copy()  # near, but the way on is not in sight from here
     return None
 
 
-def sensed_obstacles(obs: Observation) -> np.ndarray:
-    """What a way round must keep clear of, as rectangles: the static ones the vehicle senses and, when
-    there are any, the vehicles stopped near it (squares of their radius: a UAV parked at its goal by a
-    building can close the only gap). With no static rectangle in sight there is nothing to go round."""
-    rects = obs.blocked_rects
+def sensed_obstacles(obs: Observation, remembered: np.ndarray | None = None) -> np.ndarray:
+    """What a way round must keep clear of, as rectangles: the static ones the vehicle senses (or
+    `remembered`, those it has seen, these among them) and, when there are any, the vehicles stopped near
+    it (squares of their radius: a UAV parked at its goal by a building can close the only gap). With no
+    static rectangle known there is nothing to go round."""
+    rects = obs.blocked_rects if remembered is None else remembered
     if not len(rects):
         return rects
     n = obs.arrays
     stopped = ~n.static & (n.speed_sq <= STOPPED_SPEED**2)
     p, r = n.position[stopped], n.radius[stopped, None]
     return np.vstack([rects, np.column_stack([p - r, p + r])])
+
+
+def _beyond(space: FreeSpace, target: np.ndarray, toward: np.ndarray | None) -> tuple[float, float] | None:
+    """The first free point past a `target` within the clearance, on the line to `toward` and no more than PAD
+    beyond it; None when the target is free, there is no `toward`, or the line stays blocked. Not the free
+    point nearest the target: that may lie in a pocket by the block, and as the pursuit point moves on with
+    the vehicle, the way round led it into the pocket and out again (a vehicle ping-ponged under a block for
+    its whole case)."""
+    if toward is None or space.point_is_free(float(target[0]), float(target[1])):
+        return None
+    gap = np.asarray(toward, dtype=float) - target
+    length = float(np.hypot(*gap))
+    for step in np.arange(BETA / 2, min(length, PAD) + 1e-9, BETA / 2):
+        x, y = (target + gap * (step / length)).tolist()
+        if space.point_is_free(x, y):
+            return x, y
+    return None
 
 
 def _free_point(space: FreeSpace, point: np.ndarray) -> tuple[float, float] | None:
