@@ -22,7 +22,8 @@ detour was, so they are no longer unseen cases for it: at 10 agents it cut stuck
 13 to 1 of 500 and the median extra time from 0.89 to 0.69 s, and the policy still makes
 about a third of the decisions. Resolving conflicts with movers geometrically too (velocity
 obstacles) was faster still, but left the policy 2.5% of the decisions at 2 agents: the
-avoider would no longer be the learned one, so it is not done.
+avoider would no longer be the learned one, so the vehicles do not fly it. It teaches the UAV
+regime's network instead (``turn_round_movers``, ``distill --teacher geometric``).
 """
 
 from __future__ import annotations
