@@ -57,11 +57,8 @@ class DistillConfig:
     seed: int = 31
     threads: int = 1
     override_weight: float = 1.0  # weight of a label where the teacher's safety filter overrode its policy
-    teacher: str = "drl"  # "drl": the drl avoider; "geometric": its course resolving every conflict itself (TEACHERS)
+    teacher: str = "drl"  # "drl": the drl avoider; "geometric": its course resolving every conflict itself (make_teacher)
     course: bool = False  # the student flies behind the drl avoider's course and learns only the decisions in conflict
-
-
-TEACHERS = ("drl", "geometric")
 
 
 def make_teacher(kind: str, seed: int, policy: NumpyPolicy, sensing_range: float) -> SafetyFilter:

@@ -23,8 +23,9 @@ teacher's decisions in conflict, ``distill --course --teacher geometric``), and
 ``weights/policy-uav-alone`` for ``drl-raw``, taught what the whole ``drl`` avoider does
 (``distill``) to fly every decision itself; both see speed-normalised observations and decide
 every control step. The temperature was chosen for the PPO-trained weights; the distilled ones
-keep it (drawn at 0, the ``drl`` network collided in one of 150 4-agent validation cases). GA3C-CADRL's regime (0.5-1.5 m/s agents at 10 Hz,
-the shared test cases) keeps the first ones, ``weights/policy`` and ``weights/policy-alone``
+keep it (drawn at 0, an earlier snapshot of the ``drl`` network collided in one of 150 4-agent
+validation cases). GA3C-CADRL's regime (0.5-1.5 m/s agents at 10 Hz, the shared test cases)
+keeps the first ones, ``weights/policy`` and ``weights/policy-alone``
 (``sim-vehicles avoider eval --regime ga3c``). Vehicles fly the ``.npz`` copies (numpy only, so
 flight never imports torch); training and the benchmark use the ``.pt`` files.
 """
