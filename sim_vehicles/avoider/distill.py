@@ -133,7 +133,7 @@ def labelled_steps(env: MultiAgentEnv, teachers: Teachers, student: PolicyNetwor
             logits, _ = student(torch.as_tensor(host.reshape(-1, 4), dtype=torch.float32),
                                 torch.as_tensor(other.reshape(-1, *other.shape[2:]), dtype=torch.float32),
                                 torch.as_tensor(count.reshape(-1)))
-        env.step(logits.argmax(dim=1).numpy().reshape(env.E, env.N), env.course_commands() if env.course is not None else None)
+        env.step(logits.argmax(dim=1).numpy().reshape(env.E, env.N), env.course_commands())  # steers nothing without a course
     return _merge(data)
 
 

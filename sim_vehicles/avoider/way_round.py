@@ -43,7 +43,7 @@ def way_round(position: np.ndarray, target: np.ndarray, rects: np.ndarray, radiu
     hi = np.ceil((np.maximum(position, target) + PAD) / BETA) * BETA
     grid = Grid.over((float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1])), BETA)
     space = FreeSpace(grid, np.zeros((grid.ny, grid.nx), dtype=bool), radius, rects, clearance_margin(radius, BETA))
-    ends = [_free_point(space, position), _beyond(space, target, toward) or _free_point(space, target)]
+    ends = [_free_point(space, position), _free_target(space, target, toward)]
     if ends[0] is None or ends[1] is None:
         return None
     try:
@@ -92,21 +92,21 @@ def sensed_obstacles(obs: Observation, remembered: np.ndarray | None = None) -> 
     return np.vstack([rects, np.column_stack([p - r, p + r])])
 
 
-def _beyond(space: FreeSpace, target: np.ndarray, toward: np.ndarray | None) -> tuple[float, float] | None:
-    """The first free point past a `target` within the clearance, on the line to `toward` and no more than PAD
-    beyond it; None when the target is free, there is no `toward`, or the line stays blocked. Not the free
-    point nearest the target: that may lie in a pocket by the block, and as the pursuit point moves on with
-    the vehicle, the way round led it into the pocket and out again (a vehicle ping-ponged under a block for
-    its whole case)."""
-    if toward is None or space.point_is_free(float(target[0]), float(target[1])):
-        return None
-    gap = np.asarray(toward, dtype=float) - target
-    length = float(np.hypot(*gap))
-    for step in np.arange(BETA / 2, min(length, PAD) + 1e-9, BETA / 2):
-        x, y = (target + gap * (step / length)).tolist()
-        if space.point_is_free(x, y):
-            return x, y
-    return None
+def _free_target(space: FreeSpace, target: np.ndarray, toward: np.ndarray | None) -> tuple[float, float] | None:
+    """`target`, or for one within the clearance the first free point past it on the line to `toward`, no more
+    than PAD beyond it, else the free point nearest it. Not the nearest first: that may lie in a pocket by the
+    block, and as the pursuit point moves on with the vehicle, the way round led it into the pocket and out
+    again (a vehicle ping-ponged under a block for its whole case)."""
+    if space.point_is_free(float(target[0]), float(target[1])):
+        return float(target[0]), float(target[1])
+    if toward is not None:
+        gap = np.asarray(toward, dtype=float) - target
+        length = float(np.hypot(*gap))
+        for step in np.arange(BETA / 2, min(length, PAD) + 1e-9, BETA / 2):
+            x, y = (target + gap * (step / length)).tolist()
+            if space.point_is_free(x, y):
+                return x, y
+    return space.nearest_free(float(target[0]), float(target[1]))
 
 
 def _free_point(space: FreeSpace, point: np.ndarray) -> tuple[float, float] | None:
