@@ -247,8 +247,9 @@ def add_avoider_commands(p: argparse.ArgumentParser) -> None:
     distill_p.add_argument("--epochs", type=int, default=3, help="passes over every label so far in each round (default 3)")
     distill_p.add_argument("--override-weight", type=float, default=1.0, metavar="W",
                            help="weight of the labels where the teacher's safety filter overrode its policy (default 1)")
-    distill_p.add_argument("--teacher", choices=("drl", "geometric"), default="drl",
-                           help="drl: the drl avoider (default); geometric: its course turning round every conflict itself")
+    distill_p.add_argument("--teacher", choices=("drl", "geometric", "actions"), default="drl",
+                           help="drl: the drl avoider (default); geometric: its course turning round every conflict itself; "
+                                "actions: the same, with the clear action of the policy's own that makes the most progress")
     distill_p.add_argument("--course", action="store_true",
                            help="the student flies behind the drl avoider's course and learns only the decisions in conflict "
                                 "(the network of drl; --init defaults to its shipped weights)")

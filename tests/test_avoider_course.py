@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from sim_vehicles.avoider import Neighbour, Observation
-from sim_vehicles.avoider.course import ClearCourse
+from sim_vehicles.avoider.course import ActionCourse, ClearCourse
 from sim_vehicles.avoider.drl import GA3C_WEIGHTS, DrlPolicy, load_policy
+from sim_vehicles.avoider.inference import ACTIONS
 from sim_vehicles.avoider.safety import time_to_conflict
 
 RADIUS, SPEED = 0.5, 1.0
@@ -88,3 +89,27 @@ def test_the_geometric_course_turns_round_a_mover_too():
     assert clears(command.heading) and not clears(command.heading - math.radians(15))
     # and with the policy's course (the UAV regime's: nothing turned round) the same encounter is the policy's
     assert ClearCourse(turn_round_static=False).resolve(observation([head_on]), np.array([10.0, 0.0])) == (None, True)
+
+
+def test_the_action_course_resolves_a_conflict_with_the_clear_action_that_makes_the_most_progress():
+    # distill's action teacher: one of the policy's own actions from the current heading, clear for the horizon
+    head_on = Neighbour(np.array([4.5, 0.0]), np.array([-1.0, 0.0]), 0.5, "vehicle")
+    teacher = ActionCourse()
+    obs = observation([head_on])
+    command, conflict = teacher.resolve(obs, np.array([10.0, 0.0]))
+    assert conflict
+    taken = [(f, t) for f, t in ACTIONS if math.isclose(command.speed, f * SPEED) and math.isclose(command.heading, obs.heading + t)]
+    assert len(taken) == 1  # exactly an action of the network's, no rounding
+    reach = RADIUS + 0.5 + teacher.margin
+    def clears(fraction: float, turn: float) -> bool:
+        velocity = fraction * SPEED * np.array([math.cos(turn), math.sin(turn)])
+        return time_to_conflict(head_on.position[None], (head_on.velocity - velocity)[None], reach)[0] > teacher.horizon
+    assert clears(*taken[0])
+    progress = lambda action: action[0] * math.cos(action[1])  # noqa: E731
+    assert all(progress(a) <= progress(taken[0]) + 1e-12 for a in ACTIONS if a[0] > 0 and clears(*a))
+    assert taken[0][1] > 0  # of mirror-image actions the left one
+    # no moving action clears a closer one: the policy decides
+    closer = Neighbour(np.array([3.5, 0.0]), np.array([-1.0, 0.0]), 0.5, "vehicle")
+    assert teacher.resolve(observation([closer]), np.array([10.0, 0.0])) == (None, True)
+    # a clear course is flown straight, as the policy's course flies it
+    assert teacher.resolve(observation(), np.array([10.0, 0.0])) == ClearCourse(turn_round_static=False).resolve(observation(), np.array([10.0, 0.0]))

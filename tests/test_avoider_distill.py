@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from sim_vehicles.avoider.course import ClearCourse
 from sim_vehicles.avoider.distill import Teachers, labelled_steps
@@ -84,9 +85,10 @@ def test_a_stop_to_turn_is_labelled_with_the_turn_the_teacher_wants():
     assert ACTIONS[int(wanted[0])] == (0.0, math.pi / 6)
 
 
-def test_a_student_behind_the_course_is_taught_only_the_encounters_by_the_geometric_teacher():
+@pytest.mark.parametrize("kind", ["geometric", "actions"])
+def test_a_student_behind_the_course_is_taught_only_the_encounters_by_a_course_teacher(kind):
     env = MultiAgentEnv(4, 4, np.random.default_rng(3), uav_regime(), course=ClearCourse(turn_round_static=False))
-    teachers = Teachers(env, seed=1, kind="geometric")
+    teachers = Teachers(env, seed=1, kind=kind)
     student = PolicyNetwork(speed_normalised=True, decision_period=env.dt)
     conflicts = labelled = turned_round = 0
     for _ in range(40):
@@ -95,4 +97,4 @@ def test_a_student_behind_the_course_is_taught_only_the_encounters_by_the_geomet
         labelled += len(data["labels"])
         turned_round += sum(a.inner.last == "course" for a in teachers._avoiders.values())
     assert conflicts > 0 and labelled == conflicts  # the encounters and nothing else
-    assert turned_round > 0  # the geometric teacher resolves encounters itself
+    assert turned_round > 0  # the teacher's course resolves encounters itself

@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from sim_vehicles.avoider.course import ClearCourse
+from sim_vehicles.avoider.course import ActionCourse, ClearCourse
 from sim_vehicles.avoider.drl import load_policy, make_drl, weights_for
 from sim_vehicles.avoider.env import LEARNER, MultiAgentEnv
 from sim_vehicles.avoider.imitation import nearest_action, warm_start
@@ -57,17 +57,21 @@ class DistillConfig:
     seed: int = 31
     threads: int = 1
     override_weight: float = 1.0  # weight of a label where the teacher's safety filter overrode its policy
-    teacher: str = "drl"  # "drl": the drl avoider; "geometric": its course resolving every conflict itself (make_teacher)
+    teacher: str = "drl"  # "drl": the drl avoider; "geometric" / "actions": its course resolving every conflict itself (make_teacher)
     course: bool = False  # the student flies behind the drl avoider's course and learns only the decisions in conflict
 
 
 def make_teacher(kind: str, seed: int, policy: NumpyPolicy, sensing_range: float) -> SafetyFilter:
     """A teacher for one agent: the ``drl`` avoider without its detour, drawing no random actions; "geometric"
     is the same avoider whose course turns round every conflict itself, movers too (the smallest clear turn,
-    left first, at the preferred speed: velocity obstacles), and leaves the policy only what it cannot clear."""
+    left first, at the preferred speed: velocity obstacles), and leaves the policy only what it cannot clear;
+    "actions" resolves a conflict with the clear action of the policy's own that makes the most progress
+    (``course.ActionCourse``), then as "geometric"."""
     teacher = make_drl(seed=seed, policy=policy, sensing_range=sensing_range, temperature=0.0, detour=False)
     if kind == "geometric":
         teacher.inner.course = ClearCourse(turn_round_movers=True)
+    elif kind == "actions":
+        teacher.inner.course = ActionCourse()
     return teacher
 
 
