@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from sim_vehicles.avoider import Command, Neighbour, Observation, SafetyFilter, StraightAvoider
-from sim_vehicles.avoider.safety import ConflictGeometry, time_to_conflict
+from sim_vehicles.avoider.safety import ConflictGeometry, first_rect_entry, time_to_conflict
 
 
 def test_time_to_conflict_solves_the_closing_quadratic():
@@ -102,3 +102,16 @@ def test_a_vehicle_that_slowed_down_may_speed_up_to_get_out_of_a_movers_way():
     velocity = np.array([[command.speed * math.cos(command.heading), command.speed * math.sin(command.heading)]])
     escape = 2 * f.horizon_for(obs)
     assert time_to_conflict(mover.position[None], mover.velocity - velocity, 1.2 + f.margin)[0] > escape
+
+
+def test_a_rectangle_check_samples_the_next_control_step_whatever_the_horizon():
+    # a UAV passing a block's corner at 5 m/s comes within its radius only around its next step (t = dt);
+    # (the default step, the 20 Hz control period); a horizon of 0.07 s is no whole number of steps, and
+    # samples spread evenly over it missed that step
+    rect, radius, dt = np.array([[0.0, 0.0, 1.0, 1.0]]), 0.5, 0.05
+    velocity = 5.0 * np.array([1.0, -1.0]) / math.sqrt(2)
+    closest = np.array([1.0, 1.0]) + 0.49 * np.array([1.0, 1.0]) / math.sqrt(2)  # 0.49 m from the corner at t = dt
+    position = closest - velocity * dt
+    assert first_rect_entry(position, radius, rect, velocity[None], 0.07)[0] == pytest.approx(dt)
+    wide = closest + 0.02 * np.array([1.0, 1.0]) / math.sqrt(2) - velocity * dt  # 0.51 m: clear
+    assert math.isinf(first_rect_entry(wide, radius, rect, velocity[None], 0.07)[0])

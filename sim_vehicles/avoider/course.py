@@ -80,7 +80,7 @@ class ClearCourse:
         velocities = turned(units, course) * speed  # the straight course, then each turn from it
         neighbours = ConflictGeometry.of(obs, self.margin)
         conflicts = neighbours.conflict_times(velocities) <= look  # (K, M)
-        walled = first_rect_entry(obs.position, obs.radius, obs.blocked_rects, velocities, look) <= look
+        walled = first_rect_entry(obs.position, obs.radius, obs.blocked_rects, velocities, look, obs.dt) <= look
         if not walled[0] and not conflicts[0].any():
             return Command(speed, course), False
         if not turns or (not self.turn_round_movers and neighbours.moving[conflicts[0]].any()):
@@ -111,7 +111,7 @@ class ActionCourse(ClearCourse):
         headings = obs.heading + ACTION_TURNS
         velocities = np.column_stack([np.cos(headings), np.sin(headings)]) * (ACTION_SPEEDS * speed)[:, None]
         times = ConflictGeometry.of(obs, self.margin).conflict_times(velocities).min(axis=1, initial=np.inf)
-        times = np.minimum(times, first_rect_entry(obs.position, obs.radius, obs.blocked_rects, velocities, look))
+        times = np.minimum(times, first_rect_entry(obs.position, obs.radius, obs.blocked_rects, velocities, look, obs.dt))
         clear = np.flatnonzero((times > look) & (ACTION_SPEEDS > 0))
         if not len(clear):
             return None, True

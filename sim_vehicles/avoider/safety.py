@@ -83,12 +83,21 @@ def _entry_from_outside(a: np.ndarray, opening: np.ndarray, c: np.ndarray) -> np
     return np.where((disc >= 0) & (opening > 0), t, np.inf)
 
 
-def first_rect_entry(position: np.ndarray, radius: float, rects: np.ndarray, velocities: np.ndarray, horizon: float) -> np.ndarray:
+def first_rect_entry(position: np.ndarray, radius: float, rects: np.ndarray, velocities: np.ndarray, horizon: float,
+                     step: float = 0.05) -> np.ndarray:
     """For each velocity (K, 2) flown straight from `position`, when it first comes within `radius`
-    of a rectangle [x0, y0, x1, y1] (sampled every 0.05 s up to `horizon`; inf when never)."""
+    of a rectangle [x0, y0, x1, y1] (inf when never). Sampled at whole control steps `step` (at most
+    every 0.05 s, then with the first step too) and at `horizon`, so the position the vehicle reaches at
+    its next step is among the samples: spread evenly over a horizon that is no whole number of steps,
+    they missed it, and a vehicle rounding a block's corner touched it."""
     if len(rects) == 0:
         return np.full(len(velocities), np.inf)
-    times = np.linspace(0.0, horizon, max(int(horizon / 0.05), 1) + 1)[1:]
+    grid = max(step, 0.05)
+    times = grid * np.arange(1, int(horizon / grid + 1e-9) + 1)
+    if step < grid:
+        times = np.append(step, times)
+    if not len(times) or times[-1] < horizon - 1e-9:
+        times = np.append(times, horizon)
     points = position + velocities[:, None, :] * times[None, :, None]  # (K, S, 2)
     inside = (rectangle_distance(points, rects) < radius).any(axis=-1)  # (K, S); a vehicle touching one slides along it
     return np.where(inside.any(axis=1), times[np.argmax(inside, axis=1)], np.inf)
@@ -231,7 +240,7 @@ class SafetyFilter:
         """For each candidate velocity (K, 2), the earliest conflict time over all neighbours and rectangles."""
         conflict = neighbours.first_conflict(velocities)
         if len(obs.blocked_rects):
-            conflict = np.minimum(conflict, first_rect_entry(obs.position, obs.radius, obs.blocked_rects, velocities, horizon))
+            conflict = np.minimum(conflict, first_rect_entry(obs.position, obs.radius, obs.blocked_rects, velocities, horizon, obs.dt))
         return conflict
 
     def decide(self, observation: Observation) -> Command:
