@@ -17,7 +17,11 @@ geometric``) is the ``drl`` avoider whose course turns round every conflict itse
 the smallest turn, left first, whose straight course at the preferred speed stays clear for the
 course's horizon (a velocity obstacle search over the course's 13 turns). Flown as it is, that
 teacher is faster than ORCA, but it is geometry, not the learned policy; distilled, the network
-makes those decisions from what it sees.
+makes those decisions from what it sees. Its turns are from the line to the goal, the network's
+from its heading, so its command is rounded to the nearest action; ``--teacher actions``
+(``course.ActionCourse``) decides among the network's own actions instead (the clear one that makes
+the most progress), so its labels are exactly what the network can do (the shipped ``drl`` network's
+last stage).
 
 In the first round the teacher flies the learners (behaviour cloning); from then on the
 student flies them and the teacher only labels what it meets (DAgger, Ross, Gordon and Bagnell
