@@ -18,8 +18,9 @@ at 0 (the most probable action) symmetric encounters deadlock more often. Chosen
 our own generator (``env.sample_case``), not the shared test cases.
 Two regimes' weights ship in this package (``regime.Regime``), each pair with the commands and
 commits that made it in the ``.json`` beside it. The vehicles fly the UAV regime's:
-``weights/policy-uav`` for ``drl``, trained behind the course (PPO, then taught the geometric
-teacher's decisions in conflict, ``distill --course --teacher geometric``), and
+``weights/policy-uav`` for ``drl``, trained behind the course (PPO, then taught a teacher's
+decisions in conflict: the geometric teacher's, then the action teacher's, ``distill --course
+--teacher geometric|actions``), and
 ``weights/policy-uav-alone`` for ``drl-raw``, taught what the whole ``drl`` avoider does
 (``distill``) to fly every decision itself; both see speed-normalised observations and decide
 every control step. The temperature was chosen for the PPO-trained weights; the distilled ones
