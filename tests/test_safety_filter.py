@@ -105,7 +105,7 @@ def test_a_vehicle_that_slowed_down_may_speed_up_to_get_out_of_a_movers_way():
 
 
 def test_a_rectangle_check_samples_the_next_control_step_whatever_the_horizon():
-    # a UAV passing a block's corner at 5 m/s comes within its radius only around its next step (t = dt);
+    # a UAV passing a block's corner at 5 m/s comes within its radius only around its next step, t = dt
     # (the default step, the 20 Hz control period); a horizon of 0.07 s is no whole number of steps, and
     # samples spread evenly over it missed that step
     rect, radius, dt = np.array([[0.0, 0.0, 1.0, 1.0]]), 0.5, 0.05

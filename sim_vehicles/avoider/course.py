@@ -34,13 +34,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from sim_vehicles.avoider.base import Command, Observation
-from sim_vehicles.avoider.inference import ACTIONS
+from sim_vehicles.avoider.inference import ACTION_SPEEDS, ACTION_TURNS
 from sim_vehicles.avoider.safety import ConflictGeometry, first_rect_entry, turned
 
 TURNS = np.radians([0, 15, -15, 30, -30, 45, -45, 60, -60, 75, -75, 90, -90])  # the straight course first, then smallest turns, left first
 UNITS = np.column_stack([np.cos(TURNS), np.sin(TURNS)])  # each turn as a unit vector, rotated to the course per decision
-ACTION_SPEEDS = np.array([fraction for fraction, _ in ACTIONS])  # the policy's actions, for ``ActionCourse``
-ACTION_TURNS = np.array([turn for _, turn in ACTIONS])
 
 
 @dataclass(frozen=True)

@@ -28,15 +28,13 @@ import numpy as np
 from planner.geometry import nearest_on_rectangles
 from sim_vehicles.avoider.base import Neighbour, Observation
 from sim_vehicles.avoider.course import ClearCourse
-from sim_vehicles.avoider.inference import ACTIONS
+from sim_vehicles.avoider.inference import ACTION_SPEEDS, ACTION_TURNS
 from sim_vehicles.avoider.observation import build_batch, in_seconds
 from sim_vehicles.avoider.regime import GA3C, LEARNER, NONCOOPERATIVE, STATIC, Regime, sample_case
 
 __all__ = ["LEARNER", "NONCOOPERATIVE", "STATIC", "MultiAgentEnv", "sample_case"]
 GOAL_TOLERANCE = 0.2
 MAX_RECTS = 3
-SPEED_FRACTION = np.array([a[0] for a in ACTIONS])
-TURN = np.array([a[1] for a in ACTIONS])
 
 
 class MultiAgentEnv:
@@ -122,8 +120,8 @@ class MultiAgentEnv:
         learner = self.active & (self.kind == LEARNER)
         to_goal = self.goal - self.position
         dist_before = np.hypot(to_goal[..., 0], to_goal[..., 1])
-        heading = np.where(learner, self.heading + TURN[actions], np.arctan2(to_goal[..., 1], to_goal[..., 0]))
-        speed = np.minimum(np.where(learner, SPEED_FRACTION[actions] * self.speed, self.speed), dist_before / self.dt)
+        heading = np.where(learner, self.heading + ACTION_TURNS[actions], np.arctan2(to_goal[..., 1], to_goal[..., 0]))
+        speed = np.minimum(np.where(learner, ACTION_SPEEDS[actions] * self.speed, self.speed), dist_before / self.dt)
         if steered is not None:
             mask, course_speed, course_heading = steered
             heading, speed = np.where(mask, course_heading, heading), np.where(mask, course_speed, speed)

@@ -13,11 +13,9 @@ import torch
 from torch import nn
 
 from sim_vehicles.avoider.env import LEARNER, STATIC, MultiAgentEnv
-from sim_vehicles.avoider.inference import ACTIONS
+from sim_vehicles.avoider.inference import ACTION_SPEEDS, ACTION_TURNS
 from sim_vehicles.avoider.network import PolicyNetwork
 
-SPEED = np.array([a[0] for a in ACTIONS])
-TURN = np.array([a[1] for a in ACTIONS])
 
 
 def _orca(env: MultiAgentEnv, e: int):
@@ -35,8 +33,8 @@ def nearest_action(velocity: np.ndarray, heading: np.ndarray, pref: np.ndarray, 
     the same velocity; of them the one whose turn comes closest to `wanted` (the commanded heading; by default
     the target velocity's direction, or straight on for a zero one), so a vehicle that stops to turn left
     turns left."""
-    h = heading[:, None] + TURN[None, :]
-    candidates = np.stack([SPEED[None] * pref[:, None] * np.cos(h), SPEED[None] * pref[:, None] * np.sin(h)], axis=-1)
+    h = heading[:, None] + ACTION_TURNS[None, :]
+    candidates = np.stack([ACTION_SPEEDS[None] * pref[:, None] * np.cos(h), ACTION_SPEEDS[None] * pref[:, None] * np.sin(h)], axis=-1)
     gap = np.hypot(*(candidates - velocity[:, None, :]).transpose(2, 0, 1))
     if wanted is None:
         wanted = np.where(np.hypot(velocity[:, 0], velocity[:, 1]) > 1e-9, np.arctan2(velocity[:, 1], velocity[:, 0]), heading)

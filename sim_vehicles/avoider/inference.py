@@ -20,6 +20,8 @@ WIDTH = 256
 # (speed fraction of the preferred speed, heading change): GA3C-CADRL's 11 actions
 ACTIONS = [(1.0, d) for d in (-math.pi / 6, -math.pi / 12, 0.0, math.pi / 12, math.pi / 6)] + \
           [(0.5, d) for d in (-math.pi / 6, 0.0, math.pi / 6)] + [(0.0, d) for d in (-math.pi / 6, 0.0, math.pi / 6)]
+ACTION_SPEEDS = np.array([fraction for fraction, _ in ACTIONS])  # the same actions as arrays, one entry per action
+ACTION_TURNS = np.array([turn for _, turn in ACTIONS])
 HOST_SCALE = np.array([10.0, math.pi, 1.0, 1.0], dtype=np.float32)
 OTHER_SCALE = np.array([5.0, 5.0, 1.0, 1.0, 1.0, 1.0, 5.0], dtype=np.float32)
 # how the network was trained, stored with its weights (absent from the first weights: GA3C-CADRL's regime)
