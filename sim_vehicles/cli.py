@@ -247,6 +247,8 @@ def add_avoider_commands(p: argparse.ArgumentParser) -> None:
     distill_p.add_argument("--epochs", type=int, default=3, help="passes over every label so far in each round (default 3)")
     distill_p.add_argument("--override-weight", type=float, default=1.0, metavar="W",
                            help="weight of the labels where the teacher's safety filter overrode its policy (default 1)")
+    distill_p.add_argument("--teacher-pad", type=float, default=0.0, metavar="M",
+                           help="metres added to the teacher's radius, so it keeps clearance for the student's imitation errors (default 0)")
     distill_p.add_argument("--teacher", choices=("drl", "geometric", "actions"), default="drl",
                            help="drl: the drl avoider (default); geometric: its course turning round every conflict itself; "
                                 "actions: the same, with the clear action of the policy's own that makes the most progress")
@@ -357,11 +359,14 @@ def _distill(args: argparse.Namespace, argv: list[str]) -> int:
         raise ValueError("--rounds, --steps, --envs, --threads and --epochs must be at least 1")
     if not args.override_weight > 0:
         raise ValueError(f"--override-weight {args.override_weight}: must be positive")
+    if not 0 <= args.teacher_pad < 10:
+        raise ValueError(f"--teacher-pad {args.teacher_pad}: must be at least 0 m and under 10 m")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "provenance.json").write_text(json.dumps(_provenance(argv), indent=2))
     cfg = DistillConfig(rounds=args.rounds, steps=args.steps, envs=args.envs, seed=args.seed, threads=args.threads,
-                        epochs=args.epochs, override_weight=args.override_weight, teacher=args.teacher, course=args.course)
+                        epochs=args.epochs, override_weight=args.override_weight, teacher=args.teacher, course=args.course,
+                        teacher_pad=args.teacher_pad)
     checkpoint = distill(out, regime, cfg, init, progress=(lambda _: None) if args.quiet else print)
     print(f"checkpoint {checkpoint}; snapshots {out / 'snapshots'}; log {out / 'log.csv'}")
     return 0

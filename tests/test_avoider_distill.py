@@ -74,6 +74,22 @@ def test_bad_distill_options_are_refused_with_a_message(tmp_path):
     assert missing.returncode != 0 and "no such weights file" in missing.stderr and "Traceback" not in missing.stderr
     zero = distill("--rounds", "0", "--out", str(tmp_path / "y"))
     assert zero.returncode != 0 and "at least 1" in zero.stderr and "Traceback" not in zero.stderr
+    pad = distill("--teacher-pad", "-0.5", "--out", str(tmp_path / "z"))
+    assert pad.returncode != 0 and "--teacher-pad -0.5" in pad.stderr and "Traceback" not in pad.stderr
+
+
+def test_a_padded_teacher_keeps_clear_as_a_wider_vehicle_would():
+    """``--teacher-pad``: every conflict of the vehicle's own radius is one of the padded teacher's, and the pad adds more."""
+    env = MultiAgentEnv(4, 4, np.random.default_rng(3), uav_regime())
+    plain, padded = Teachers(env, seed=1), Teachers(env, seed=1, pad=0.5)
+    plain_conflicts = padded_conflicts = 0
+    for _ in range(40):
+        learner, speed, heading = plain.commands()
+        padded.commands()
+        assert not (plain.conflict & ~padded.conflict).any()
+        plain_conflicts, padded_conflicts = plain_conflicts + int(plain.conflict.sum()), padded_conflicts + int(padded.conflict.sum())
+        env.step(np.full((env.E, env.N), 2), (learner, speed, heading))
+    assert padded_conflicts > plain_conflicts > 0
 
 
 def test_a_stop_to_turn_is_labelled_with_the_turn_the_teacher_wants():

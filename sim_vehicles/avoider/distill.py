@@ -33,6 +33,7 @@ each round, so a stopped run loses at most one round and resumes where it stoppe
 from __future__ import annotations
 
 import csv
+import dataclasses
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -63,6 +64,7 @@ class DistillConfig:
     override_weight: float = 1.0  # weight of a label where the teacher's safety filter overrode its policy
     teacher: str = "drl"  # "drl": the drl avoider; "geometric" / "actions": its course resolving every conflict itself (make_teacher)
     course: bool = False  # the student flies behind the drl avoider's course and learns only the decisions in conflict
+    teacher_pad: float = 0.0  # m added to the teacher's radius: it keeps that much more clearance than the student needs
 
 
 def make_teacher(kind: str, seed: int, policy: NumpyPolicy, sensing_range: float) -> SafetyFilter:
@@ -84,8 +86,8 @@ class Teachers:
     marks the learners whose straight course was in conflict at the last ``commands``, ``overridden`` those
     whose safety filter replaced the policy's command."""
 
-    def __init__(self, env: MultiAgentEnv, seed: int, kind: str = "drl") -> None:
-        self.env, self.seed, self.kind = env, seed, kind
+    def __init__(self, env: MultiAgentEnv, seed: int, kind: str = "drl", pad: float = 0.0) -> None:
+        self.env, self.seed, self.kind, self.pad = env, seed, kind, pad
         self.policy = load_policy(weights_for(course=True))
         self._cases = [None] * env.E
         self._avoiders: dict[tuple[int, int], object] = {}
@@ -109,7 +111,10 @@ class Teachers:
         for e, i in zip(*np.nonzero(learner)):
             a = self._avoiders[e, i]
             conflicts, overrides = a.inner.conflicts, a.overrides
-            command = a.decide(env._observation(e, i, rect_points))
+            observation = env._observation(e, i, rect_points)
+            if self.pad:  # the teacher keeps clear as a wider vehicle would: room for the student's imitation errors
+                observation = dataclasses.replace(observation, radius=observation.radius + self.pad)
+            command = a.decide(observation)
             self.conflict[e, i] = a.inner.conflicts > conflicts
             self.overridden[e, i] = a.overrides > overrides
             speed[e, i], heading[e, i] = command.speed, command.heading
@@ -175,7 +180,7 @@ def distill(out: Path, regime: Regime, cfg: DistillConfig, init: Path, progress=
         rng = np.random.default_rng([cfg.seed, round_])
         for agents in cfg.agents:
             env = MultiAgentEnv(cfg.envs, agents, rng, regime, course=ClearCourse(turn_round_static=False) if cfg.course else None)
-            data.append(labelled_steps(env, Teachers(env, cfg.seed + round_, cfg.teacher), None if round_ == 0 else net.eval(), cfg.steps,
+            data.append(labelled_steps(env, Teachers(env, cfg.seed + round_, cfg.teacher, cfg.teacher_pad), None if round_ == 0 else net.eval(), cfg.steps,
                                        cfg.override_weight))
         data = [_merge(data)]
         net.train()
