@@ -23,6 +23,10 @@ from its heading, so its command is rounded to the nearest action; ``--teacher a
 the most progress), so its labels are exactly what the network can do (the shipped ``drl`` network's
 last stage).
 
+A student imitates only roughly, and one that follows a teacher flying at the edge of its margins
+runs into what the teacher just missed. ``--teacher-pad`` widens the teacher: it decides as a vehicle
+that much larger would, so its labels keep that much more clearance than the student strictly needs.
+
 In the first round the teacher flies the learners (behaviour cloning); from then on the
 student flies them and the teacher only labels what it meets (DAgger, Ross, Gordon and Bagnell
 2011: the student is taught in the states its own mistakes lead to). Every round's labels are
