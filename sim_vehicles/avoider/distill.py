@@ -37,9 +37,8 @@ each round, so a stopped run loses at most one round and resumes where it stoppe
 from __future__ import annotations
 
 import csv
-import dataclasses
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -117,7 +116,7 @@ class Teachers:
             conflicts, overrides = a.inner.conflicts, a.overrides
             observation = env._observation(e, i, rect_points)
             if self.pad:  # the teacher keeps clear as a wider vehicle would: room for the student's imitation errors
-                observation = dataclasses.replace(observation, radius=observation.radius + self.pad)
+                observation = replace(observation, radius=observation.radius + self.pad)
             command = a.decide(observation)
             self.conflict[e, i] = a.inner.conflicts > conflicts
             self.overridden[e, i] = a.overrides > overrides

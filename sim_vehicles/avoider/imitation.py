@@ -17,7 +17,6 @@ from sim_vehicles.avoider.inference import ACTION_SPEEDS, ACTION_TURNS
 from sim_vehicles.avoider.network import PolicyNetwork
 
 
-
 def _orca(env: MultiAgentEnv, e: int):
     import pyrvo
 
