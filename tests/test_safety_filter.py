@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from planner.geometry import rectangle_distance
 from sim_vehicles.avoider import Command, Neighbour, Observation, SafetyFilter, StraightAvoider
 from sim_vehicles.avoider.safety import ConflictGeometry, first_rect_entry, time_to_conflict
 
@@ -115,3 +116,48 @@ def test_a_rectangle_check_samples_the_next_control_step_whatever_the_horizon():
     assert first_rect_entry(position, radius, rect, velocity[None], 0.07)[0] == pytest.approx(dt)
     wide = closest + 0.02 * np.array([1.0, 1.0]) / math.sqrt(2) - velocity * dt  # 0.51 m: clear
     assert math.isinf(first_rect_entry(wide, radius, rect, velocity[None], 0.07)[0])
+
+
+class Wants:
+    """An inner avoider that always asks for the same command."""
+
+    name = "wants"
+
+    def __init__(self, command: Command) -> None:
+        self.command = command
+
+    def decide(self, obs: Observation) -> Command:
+        return self.command
+
+
+def step_of(command: Command, dt: float = 0.05) -> np.ndarray:
+    return dt * command.speed * np.array([math.cos(command.heading), math.sin(command.heading)])
+
+
+def test_a_vehicle_squeezed_against_a_block_takes_the_passing_vehicles_margin_not_the_block():
+    # a 1.14 m/s UAV 5 mm below a block's edge, a 2.34 m/s UAV passing it within the 0.1 m margin (gap 0.055 m):
+    # every candidate conflicts with the passing one at once, so the filter must choose by what it would touch;
+    # by the margin's conflict alone it took its wanted heading into the block
+    block = np.array([[-5.0, 0.605, 5.0, 5.0]])
+    passing = Neighbour(np.array([0.67, -1.06]), np.array([-2.34, 0.0]), 0.6)
+    wanted = Command(1.14, math.radians(150))
+    obs = Observation(np.zeros(2), np.zeros(2), 0.6, 1.14, wanted.heading, np.array([-5.0, 3.0]), False, 0.05, (passing,), block)
+    f = SafetyFilter(Wants(wanted), dodge=True)
+    command = f.decide(obs)
+    after = step_of(command)
+    assert f.overrides == 1
+    assert rectangle_distance(after[None], block).min() >= 0.6
+    assert math.hypot(*(passing.position + 0.05 * passing.velocity - after)) > 1.2
+
+
+def test_a_vehicle_just_ahead_may_stop_dead_and_is_not_flown_into():
+    # a 5 m/s UAV 0.15 m behind another flying on at 5 m/s: at constant velocity they never meet, but the one
+    # ahead may stop at its goal this step, and a full-speed step (0.25 m) would then reach it
+    ahead = Neighbour(np.array([1.35, 0.0]), np.array([5.0, 0.0]), 0.6)
+    f = SafetyFilter(StraightAvoider())
+    command = f.decide(observation([ahead], heading_to=(30.0, 0.0)))
+    assert f.overrides == 1
+    assert math.hypot(*(ahead.position - step_of(command))) >= 1.2
+    farther = Neighbour(np.array([3.0, 0.0]), np.array([5.0, 0.0]), 0.6)  # a step cannot reach it: left alone
+    command = f.decide(observation([farther], heading_to=(30.0, 0.0)))
+    assert f.overrides == 1 and (command.speed, command.heading) == (5.0, 0.0)

@@ -147,6 +147,21 @@ class ConflictGeometry:
             return np.full(len(velocities), np.inf)
         return self.conflict_times(velocities).min(axis=1)
 
+    def stop_conflict(self, velocities: np.ndarray, within: float) -> np.ndarray:
+        """For each candidate velocity (K, 2), when it first touches a moving neighbour held where it
+        is now (inf when not within `within`): any vehicle may stop dead at once (at its goal, eq. 2), and
+        the constant-velocity look alone let a 5 m/s UAV fly into one that had just arrived ahead of it."""
+        held = np.flatnonzero(self.moving)
+        if not len(held):
+            return np.full(len(velocities), np.inf)
+        out = np.empty((len(velocities), len(held)))
+        zero = np.zeros(len(held))
+        c_hard = np.ascontiguousarray(self.c_hard[held])
+        _conflict_kernel(np.ascontiguousarray(velocities, dtype=float), np.zeros((len(held), 2)), np.ascontiguousarray(self.offset[held]),
+                         zero, zero, c_hard, c_hard, np.zeros(len(held), dtype=bool), c_hard < 0, out)
+        first = out.min(axis=1)
+        return np.where(first <= within, first, np.inf)
+
     def conflict_times(self, velocities: np.ndarray) -> np.ndarray:
         """(K, M): when each candidate velocity (K, 2) first conflicts with each neighbour."""
         out = np.empty((len(velocities), len(self.hard)))
@@ -238,7 +253,7 @@ class SafetyFilter:
 
     def _first_conflict(self, obs: Observation, neighbours: ConflictGeometry, velocities: np.ndarray, horizon: float) -> np.ndarray:
         """For each candidate velocity (K, 2), the earliest conflict time over all neighbours and rectangles."""
-        conflict = neighbours.first_conflict(velocities)
+        conflict = np.minimum(neighbours.first_conflict(velocities), neighbours.stop_conflict(velocities, obs.dt))
         if len(obs.blocked_rects):
             conflict = np.minimum(conflict, first_rect_entry(obs.position, obs.radius, obs.blocked_rects, velocities, horizon, obs.dt))
         return conflict
@@ -274,8 +289,16 @@ class SafetyFilter:
                 return faster
         if not len(safe):
             safe = np.flatnonzero(conflict[1:] > horizon)
-        best = 1 + (int(safe[0]) if len(safe) else int(np.argmax(conflict[1:])))  # candidates are ordered by preference
+        best = 1 + (int(safe[0]) if len(safe) else self._least_bad(observation, velocities[1:], conflict[1:], escape))
         return Command(float(speeds[best]), wanted.heading + float(CHECKED_TURNS[best]))
+
+    def _least_bad(self, obs: Observation, velocities: np.ndarray, conflict: np.ndarray, escape: float) -> int:
+        """When no candidate stays clear, the one that touches nothing longest (a block, or a vehicle
+        without the margin), then the one clear of the margin longest: coming within a passing vehicle's
+        margin is no collision, and ranked by the margin's conflict alone a step into a wall beat it
+        (a 1 m/s UAV squeezed between a block and a 2.3 m/s UAV passing it slid into the block)."""
+        touch = self._first_conflict(obs, ConflictGeometry.of(obs, 0.0), velocities, escape)
+        return int(np.lexsort((-conflict, -np.minimum(touch, escape)))[0])
 
     def _faster(self, obs: Observation, geometry: "ConflictGeometry", wanted: Command, look: float, escape: float) -> Command | None:
         """The preferred moving candidate at fractions of the full speed that stays clear for `escape`, if any."""
