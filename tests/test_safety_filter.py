@@ -73,6 +73,7 @@ def test_conflict_times_for_many_candidates_match_the_plain_quadratic():
     velocities = rng.uniform(-1.5, 1.5, (40, 2))
     times = geometry.conflict_times(velocities)
     assert times.shape == (40, len(neighbours)) and geometry.inside.any()
+    np.testing.assert_array_equal(geometry.first_conflict(velocities), times.min(axis=1))  # the fused kernel of the filter
     for j, n in enumerate(neighbours):
         rel_v = n.velocity - velocities
         if geometry.inside[j]:

@@ -141,26 +141,15 @@ class ConflictGeometry:
         return cls(hard, reach, inside, moving, touching, np.ascontiguousarray(n.velocity), n.offset, n.speed_sq, n.closing,
                    c_reach, c_hard)
 
-    def first_conflict(self, velocities: np.ndarray) -> np.ndarray:
-        """For each candidate velocity (K, 2), the earliest conflict time over all neighbours."""
-        if len(self.hard) == 0:
-            return np.full(len(velocities), np.inf)
-        return self.conflict_times(velocities).min(axis=1)
-
-    def stop_conflict(self, velocities: np.ndarray, within: float) -> np.ndarray:
-        """For each candidate velocity (K, 2), when it first touches a moving neighbour held where it
-        is now (inf when not within `within`): any vehicle may stop dead at once (at its goal, eq. 2), and
-        the constant-velocity look alone let a 5 m/s UAV fly into one that had just arrived ahead of it."""
-        held = np.flatnonzero(self.moving)
-        if not len(held):
-            return np.full(len(velocities), np.inf)
-        out = np.empty((len(velocities), len(held)))
-        zero = np.zeros(len(held))
-        c_hard = np.ascontiguousarray(self.c_hard[held])
-        _conflict_kernel(np.ascontiguousarray(velocities, dtype=float), np.zeros((len(held), 2)), np.ascontiguousarray(self.offset[held]),
-                         zero, zero, c_hard, c_hard, np.zeros(len(held), dtype=bool), c_hard < 0, out)
-        first = out.min(axis=1)
-        return np.where(first <= within, first, np.inf)
+    def first_conflict(self, velocities: np.ndarray, hold: float = 0.0) -> np.ndarray:
+        """For each candidate velocity (K, 2), the earliest conflict time over all neighbours. With `hold` > 0,
+        also when it first touches (both radii, no margin) a moving neighbour held where it is now, if within
+        `hold` s: any vehicle may stop dead at once (at its goal, eq. 2), and the constant-velocity look alone
+        let a 5 m/s UAV fly into one that had just arrived ahead of it."""
+        out = np.empty(len(velocities))
+        _first_conflict_kernel(np.ascontiguousarray(velocities, dtype=float), self.velocity, self.offset, self.speed_sq, self.closing,
+                               self.c_reach, self.c_hard, self.inside, self.touching, self.moving, float(hold), out)
+        return out
 
     def conflict_times(self, velocities: np.ndarray) -> np.ndarray:
         """(K, M): when each candidate velocity (K, 2) first conflicts with each neighbour."""
@@ -189,6 +178,37 @@ def _reach_terms(hard, static, moving, distance_sq, margin):
 
 
 @numba.njit(cache=True)
+def _first_conflict_kernel(w, u, p, speed_sq, closing, c_reach, c_hard, inside, touching, moving, hold, out):
+    """The minimum over neighbours of ``_conflict_kernel``'s times, for each candidate w (K, 2), into `out` (K,);
+    with `hold` > 0, of the times at which w touches a ``moving`` neighbour held still at p too, where not after `hold`."""
+    for k in range(w.shape[0]):
+        wx, wy = w[k, 0], w[k, 1]
+        w_sq = wx * wx + wy * wy
+        first = np.inf
+        for m in range(u.shape[0]):
+            opening = (wx * p[m, 0] + wy * p[m, 1]) - closing[m]
+            if touching[m]:
+                t = np.inf if inside[m] and opening <= 0 and c_hard[m] >= 0 else 0.0
+            else:
+                t = _entry_time(speed_sq[m] + w_sq - 2.0 * (wx * u[m, 0] + wy * u[m, 1]), opening, c_reach[m])
+            if hold > 0 and moving[m] and c_hard[m] >= 0:
+                held = _entry_time(w_sq, wx * p[m, 0] + wy * p[m, 1], c_hard[m])
+                if held <= hold:
+                    t = min(t, held)
+            first = min(first, t)
+        out[k] = first
+
+
+@numba.njit(cache=True, inline="always")
+def _entry_time(a, opening, c):
+    """``_entry_from_outside`` for one pair."""
+    disc = opening * opening - a * c
+    if disc >= 0 and opening > 0:
+        return (opening - math.sqrt(disc)) / max(a, 1e-12)
+    return np.inf
+
+
+@numba.njit(cache=True)
 def _conflict_kernel(w, u, p, speed_sq, closing, c_reach, c_hard, inside, touching, out):
     """``_entry_from_outside`` for every pair of candidate velocity w (K, 2) and neighbour (M): the
     relative speed |u - w|^2 = |u|^2 + |w|^2 - 2 w.u and the opening -p.(u - w) = w.p - p.u, into `out`
@@ -202,12 +222,7 @@ def _conflict_kernel(w, u, p, speed_sq, closing, c_reach, c_hard, inside, touchi
             if touching[m]:
                 out[k, m] = np.inf if inside[m] and opening <= 0 and c_hard[m] >= 0 else 0.0
                 continue
-            a = (speed_sq[m] + w_sq) - 2.0 * (wx * u[m, 0] + wy * u[m, 1])
-            disc = opening * opening - a * c_reach[m]
-            if disc >= 0 and opening > 0:
-                out[k, m] = (opening - math.sqrt(disc)) / max(a, 1e-12)
-            else:
-                out[k, m] = np.inf
+            out[k, m] = _entry_time((speed_sq[m] + w_sq) - 2.0 * (wx * u[m, 0] + wy * u[m, 1]), opening, c_reach[m])
 
 
 def _margin_free_terms(obs: Observation) -> tuple[np.ndarray, ...]:
@@ -253,7 +268,7 @@ class SafetyFilter:
 
     def _first_conflict(self, obs: Observation, neighbours: ConflictGeometry, velocities: np.ndarray, horizon: float) -> np.ndarray:
         """For each candidate velocity (K, 2), the earliest conflict time over all neighbours and rectangles."""
-        conflict = np.minimum(neighbours.first_conflict(velocities), neighbours.stop_conflict(velocities, obs.dt))
+        conflict = neighbours.first_conflict(velocities, hold=obs.dt)
         if len(obs.blocked_rects):
             conflict = np.minimum(conflict, first_rect_entry(obs.position, obs.radius, obs.blocked_rects, velocities, horizon, obs.dt))
         return conflict
