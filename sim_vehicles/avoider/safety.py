@@ -7,7 +7,10 @@ strong-wind boundary (the zero-velocity objects of paper III.C; rectangles are c
 exactly, other shapes by their closest points)? If not, the command stands. Otherwise the filter picks,
 among speed fractions x heading changes, the command closest to the inner one (heading first,
 then speed; stopping only when no moving command is safe) that is safe for twice the horizon,
-else for the horizon; if none is, the one that stays safe longest.
+else for the horizon; if none is, the one that touches nothing longest (a block, or a vehicle
+without the margin), then the one clear of the margin longest. Any vehicle may also stop dead at
+once (eq. 2: at its goal, say), so a command must not touch a moving neighbour held where it is
+now within the next control step either.
 How often it overrides is counted, so its influence can be reported.
 
 With ``dodge`` (the UAV regime's avoider) the horizon is at least the time the vehicle takes to
