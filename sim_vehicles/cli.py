@@ -283,7 +283,10 @@ def add_avoider_commands(p: argparse.ArgumentParser) -> None:
     cases_p.add_argument("--seed", type=int, default=0)
     cases_p.add_argument("--out", required=True, help="the JSON file to write")
     add_regime_options(cases_p, "cases of")
-    select_p = sub.add_parser("select", help="fly training snapshots as the drl avoider on validation cases and keep the best")
+    select_p = sub.add_parser("select", help="fly training snapshots as the drl avoider on validation cases and keep the best",
+                              description="Fly each snapshot on every --cases file and rank them, best first: by failed cases "
+                                          "(collisions and stuck, over all the files), then by the extra time to goal, the mean "
+                                          "of its p50, p75 and p90 over each file's solved cases, summed over the files.")
     select_p.add_argument("snapshots", nargs="+", help="weights files, e.g. DIR/snapshots/iteration-*.pt")
     select_p.add_argument("--cases", action="append", required=True, help="a case file to score on (repeatable)")
     select_p.add_argument("--weights", default=None, help="copy the best snapshot here, with the scores beside it")
