@@ -30,10 +30,9 @@ from sim_vehicles.avoider.base import Neighbour, Observation
 from sim_vehicles.avoider.course import ClearCourse
 from sim_vehicles.avoider.inference import ACTION_SPEEDS, ACTION_TURNS
 from sim_vehicles.avoider.observation import build_batch, in_seconds
-from sim_vehicles.avoider.regime import GA3C, LEARNER, NONCOOPERATIVE, STATIC, Regime, sample_case
+from sim_vehicles.avoider.regime import GA3C, GOAL_TOLERANCE, LEARNER, NONCOOPERATIVE, STATIC, Regime, sample_case
 
 __all__ = ["LEARNER", "NONCOOPERATIVE", "STATIC", "MultiAgentEnv", "sample_case"]
-GOAL_TOLERANCE = 0.2
 MAX_RECTS = 3
 
 

@@ -33,12 +33,11 @@ import numpy as np
 from planner.geometry import boundary_points, rectangle_distance
 from sim_vehicles.avoider.base import Neighbour, Observation
 from sim_vehicles.avoider.factory import AvoiderSettings, make_avoider
-from sim_vehicles.avoider.regime import LEARNER, NONCOOPERATIVE, STATIC, Case
+from sim_vehicles.avoider.regime import GOAL_TOLERANCE, LEARNER, NONCOOPERATIVE, STATIC, Case
 
 if TYPE_CHECKING:
     from sim_vehicles.avoider.inference import NumpyPolicy
 
-GOAL_TOLERANCE = 0.2
 SENSING_RANGE = AvoiderSettings.sensing_range  # the scenario default; `eval --scenario` takes a scenario's
 POLICIES = ("drl", "drl-raw", "orca", "straight", "safe")  # what `run_case` can run
 

@@ -27,6 +27,7 @@ from planner.scenario import Scenario
 
 LEARNER, NONCOOPERATIVE, STATIC = 0, 1, 2
 MIN_MOVER_SPEED = 0.05  # m/s: a mover that may not come nearer creeps (every agent of a case file has a speed)
+GOAL_TOLERANCE = 0.2  # m: an agent this near its goal has arrived (in training and in evaluation)
 RECT_CLEARANCE = 0.5  # m between a rectangle and any start or goal, beyond the agent's radius
 
 
