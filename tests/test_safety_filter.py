@@ -162,3 +162,41 @@ def test_a_vehicle_just_ahead_may_stop_dead_and_is_not_flown_into():
     farther = Neighbour(np.array([3.0, 0.0]), np.array([5.0, 0.0]), 0.6)  # a step cannot reach it: left alone
     command = f.decide(observation([farther], heading_to=(30.0, 0.0)))
     assert f.overrides == 1 and (command.speed, command.heading) == (5.0, 0.0)
+
+
+def test_a_neighbour_that_may_turn_towards_the_next_step_is_given_room():
+    # two 5 m/s UAVs that had just dodged each other, 0.32 m apart: the host wants its goal back (-13.5 deg),
+    # which is clear of the other's constant-velocity course (-85.5 deg) by the margin, but the other turns
+    # back to its own goal (-147 deg) at the same step, and had the host flown on they would have touched
+    def polar(speed, degrees):
+        return speed * np.array([math.cos(math.radians(degrees)), math.sin(math.radians(degrees))])
+
+    other = Neighbour(np.array([1.337, -0.731]), polar(5.0, -85.5), 0.6)
+    wanted = Command(5.0, math.radians(-13.5))
+    obs = Observation(np.zeros(2), polar(5.0, 47.6), 0.6, 5.0, math.radians(47.6), np.array([25.0, -6.0]), False, 0.05, (other,))
+    f = SafetyFilter(Wants(wanted), dodge=True)
+    assert math.hypot(*(other.position + 0.05 * other.velocity - step_of(wanted))) > 1.2  # clear at constant velocity
+    assert math.hypot(*(other.position + 0.05 * polar(5.0, -147.0) - step_of(wanted))) < 1.2  # not if it turns back
+    command = f.decide(obs)
+    assert f.overrides == 1
+    assert math.hypot(*(other.position - step_of(command))) >= 1.2 + 0.05 * 5.0  # out of all it can reach in a step
+    far = Neighbour(np.array([2.5, -1.4]), other.velocity, 0.6)  # a step cannot bring it near: left alone
+    command = f.decide(Observation(obs.position, obs.velocity, 0.6, 5.0, obs.heading, obs.waypoint, False, 0.05, (far,)))
+    assert f.overrides == 1 and (command.speed, command.heading) == (wanted.speed, wanted.heading)
+
+
+def test_when_nothing_at_the_wanted_speed_stays_clear_the_full_speed_is_looked_at_too():
+    # a UAV flying 1 m/s of its 4 in a pocket of blocks open to the west, a 4 m/s mover coming in behind it:
+    # every command at up to the wanted 1 m/s is caught within the horizon, and no command at any speed stays
+    # clear for twice the horizon (the blocks), but at 4 m/s eastwards the vehicle stays clear for the horizon
+    pocket = np.array([[-10.0, 1.8, 10.0, 10.0], [-10.0, -10.0, 10.0, -1.8], [3.4, -1.8, 10.0, 1.8]])
+    mover = Neighbour(np.array([-2.2, 0.0]), np.array([4.0, 0.0]), 0.6)
+    wanted = Command(1.0, 0.0)
+    obs = Observation(np.zeros(2), np.array([1.0, 0.0]), 0.6, 4.0, 0.0, np.array([20.0, 0.0]), False, 0.05, (mover,), pocket)
+    f = SafetyFilter(Wants(wanted), dodge=True)
+    command = f.decide(obs)
+    assert f.overrides == 1 and command.speed > wanted.speed
+    velocity = command.speed * np.array([math.cos(command.heading), math.sin(command.heading)])
+    t = np.linspace(0.0, f.horizon_for(obs), 51)[:, None]
+    assert (np.hypot(*(mover.position + mover.velocity * t - velocity * t).T) > 1.2).all()
+    assert (rectangle_distance(velocity * t, pocket) >= 0.6).all()

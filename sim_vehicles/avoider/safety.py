@@ -8,9 +8,10 @@ exactly, other shapes by their closest points)? If not, the command stands. Othe
 among speed fractions x heading changes, the command closest to the inner one (heading first,
 then speed; stopping only when no moving command is safe) that is safe for twice the horizon,
 else for the horizon; if none is, the one that touches nothing longest (a block, or a vehicle
-without the margin), then the one clear of the margin longest. Any vehicle may also stop dead at
-once (eq. 2: at its goal, say), so a command must not touch a moving neighbour held where it is
-now within the next control step either.
+without the margin), then the one a neighbour turning or stopping would touch last, then the one
+clear of the margin longest. Any vehicle may also stop dead or turn at once (eq. 2: at its goal, or
+back to it after a dodge), so within the next control step a command must not touch any place a
+moving neighbour can reach from where it is now at its speed either.
 How often it overrides is counted, so its influence can be reported.
 
 With ``dodge`` (the UAV regime's avoider) the horizon is at least the time the vehicle takes to
@@ -146,12 +147,13 @@ class ConflictGeometry:
 
     def first_conflict(self, velocities: np.ndarray, hold: float = 0.0) -> np.ndarray:
         """For each candidate velocity (K, 2), the earliest conflict time over all neighbours. With `hold` > 0,
-        also when it first touches (both radii, no margin) a moving neighbour held where it is now, if within
-        `hold` s: any vehicle may stop dead at once (at its goal, eq. 2), and the constant-velocity look alone
-        let a 5 m/s UAV fly into one that had just arrived ahead of it."""
+        also when it first touches (both radii, no margin) any place a moving neighbour can reach from where it
+        is now at its speed, if within `hold` s: any vehicle may stop dead or turn at once (eq. 2), and the
+        constant-velocity look alone let a 5 m/s UAV fly into one that had just arrived ahead of it, and two
+        5 m/s UAVs that had just dodged each other turn back to their goals at the same step and touch."""
         out = np.empty(len(velocities))
         _first_conflict_kernel(np.ascontiguousarray(velocities, dtype=float), self.velocity, self.offset, self.speed_sq, self.closing,
-                               self.c_reach, self.c_hard, self.inside, self.touching, self.moving, float(hold), out)
+                               self.c_reach, self.c_hard, self.hard, self.inside, self.touching, self.moving, float(hold), out)
         return out
 
     def conflict_times(self, velocities: np.ndarray) -> np.ndarray:
@@ -181,9 +183,10 @@ def _reach_terms(hard, static, moving, distance_sq, margin):
 
 
 @numba.njit(cache=True)
-def _first_conflict_kernel(w, u, p, speed_sq, closing, c_reach, c_hard, inside, touching, moving, hold, out):
+def _first_conflict_kernel(w, u, p, speed_sq, closing, c_reach, c_hard, hard, inside, touching, moving, hold, out):
     """The minimum over neighbours of ``_conflict_kernel``'s times, for each candidate w (K, 2), into `out` (K,);
-    with `hold` > 0, of the times at which w touches a ``moving`` neighbour held still at p too, where not after `hold`."""
+    with `hold` > 0, of the times at which w touches what a ``moving`` neighbour can reach from p at its
+    speed (``_reach_entry_time``) too, where not after `hold`."""
     for k in range(w.shape[0]):
         wx, wy = w[k, 0], w[k, 1]
         w_sq = wx * wx + wy * wy
@@ -195,11 +198,26 @@ def _first_conflict_kernel(w, u, p, speed_sq, closing, c_reach, c_hard, inside, 
             else:
                 t = _entry_time(speed_sq[m] + w_sq - 2.0 * (wx * u[m, 0] + wy * u[m, 1]), opening, c_reach[m])
             if hold > 0 and moving[m] and c_hard[m] >= 0:
-                held = _entry_time(w_sq, wx * p[m, 0] + wy * p[m, 1], c_hard[m])
+                held = _reach_entry_time(w_sq, wx * p[m, 0] + wy * p[m, 1], c_hard[m], hard[m], math.sqrt(speed_sq[m]))
                 if held <= hold:
                     t = min(t, held)
             first = min(first, t)
         out[k] = first
+
+
+@numba.njit(cache=True, inline="always")
+def _reach_entry_time(w_sq, w_dot_p, c_hard, hard, speed):
+    """When a host flying w first touches (both radii, `hard`) a neighbour at p that may fly any way at its
+    `speed` from now on: |p - w t| < hard + speed t, i.e. (|w|^2 - speed^2) t^2 - 2 (w.p + hard speed) t
+    + |p|^2 - hard^2 < 0 (inf when never). Written as c / (opening + sqrt(disc)), the earliest root holds
+    whatever the sign of the leading term (a host slower than the neighbour is caught in the end)."""
+    a = w_sq - speed * speed
+    opening = w_dot_p + hard * speed
+    disc = opening * opening - a * c_hard
+    if disc < 0:
+        return np.inf
+    denominator = opening + math.sqrt(disc)
+    return c_hard / denominator if denominator > 0 else np.inf
 
 
 @numba.njit(cache=True, inline="always")
@@ -269,9 +287,11 @@ class SafetyFilter:
             return self.horizon
         return max(self.horizon, (2 * obs.radius + self.margin) / max(obs.max_speed, 1e-6))
 
-    def _first_conflict(self, obs: Observation, neighbours: ConflictGeometry, velocities: np.ndarray, horizon: float) -> np.ndarray:
-        """For each candidate velocity (K, 2), the earliest conflict time over all neighbours and rectangles."""
-        conflict = neighbours.first_conflict(velocities, hold=obs.dt)
+    def _first_conflict(self, obs: Observation, neighbours: ConflictGeometry, velocities: np.ndarray, horizon: float,
+                        hold: float | None = None) -> np.ndarray:
+        """For each candidate velocity (K, 2), the earliest conflict time over all neighbours and rectangles;
+        what a neighbour could reach is looked at for `hold` s (default: the next control step)."""
+        conflict = neighbours.first_conflict(velocities, hold=obs.dt if hold is None else hold)
         if len(obs.blocked_rects):
             conflict = np.minimum(conflict, first_rect_entry(obs.position, obs.radius, obs.blocked_rects, velocities, horizon, obs.dt))
         return conflict
@@ -295,35 +315,43 @@ class SafetyFilter:
         self.overrides += 1
         maker = getattr(self.inner, "last", self.inner.name)
         self.overridden[maker] = self.overridden.get(maker, 0) + 1
-        # a replacement must stay clear for twice the horizon where one can: one clear for just the
-        # horizon may only postpone the conflict (slowing down before a head-on mover)
-        escape = min(ESCAPE * look, arrival)
-        safe = np.flatnonzero(conflict[1:] > escape)
-        if not len(safe) and wanted.speed < observation.max_speed:
-            # the candidates are fractions of the wanted speed; a vehicle that slowed down may have to
-            # speed up again to get out of a mover's way (a 1.6 m/s mover catches a 2.6 m/s UAV fleeing at half speed)
-            faster = self._faster(observation, geometry, wanted, look, escape)
-            if faster is not None:
-                return faster
+        return self._replacement(observation, geometry, wanted, speeds[1:], velocities[1:], conflict[1:], look, min(ESCAPE * look, arrival), horizon)
+
+    def _replacement(self, obs: Observation, geometry: ConflictGeometry, wanted: Command, speeds: np.ndarray, velocities: np.ndarray,
+                     conflict: np.ndarray, look: float, escape: float, horizon: float) -> Command:
+        """The candidate (`speeds`, `velocities` and their `conflict` times, at fractions of the wanted speed)
+        that replaces a conflicting command: the first clear for `escape`, twice the horizon (one clear for just
+        the horizon may only postpone the conflict: slowing down before a head-on mover), else one at fractions
+        of the full speed clear for it, else the first clear for the `horizon`, else the least bad."""
+        headings = wanted.heading + CHECKED_TURNS[1:]
+        safe = np.flatnonzero(conflict > escape)
+        if not len(safe) and wanted.speed < obs.max_speed:
+            # a vehicle that slowed down may have to speed up again to get out of a mover's way (a 1.6 m/s
+            # mover catches a 2.6 m/s UAV fleeing at half speed), and when nothing stays clear, a faster
+            # command may still be the least bad (out of a pocket of blocks that a mover crosses)
+            fast_speeds = CANDIDATE_SPEEDS[:-1] * obs.max_speed  # the last candidate stops, as the others' does
+            fast = turned(CHECKED_UNITS[1:-1], wanted.heading) * fast_speeds[:, None]
+            fast_conflict = self._first_conflict(obs, geometry, fast, ESCAPE * look)
+            clear = np.flatnonzero(fast_conflict > escape)
+            if len(clear):
+                return Command(float(fast_speeds[clear[0]]), wanted.heading + float(CANDIDATE_TURNS[clear[0]]))
+            speeds, headings = np.append(speeds, fast_speeds), np.append(headings, wanted.heading + CANDIDATE_TURNS[:-1])
+            velocities, conflict = np.vstack([velocities, fast]), np.append(conflict, fast_conflict)
         if not len(safe):
-            safe = np.flatnonzero(conflict[1:] > horizon)
-        best = 1 + (int(safe[0]) if len(safe) else self._least_bad(observation, velocities[1:], conflict[1:], escape))
-        return Command(float(speeds[best]), wanted.heading + float(CHECKED_TURNS[best]))
+            safe = np.flatnonzero(conflict > horizon)
+        best = int(safe[0]) if len(safe) else self._least_bad(obs, velocities, conflict, escape)
+        return Command(float(speeds[best]), float(headings[best]))
 
     def _least_bad(self, obs: Observation, velocities: np.ndarray, conflict: np.ndarray, escape: float) -> int:
         """When no candidate stays clear, the one that touches nothing longest (a block, or a vehicle
-        without the margin), then the one clear of the margin longest: coming within a passing vehicle's
-        margin is no collision, and ranked by the margin's conflict alone a step into a wall beat it
-        (a 1 m/s UAV squeezed between a block and a 2.3 m/s UAV passing it slid into the block)."""
-        touch = self._first_conflict(obs, ConflictGeometry.of(obs, 0.0), velocities, escape)
-        return int(np.lexsort((-conflict, -np.minimum(touch, escape)))[0])
-
-    def _faster(self, obs: Observation, geometry: "ConflictGeometry", wanted: Command, look: float, escape: float) -> Command | None:
-        """The preferred moving candidate at fractions of the full speed that stays clear for `escape`, if any."""
-        speeds = CANDIDATE_SPEEDS[:-1] * obs.max_speed  # the last candidate stops
-        velocities = turned(CHECKED_UNITS[1:-1], wanted.heading) * speeds[:, None]
-        clear = np.flatnonzero(self._first_conflict(obs, geometry, velocities, ESCAPE * look) > escape)
-        return Command(float(speeds[clear[0]]), wanted.heading + float(CANDIDATE_TURNS[clear[0]])) if len(clear) else None
+        without the margin, flying on as it does), then the one that a neighbour turning or stopping
+        would touch last, then the one clear of the margin longest: coming within a passing vehicle's
+        margin, or its reach, is no collision, and ranked by the margin's conflict alone a step into a
+        wall beat it (a 1 m/s UAV squeezed between a block and a 2.3 m/s UAV passing it slid into the block)."""
+        touching = ConflictGeometry.of(obs, 0.0)
+        certain = self._first_conflict(obs, touching, velocities, escape, hold=0.0)
+        possible = self._first_conflict(obs, touching, velocities, escape)
+        return int(np.lexsort((-conflict, -np.minimum(possible, escape), -np.minimum(certain, escape)))[0])
 
     @staticmethod
     def _arrival(obs: Observation, wanted: Command) -> float:
