@@ -6,8 +6,8 @@ moving at their tracked velocities), or within its own radius of a static obstac
 strong-wind boundary (the zero-velocity objects of paper III.C; rectangles are checked
 exactly, other shapes by their closest points)? If not, the command stands. Otherwise the filter picks,
 among speed fractions x heading changes, the command closest to the inner one (heading first,
-then speed; stopping only when no moving command is safe) that is safe for twice the horizon,
-else for the horizon; if none is, the one that touches nothing longest (a block, or a vehicle
+then speed; stopping only when no moving command is safe) that is safe for twice the horizon
+(a vehicle that slowed down also tries fractions of its full speed), else for the horizon; if none is, the one that touches nothing longest (a block, or a vehicle
 without the margin), then the one a neighbour turning or stopping would touch last, then the one
 clear of the margin longest. Any vehicle may also stop dead or turn at once (eq. 2: at its goal, or
 back to it after a dodge), so within the next control step a command must not touch any place a
