@@ -121,3 +121,14 @@ def test_the_last_corner_is_kept_until_the_target_is_in_sight():
     corner = way_round(here, target, block, RADIUS)
     assert corner is not None and np.hypot(*(corner - here)) < 1.0 and corner[1] > block[0, 3] + RADIUS
     assert way_round(np.array([4.8, 3.9]), target, block, RADIUS) is None  # over the top the target is in sight
+
+
+def test_a_way_out_a_little_wider_than_the_vehicle_is_found():
+    # a pocket closed on three sides whose only way out is a 1.52 m gap between two blocks, for a 1.2 m UAV:
+    # a grid whose cells add more than 0.16 m to the clearance closes it, and the vehicle stayed in the pocket
+    rects = np.array([[-4.99, -10.88, 4.33, -1.35], [-6.67, -4.15, -3.29, 3.23], [-5.52, 4.75, 6.42, 11.72]])
+    here, goal = np.array([-1.0, 1.5]), np.array([-12.0, 1.5])
+    corner = way_round(here, goal, rects, RADIUS)
+    assert corner is not None
+    assert corner[1] > 1.5 and corner[0] < here[0]  # up and west, towards the gap (x < -3.29, 3.23 < y < 4.75)
+    assert clear_of(np.linspace(here, corner, 200), rects, RADIUS)

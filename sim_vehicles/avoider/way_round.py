@@ -21,7 +21,7 @@ from planner.world import FreeSpace, Grid, clearance_margin
 from sim_vehicles.avoider.base import Observation
 from sim_vehicles.avoider.safety import STOPPED_SPEED
 
-BETA = 0.25  # m: the local grid's cells
+BETA = 0.15  # m: the local grid's cells; each adds beta / sqrt 2 to the clearance (at 0.25 m a 1.52 m way out closed for a 1.2 m UAV)
 PAD = 10.0  # m of room round the vehicle and its target
 NEAR = 1.0  # m: a corner this close is passed over for the next one
 REACHED = 0.3  # m: a vehicle this close to its corner has reached it
