@@ -7,9 +7,9 @@ strong-wind boundary (the zero-velocity objects of paper III.C; rectangles are c
 exactly, other shapes by their closest points)? If not, the command stands. Otherwise the filter picks,
 among speed fractions x heading changes, the command closest to the inner one (heading first,
 then speed; stopping only when no moving command is safe) that is safe for twice the horizon
-(a vehicle that slowed down also tries fractions of its full speed), else for the horizon; if none is, the one that touches nothing longest (a block, or a vehicle
-without the margin), then the one a neighbour turning or stopping would touch last, then the one
-clear of the margin longest. Any vehicle may also stop dead or turn at once (eq. 2: at its goal, or
+(a vehicle that slowed down also tries fractions of its full speed), else for the horizon; if
+none is, the one that touches nothing longest (a block, or a vehicle without the margin), then
+the one a neighbour turning or stopping would touch last, then the one clear of the margin longest. Any vehicle may also stop dead or turn at once (eq. 2: at its goal, or
 back to it after a dodge), so within the next control step a command must not touch any place a
 moving neighbour can reach from where it is now at its speed either.
 How often it overrides is counted, so its influence can be reported.
@@ -287,14 +287,17 @@ class SafetyFilter:
             return self.horizon
         return max(self.horizon, (2 * obs.radius + self.margin) / max(obs.max_speed, 1e-6))
 
-    def _first_conflict(self, obs: Observation, neighbours: ConflictGeometry, velocities: np.ndarray, horizon: float,
-                        hold: float | None = None) -> np.ndarray:
-        """For each candidate velocity (K, 2), the earliest conflict time over all neighbours and rectangles;
-        what a neighbour could reach is looked at for `hold` s (default: the next control step)."""
-        conflict = neighbours.first_conflict(velocities, hold=obs.dt if hold is None else hold)
-        if len(obs.blocked_rects):
-            conflict = np.minimum(conflict, first_rect_entry(obs.position, obs.radius, obs.blocked_rects, velocities, horizon, obs.dt))
-        return conflict
+    def _first_conflict(self, obs: Observation, neighbours: ConflictGeometry, velocities: np.ndarray, horizon: float) -> np.ndarray:
+        """For each candidate velocity (K, 2), the earliest conflict time over all neighbours (and what they can
+        reach within the next control step) and rectangles."""
+        return np.minimum(neighbours.first_conflict(velocities, hold=obs.dt), self._wall_entry(obs, velocities, horizon))
+
+    @staticmethod
+    def _wall_entry(obs: Observation, velocities: np.ndarray, horizon: float) -> np.ndarray | float:
+        """When each candidate velocity first touches a rectangle (``first_rect_entry``; inf with none in sight)."""
+        if not len(obs.blocked_rects):
+            return np.inf
+        return first_rect_entry(obs.position, obs.radius, obs.blocked_rects, velocities, horizon, obs.dt)
 
     def decide(self, observation: Observation) -> Command:
         self.decisions += 1
@@ -348,9 +351,9 @@ class SafetyFilter:
         would touch last, then the one clear of the margin longest: coming within a passing vehicle's
         margin, or its reach, is no collision, and ranked by the margin's conflict alone a step into a
         wall beat it (a 1 m/s UAV squeezed between a block and a 2.3 m/s UAV passing it slid into the block)."""
-        touching = ConflictGeometry.of(obs, 0.0)
-        certain = self._first_conflict(obs, touching, velocities, escape, hold=0.0)
-        possible = self._first_conflict(obs, touching, velocities, escape)
+        touching, walls = ConflictGeometry.of(obs, 0.0), self._wall_entry(obs, velocities, escape)
+        certain = np.minimum(touching.first_conflict(velocities), walls)
+        possible = np.minimum(touching.first_conflict(velocities, hold=obs.dt), walls)
         return int(np.lexsort((-conflict, -np.minimum(possible, escape), -np.minimum(certain, escape)))[0])
 
     @staticmethod
