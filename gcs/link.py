@@ -4,8 +4,8 @@ A fleet of more than 250 vehicles is several networks (``utm_protocol.ports``): 
 first port plus n. Every method names a vehicle by its UAV id; the client sends on that UAV's
 network with its system id there as the target, and keys what it hears by UAV id again.
 
-A receiver thread parses every datagram (one parser per sender, so interleaved streams cannot
-corrupt each other), remembers each vehicle's address from its traffic, keeps its latest state
+A receiver thread parses every datagram on its own (``utm_protocol.datagrams``; one parser per
+sender, so interleaved streams cannot corrupt each other), remembers each vehicle's address from its traffic, keeps its latest state
 (heartbeat, mode, position, mission progress, status texts) and hands messages to operations
 waiting for them. Operations follow the microservices on mavlink.io: commands are retried
 until a COMMAND_ACK comes; mission uploads and read-backs (``gcs.transfers``) are answered on
@@ -32,6 +32,7 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from gcs.transfers import MissionJob, Transfer, TransferResult, Transfers  # noqa: E402
 from utm_protocol import modes, signing  # noqa: E402
+from utm_protocol.datagrams import parse_datagram  # noqa: E402
 from utm_protocol.ports import SYSTEMS_PER_NETWORK, network_of, system_id_of, uav_id_of  # noqa: E402
 
 MAX_TEXTS = 200  # STATUSTEXTs kept per vehicle
@@ -171,9 +172,8 @@ class MavlinkClient:
         else:
             parsers.move_to_end(address)
         try:
-            messages = parser.parse_buffer(data) or []
+            messages = parse_datagram(parser, data)
         except Exception:
-            parser.buf, parser.buf_index = bytearray(), 0
             return
         for msg in messages:
             if msg.get_type() != "BAD_DATA":

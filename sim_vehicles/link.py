@@ -3,8 +3,9 @@
 Each link answers whoever last sent it a packet that parses, so a tool may sit on any port, and
 streams telemetry while someone is on the other end (``live``: a packet heard in the last
 ``PEER_TIMEOUT_S``); heartbeats always go out, so that a tool listening can find the vehicle. Every
-datagram is parsed robustly: garbage, truncated packets and bad checksums are counted and
-skipped, never raised.
+datagram is parsed robustly and on its own (``utm_protocol.datagrams``): garbage, truncated packets
+and bad checksums are counted and skipped, never raised, and a frame cut short cannot swallow the
+next datagram.
 
 What a vehicle sends at one instant (its telemetry of a tick) can go as one datagram of several
 MAVLink packets, whole packets only and at most ``MAX_DATAGRAM`` bytes, as ArduPilot's packetised
@@ -24,6 +25,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from utm_protocol import signing  # noqa: E402
+from utm_protocol.datagrams import parse_datagram  # noqa: E402
 
 PEER_TIMEOUT_S = 5.0  # wall seconds: MAVSDK and QGroundControl heartbeat at 1 Hz
 MAX_DATAGRAM = 1200  # bytes of MAVLink packets in one datagram: under the MTU of any path, never fragmented
@@ -67,11 +69,9 @@ class UdpLink:
             except OSError:
                 return out
             try:
-                messages = self.mav.parse_buffer(data) or []
+                messages = parse_datagram(self.mav, data)
             except Exception:  # pymavlink raises on some malformed input despite robust parsing
                 self.bad_packets += 1
-                self.mav.buf = bytearray()
-                self.mav.buf_index = 0
                 continue
             good = [msg for msg in messages if msg.get_type() != "BAD_DATA"]
             self.bad_packets += len(messages) - len(good)

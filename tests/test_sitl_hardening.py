@@ -63,6 +63,25 @@ def test_non_finite_and_out_of_range_commands_are_refused_and_the_vehicle_lives(
 
 
 @pytest.mark.parametrize("signed", [False, True], ids=["unsigned", "signed"])
+def test_a_frame_cut_short_does_not_deafen_the_vehicle(sitl, tmp_path, signed):
+    """Two bytes from anyone, the start of a MAVLink 2 frame that promises 255 payload bytes: the
+    station's next command is still answered at its first try (each datagram is parsed on its own;
+    before, the vehicle took the next 13 packets it heard as the rest of that frame, signed or not)."""
+    from utm_protocol.signing import new_key, read_key
+
+    key = tmp_path / "fleet.key"
+    new_key(key)
+    fleet = sitl(SMALL, *(["--signing-key", str(key)] if signed else []), speedup=5.0)
+    with MavlinkClient(fleet.gcs_port, secret=read_key(key) if signed else None) as client:
+        client.wait_heartbeats([1], timeout=60)  # a clean checkout compiles the avoider's kernels first
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as attacker:
+            attacker.sendto(b"\xfd\xff", client.vehicles[1].address)
+        time.sleep(0.2)
+        result = client.command(1, mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HEARTBEAT, timeout=2.0, retries=0)
+        assert result == mavlink.MAV_RESULT_ACCEPTED
+
+
+@pytest.mark.parametrize("signed", [False, True], ids=["unsigned", "signed"])
 def test_fuzzed_frames_take_no_vehicle_down(sitl, tmp_path, signed, fuzz_count):
     """Random bytes, truncated and corrupted frames, and valid frames of every message a vehicle
     handles with random, extreme and non-finite fields. Unsigned, the handlers themselves meet

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import socket
+import time
 
 from sim_vehicles.link import MAX_DATAGRAM, UdpLink, mavlink
 
@@ -43,3 +44,26 @@ def test_a_batch_goes_as_few_datagrams_of_whole_packets_in_order():
     assert [m.time_boot_ms for m in messages[:-1]] == list(range(60))
     assert messages[-1].get_type() == "HEARTBEAT" and len(mavlink.MAVLink(None).parse_buffer(datagrams[-1])) == 1  # alone
     assert link.sent == 61 and link.datagrams == len(datagrams)
+
+
+def test_a_frame_cut_short_does_not_swallow_the_next_datagram():
+    """Two bytes, a MAVLink 2 header promising 255 payload bytes, then the station's heartbeat:
+    the heartbeat is heard at once (pymavlink alone takes it, and 12 more, as the rest of that frame)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as station:
+        station.bind(("127.0.0.1", 0))
+        link = UdpLink("gcs", "127.0.0.1", 0, station.getsockname()[1], system_id=7)
+        try:
+            encoder = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+            station.sendto(b"\xfd\xff", link.sock.getsockname())
+            station.sendto(encoder.heartbeat_encode(6, 8, 0, 0, 4).pack(encoder), link.sock.getsockname())
+            heard = []
+            for _ in range(100):
+                heard += link.receive()
+                if heard:
+                    break
+                time.sleep(0.01)
+            station_address = station.getsockname()
+        finally:
+            link.close()
+    assert [m.get_type() for m in heard] == ["HEARTBEAT"]
+    assert link.remote == station_address

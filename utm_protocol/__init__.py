@@ -10,5 +10,6 @@ talk only over MAVLink and zenoh, and each takes the shared rules from here.
 - `modes`: PX4's custom-mode encoding in HEARTBEAT and MAV_CMD_DO_SET_MODE;
 - `statustext`: the STATUSTEXT texts a vehicle sends and the station reads, as formatter + parser pairs;
 - `ports`: the UDP port layout (PX4 SITL's multi-vehicle convention);
+- `datagrams`: MAVLink over UDP, each datagram parsed on its own;
 - `avoiders`: the onboard avoiders' names and their UTM_AVOIDER parameter codes.
 """
