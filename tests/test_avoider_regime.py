@@ -166,3 +166,21 @@ def test_movers_are_never_faster_than_the_learners_can_escape():
                 limit = max(escapable_speed(case.speed[i], regime, float(np.hypot(*(case.start[j] - case.start[i])))), MIN_MOVER_SPEED)
                 assert case.speed[j] <= limit + 1e-9
     assert movers > 50
+
+
+def test_no_agent_stands_still_on_a_goal_even_one_of_an_agent_made_to_fly():
+    """Agent 2 stands on agent 0's goal, so it flies; agent 1 stands on agent 2's goal, so it must fly too
+    (validation case 771 of seed 9960 had a learner's goal 0.49 m from a still agent: nobody could solve it)."""
+    from sim_vehicles.avoider.regime import _free_goals, sample_case
+
+    start = np.array([[0.0, 0.0], [5.0, 5.0], [10.0, 0.0], [-8.0, 3.0]])
+    goal = np.array([[10.2, 0.0], [0.0, 9.0], [5.3, 5.0], [-8.0, -3.0]])
+    kind = np.array([LEARNER, STATIC, STATIC, STATIC])
+    freed = _free_goals(start, goal, np.full(4, 0.6), kind)
+    assert freed.tolist() == [LEARNER, LEARNER, LEARNER, STATIC]  # agent 3 stands on nobody's goal
+    regime, rng = uav_regime(), np.random.default_rng(5)
+    for _ in range(400):
+        case = sample_case(rng, 10, regime)
+        on_goal = np.hypot(*(case.start[:, None] - case.goal[None]).transpose(2, 0, 1)) < case.radius[:, None] + case.radius[None]
+        np.fill_diagonal(on_goal, False)
+        assert not (on_goal & (case.kind == STATIC)[:, None] & (case.kind != STATIC)[None, :]).any()

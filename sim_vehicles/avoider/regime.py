@@ -175,11 +175,16 @@ def _escapable(start: np.ndarray, speed: np.ndarray, kind: np.ndarray, regime: R
 
 
 def _free_goals(start: np.ndarray, goal: np.ndarray, radius: np.ndarray, kind: np.ndarray) -> np.ndarray:
-    """The kinds with every agent that would stand still on another's goal (a circle's antipode) flying instead."""
+    """The kinds with every agent that would stand still on another's goal (a circle's antipode) flying instead.
+    Until none does: an agent made to fly has a goal of its own, which another still one may stand on (one
+    pass left a learner's goal 0.49 m from a still agent, a case no avoider could solve)."""
     blocking = np.hypot(*(start[:, None] - goal[None]).transpose(2, 0, 1)) < radius[:, None] + radius[None] + 0.2  # [still, goal of]
     np.fill_diagonal(blocking, False)
-    blocking &= (kind == STATIC)[:, None] & (kind != STATIC)[None, :]
-    return np.where(blocking.any(axis=1), LEARNER, kind)
+    while True:
+        freed = np.where((blocking & (kind == STATIC)[:, None] & (kind != STATIC)[None, :]).any(axis=1), LEARNER, kind)
+        if (freed == kind).all():
+            return kind
+        kind = freed
 
 
 def _rects(rng: np.random.Generator, start: np.ndarray, goal: np.ndarray, radius: np.ndarray, kind: np.ndarray,
