@@ -113,3 +113,22 @@ def test_the_action_course_resolves_a_conflict_with_the_clear_action_that_makes_
     assert teacher.resolve(observation([closer]), np.array([10.0, 0.0])) == (None, True)
     # a clear course is flown straight, as the policy's course flies it
     assert teacher.resolve(observation(), np.array([10.0, 0.0])) == ClearCourse(turn_round_static=False).resolve(observation(), np.array([10.0, 0.0]))
+
+
+def test_a_near_miss_with_a_mover_is_eased_off_by_a_small_turn_and_an_encounter_is_not():
+    """The UAV regime's course (``nudge``): a mover that would pass just inside the margin is cleared by the
+    smallest small turn that does it, here 6 degrees away from it (3 are not enough, and turning towards
+    it is worse); a head-on mover needs more than a small turn, so the policy still resolves it."""
+    course = ClearCourse(turn_round_static=False, nudge=True)
+    near_miss = Neighbour(np.array([3.0, 1.1]), np.array([-1.0, 0.0]), 0.5, "vehicle")  # 1.1 m aside, inside 1.0 + 0.2
+    command, conflict = course.resolve(observation([near_miss]), np.array([10.0, 0.0]))
+    assert conflict and command is not None
+    assert (command.speed, command.heading) == (SPEED, pytest.approx(math.radians(-6)))
+    reach = RADIUS + 0.5 + course.margin
+    for turn, clear in ((-6, True), (-3, False)):
+        heading = math.radians(turn)
+        velocity = SPEED * np.array([math.cos(heading), math.sin(heading)])
+        assert math.isinf(time_to_conflict(near_miss.position[None], (near_miss.velocity - velocity)[None], reach)[0]) == clear
+    assert ClearCourse(turn_round_static=False).resolve(observation([near_miss]), np.array([10.0, 0.0])) == (None, True)
+    head_on = Neighbour(np.array([3.0, 0.0]), np.array([-1.0, 0.0]), 0.5, "vehicle")
+    assert course.resolve(observation([head_on]), np.array([10.0, 0.0])) == (None, True)

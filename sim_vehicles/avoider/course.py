@@ -15,7 +15,14 @@ detection for the ``drl`` avoider, every decision:
   trained on encounters and slows and weaves in front of a parked vehicle until our
   ``Detour`` frees it;
 - it conflicts with a mover: no command, the learned policy resolves the encounter (the
-  reciprocal multi-agent case it was trained for).
+  reciprocal multi-agent case it was trained for). In the UAV regime, where the policy resolves
+  every conflict, a near miss comes first (``nudge``): when one of a few small turns (3-12 degrees, ``NUDGES``) keeps the course clear,
+  the smallest is flown. The policy's smallest turn is 15 degrees from its heading, and for the
+  same sideways step a turn of a fifth of that angle, held five times as long, costs a fifth of
+  the time; ORCA's minimal change of velocity makes such steps, and it was why the median
+  extra time to goal of the ``drl`` avoider was ORCA's and more (on 300 8-agent validation
+  cases, p50/p75/p90 0.046/0.297/0.922 s against ORCA's 0.026/0.261/1.235; nudged,
+  0.011/0.236/0.93, the policy still making about 55-65% of the decisions in conflict).
 
 Chosen on GA3C-CADRL's shared test cases (``../shared/benchmarks/ga3c-test-cases``), as the
 detour was, so they are no longer unseen cases for it: at 10 agents it cut stuck cases from
@@ -39,6 +46,8 @@ from sim_vehicles.avoider.safety import ConflictGeometry, first_rect_entry, turn
 
 TURNS = np.radians([0, 15, -15, 30, -30, 45, -45, 60, -60, 75, -75, 90, -90])  # the straight course first, then smallest turns, left first
 UNITS = np.column_stack([np.cos(TURNS), np.sin(TURNS)])  # each turn as a unit vector, rotated to the course per decision
+NUDGES = np.radians([3, -3, 6, -6, 9, -9, 12, -12])  # a near miss is eased off by the smallest of these, left first
+NUDGE_UNITS = np.column_stack([np.cos(NUDGES), np.sin(NUDGES)])
 
 
 @dataclass(frozen=True)
@@ -47,6 +56,7 @@ class ClearCourse:
     margin: float = 0.2  # m beyond both radii for a mover (a tenth of it for a stopped vehicle, none for static things)
     turn_round_static: bool = True  # False: conflicts with things standing still go to the policy too
     turn_round_movers: bool = False  # True: every conflict is turned round, movers too (the geometric teacher of ``distill``)
+    nudge: bool = False  # True: a near miss with a mover is eased off by a small turn (``NUDGES``) before the policy is asked
 
     def speed_and_look(self, obs: Observation, to_target: float, turn_at_target: bool = False) -> tuple[float, float]:
         """The preferred speed (no farther than the waypoint in one step) and how far ahead (s) a course is checked."""
@@ -82,9 +92,19 @@ class ClearCourse:
         if not walled[0] and not conflicts[0].any():
             return Command(speed, course), False
         if not turns or (not self.turn_round_movers and neighbours.moving[conflicts[0]].any()):
-            return None, True
+            return self._nudge(obs, neighbours, course, speed, look), True
         clear = np.flatnonzero(~walled & ~conflicts.any(axis=1))
         return (Command(speed, course + float(TURNS[clear[0]])) if len(clear) else None), True
+
+    def _nudge(self, obs: Observation, neighbours: ConflictGeometry, course: float, speed: float, look: float) -> Command | None:
+        """The smallest of the small turns (``NUDGES``) whose course stays clear, or None (the policy decides)."""
+        if not self.nudge:
+            return None
+        velocities = turned(NUDGE_UNITS, course) * speed
+        clear = ~(neighbours.conflict_times(velocities) <= look).any(axis=1)
+        clear &= ~(first_rect_entry(obs.position, obs.radius, obs.blocked_rects, velocities, look, obs.dt) <= look)
+        first = np.flatnonzero(clear)
+        return Command(speed, course + float(NUDGES[first[0]])) if len(first) else None
 
 
 @dataclass(frozen=True)

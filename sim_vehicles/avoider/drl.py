@@ -1,7 +1,8 @@
 """The onboard DRL avoider: the trained GA3C-CADRL-style policy, behind conflict detection
 (``course.ClearCourse``: a clear course is flown straight, things standing still are turned
 round (GA3C-CADRL's regime) and encounters with movers go to the policy; in the UAV regime every
-conflict goes to the policy), with a ``Detour`` and the safety filter around it.
+conflict goes to the policy but a near miss that a small turn clears), with a ``Detour`` and the
+safety filter around it.
 
 Every decision period (the one it was trained at, stored with its weights: 0.1 s for
 GA3C-CADRL's regime, the control period for the UAV regime) the policy draws one of its 11
@@ -229,9 +230,10 @@ def make_drl(seed: int = 0, policy: NumpyPolicy | None = None, sensing_range: fl
              temperature: float = TEMPERATURE, detour: bool = True) -> SafetyFilter:
     """The ``drl`` avoider: the learned policy behind conflict detection, with its detour, inside the safety filter.
     A policy of the UAV regime (speed-normalised) was trained among static rectangles and still agents:
-    it resolves those conflicts too, where GA3C-CADRL's regime leaves them to the course's turns, and
-    its filter looks as far ahead as a slow UAV needs to step out of a fast mover's way (``dodge``)."""
+    it resolves those conflicts too, where GA3C-CADRL's regime leaves them to the course's turns, the
+    course eases off near misses with a small turn before asking it (``ClearCourse.nudge``), and its
+    filter looks as far ahead as a slow UAV needs to step out of a fast mover's way (``dodge``)."""
     policy = policy or load_policy(weights_for(course=True))
     uav = policy.speed_normalised
-    course = ClearCourse(turn_round_static=not uav)
+    course = ClearCourse(turn_round_static=not uav, nudge=uav)
     return SafetyFilter(DrlPolicy(policy, sensing_range, temperature, seed, detour=detour, course=course), name="drl", dodge=uav)
