@@ -85,26 +85,20 @@ class ClearCourse:
             return Command(speed, course), False
         turns = self.turn_round_static or self.turn_round_movers
         units = UNITS if turns else UNITS[:1]  # without turns of its own only the straight course matters
-        velocities = turned(units, course) * speed  # the straight course, then each turn from it
+        if self.nudge:  # checked in the same pass as the straight course
+            units = np.vstack([units, NUDGE_UNITS])
+        velocities = turned(units, course) * speed  # the straight course, then each turn from it, then the nudges
         neighbours = ConflictGeometry.of(obs, self.margin)
         conflicts = neighbours.conflict_times(velocities) <= look  # (K, M)
         walled = first_rect_entry(obs.position, obs.radius, obs.blocked_rects, velocities, look, obs.dt) <= look
         if not walled[0] and not conflicts[0].any():
             return Command(speed, course), False
+        clear = ~walled & ~conflicts.any(axis=1)
         if not turns or (not self.turn_round_movers and neighbours.moving[conflicts[0]].any()):
-            return self._nudge(obs, neighbours, course, speed, look), True
-        clear = np.flatnonzero(~walled & ~conflicts.any(axis=1))
-        return (Command(speed, course + float(TURNS[clear[0]])) if len(clear) else None), True
-
-    def _nudge(self, obs: Observation, neighbours: ConflictGeometry, course: float, speed: float, look: float) -> Command | None:
-        """The smallest of the small turns (``NUDGES``) whose course stays clear, or None (the policy decides)."""
-        if not self.nudge:
-            return None
-        velocities = turned(NUDGE_UNITS, course) * speed
-        clear = ~(neighbours.conflict_times(velocities) <= look).any(axis=1)
-        clear &= ~(first_rect_entry(obs.position, obs.radius, obs.blocked_rects, velocities, look, obs.dt) <= look)
-        first = np.flatnonzero(clear)
-        return Command(speed, course + float(NUDGES[first[0]])) if len(first) else None
+            nudges = np.flatnonzero(clear[-len(NUDGES):]) if self.nudge else ()
+            return (Command(speed, course + float(NUDGES[nudges[0]])) if len(nudges) else None), True
+        turned_clear = np.flatnonzero(clear[: len(TURNS)])
+        return (Command(speed, course + float(TURNS[turned_clear[0]])) if len(turned_clear) else None), True
 
 
 @dataclass(frozen=True)
