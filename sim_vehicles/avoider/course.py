@@ -22,7 +22,8 @@ detection for the ``drl`` avoider, every decision:
   the time; ORCA's minimal change of velocity makes such steps, and it was why the median
   extra time to goal of the ``drl`` avoider was ORCA's and more (on 300 8-agent validation
   cases, p50/p75/p90 0.046/0.297/0.922 s against ORCA's 0.026/0.261/1.235; nudged,
-  0.011/0.236/0.93, the policy still making about 55-65% of the decisions in conflict).
+  0.011/0.236/0.93, the policy still making 53-67% of the decisions in conflict on 8400
+  validation cases).
 
 Chosen on GA3C-CADRL's shared test cases (``../shared/benchmarks/ga3c-test-cases``), as the
 detour was, so they are no longer unseen cases for it: at 10 agents it cut stuck cases from
