@@ -15,15 +15,15 @@ detection for the ``drl`` avoider, every decision:
   trained on encounters and slows and weaves in front of a parked vehicle until our
   ``Detour`` frees it;
 - it conflicts with a mover: no command, the learned policy resolves the encounter (the
-  reciprocal multi-agent case it was trained for). In the UAV regime, where the policy resolves
-  every conflict, a near miss comes first (``nudge``): when one of a few small turns (3-12 degrees, ``NUDGES``) keeps the course clear,
-  the smallest is flown. The policy's smallest turn is 15 degrees from its heading, and for the
-  same sideways step a turn of a fifth of that angle, held five times as long, costs a fifth of
-  the time; ORCA's minimal change of velocity makes such steps, and it was why the median
-  extra time to goal of the ``drl`` avoider was ORCA's and more (on 300 8-agent validation
-  cases, p50/p75/p90 0.046/0.297/0.922 s against ORCA's 0.026/0.261/1.235; nudged,
-  0.011/0.236/0.93, the policy still making 53-67% of the decisions in conflict on 8400
-  validation cases).
+  reciprocal multi-agent case it was trained for). In the UAV regime, where the policy
+  resolves every conflict, a near miss comes first (``nudge``): when one of a few small turns
+  (3-12 degrees, ``NUDGES``) keeps the course clear, the smallest is flown. The policy's
+  smallest turn is 15 degrees from its heading, and for the same step aside a turn of a fifth
+  of that angle, held five times as long, costs a fifth of the time. ORCA's minimal change of
+  velocity makes such turns, and without them the median extra time to goal of the ``drl``
+  avoider was above ORCA's (on 300 8-agent validation cases, p50/p75/p90 0.046/0.297/0.922 s
+  against ORCA's 0.026/0.261/1.235; nudged, 0.011/0.236/0.93, the policy still making 53-67%
+  of the decisions in conflict on 8400 validation cases).
 
 Chosen on GA3C-CADRL's shared test cases (``../shared/benchmarks/ga3c-test-cases``), as the
 detour was, so they are no longer unseen cases for it: at 10 agents it cut stuck cases from
