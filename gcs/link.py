@@ -5,9 +5,9 @@ first port plus n. Every method names a vehicle by its UAV id; the client sends 
 network with its system id there as the target, and keys what it hears by UAV id again.
 
 A receiver thread parses every datagram on its own (``utm_protocol.datagrams``; one parser per
-sender, so interleaved streams cannot corrupt each other), remembers each vehicle's address from its traffic, keeps its latest state
-(heartbeat, mode, position, mission progress, status texts) and hands messages to operations
-waiting for them. Operations follow the microservices on mavlink.io: commands are retried
+sender, so interleaved streams cannot corrupt each other), remembers each vehicle's address from
+its traffic, keeps its latest state (heartbeat, mode, position, mission progress, status texts)
+and hands messages to operations waiting for them. Operations follow the microservices on mavlink.io: commands are retried
 until a COMMAND_ACK comes; mission uploads and read-backs (``gcs.transfers``) are answered on
 the receiver thread itself, for many vehicles at once. Several vehicles can be served from
 several threads at once.

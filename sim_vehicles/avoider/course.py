@@ -57,7 +57,7 @@ class ClearCourse:
     margin: float = 0.2  # m beyond both radii for a mover (a tenth of it for a stopped vehicle, none for static things)
     turn_round_static: bool = True  # False: conflicts with things standing still go to the policy too
     turn_round_movers: bool = False  # True: every conflict is turned round, movers too (the geometric teacher of ``distill``)
-    nudge: bool = False  # True: a near miss with a mover is eased off by a small turn (``NUDGES``) before the policy is asked
+    nudge: bool = False  # True: a near miss the policy would be asked about is eased off by a small turn (``NUDGES``) first
 
     def speed_and_look(self, obs: Observation, to_target: float, turn_at_target: bool = False) -> tuple[float, float]:
         """The preferred speed (no farther than the waypoint in one step) and how far ahead (s) a course is checked."""
@@ -86,20 +86,27 @@ class ClearCourse:
             return Command(speed, course), False
         turns = self.turn_round_static or self.turn_round_movers
         units = UNITS if turns else UNITS[:1]  # without turns of its own only the straight course matters
-        if self.nudge:  # checked in the same pass as the straight course
-            units = np.vstack([units, NUDGE_UNITS])
-        velocities = turned(units, course) * speed  # the straight course, then each turn from it, then the nudges
+        velocities = turned(units, course) * speed  # the straight course, then each turn from it
         neighbours = ConflictGeometry.of(obs, self.margin)
         conflicts = neighbours.conflict_times(velocities) <= look  # (K, M)
         walled = first_rect_entry(obs.position, obs.radius, obs.blocked_rects, velocities, look, obs.dt) <= look
         if not walled[0] and not conflicts[0].any():
             return Command(speed, course), False
-        clear = ~walled & ~conflicts.any(axis=1)
         if not turns or (not self.turn_round_movers and neighbours.moving[conflicts[0]].any()):
-            nudges = np.flatnonzero(clear[-len(NUDGES):]) if self.nudge else ()
-            return (Command(speed, course + float(NUDGES[nudges[0]])) if len(nudges) else None), True
-        turned_clear = np.flatnonzero(clear[: len(TURNS)])
-        return (Command(speed, course + float(TURNS[turned_clear[0]])) if len(turned_clear) else None), True
+            return (self._nudge(obs, neighbours, course, speed, look) if self.nudge else None), True
+        clear = np.flatnonzero(~walled & ~conflicts.any(axis=1))
+        return (Command(speed, course + float(TURNS[clear[0]])) if len(clear) else None), True
+
+    @staticmethod
+    def _nudge(obs: Observation, neighbours: ConflictGeometry, course: float, speed: float, look: float) -> Command | None:
+        """The smallest of the small turns (``NUDGES``) whose course stays clear, or None (the policy decides).
+        Checked only once the straight course is in conflict: checked with it, every clear decision with a
+        block in sight sampled nine courses along the block instead of one (30-70 us more a decision)."""
+        velocities = turned(NUDGE_UNITS, course) * speed
+        clear = ~(neighbours.conflict_times(velocities) <= look).any(axis=1)
+        clear &= ~(first_rect_entry(obs.position, obs.radius, obs.blocked_rects, velocities, look, obs.dt) <= look)
+        first = np.flatnonzero(clear)
+        return Command(speed, course + float(NUDGES[first[0]])) if len(first) else None
 
 
 @dataclass(frozen=True)

@@ -9,9 +9,10 @@ among speed fractions x heading changes, the command closest to the inner one (h
 then speed; stopping only when no moving command is safe) that is safe for twice the horizon
 (a vehicle that slowed down also tries fractions of its full speed), else for the horizon; if
 none is, the one that touches nothing longest (a block, or a vehicle without the margin), then
-the one a neighbour turning or stopping would touch last, then the one clear of the margin longest. Any vehicle may also stop dead or turn at once (eq. 2: at its goal, or
-back to it after a dodge), so within the next control step a command must not touch any place a
-moving neighbour can reach from where it is now at its speed either.
+the one a neighbour turning or stopping would touch last, then the one clear of the margin
+longest. Any vehicle may also stop dead or turn at once (eq. 2: at its goal, or back to it after
+a dodge), so within the next control step a command must not touch any place a moving neighbour
+can reach from where it is now at its speed either.
 How often it overrides is counted, so its influence can be reported.
 
 With ``dodge`` (the UAV regime's avoider) the horizon is at least the time the vehicle takes to
