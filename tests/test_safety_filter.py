@@ -200,3 +200,28 @@ def test_when_nothing_at_the_wanted_speed_stays_clear_the_full_speed_is_looked_a
     t = np.linspace(0.0, f.horizon_for(obs), 51)[:, None]
     assert (np.hypot(*(mover.position + mover.velocity * t - velocity * t).T) > 1.2).all()
     assert (rectangle_distance(velocity * t, pocket) >= 0.6).all()
+
+
+def test_a_faster_mover_closing_in_beside_a_block_is_looked_at_until_its_whole_way_can_be_crossed():
+    # a 1.51 m/s UAV along a block's south side (0.39 m from it), a 2.69 m/s mover 2.65 m behind on a line rising
+    # into its own (a validation case): flown on, they conflict in 1.27 s, later than the 0.78 s the vehicle needs
+    # to step its own width aside, but that step north is closed by the block, and crossing the mover's way takes
+    # 1.5 s. A block farther off, or a mover it outruns, leaves the look as it was
+    block = np.array([[-6.0, 0.93, 2.5, 10.0]])
+
+    def decide(rects: np.ndarray, mover_speed: float) -> tuple[SafetyFilter, Observation, Command]:
+        mover = Neighbour(np.array([-2.6, -0.5]), mover_speed * np.array([0.98, 0.198]), 0.54, "obstacle")
+        obs = Observation(np.zeros(2), np.array([1.51, 0.0]), 0.54, 1.51, 0.0, np.array([40.0, 0.0]), False, 0.05, (mover,), rects)
+        f = SafetyFilter(Wants(Command(1.51, 0.0)), dodge=True)
+        return f, obs, f.decide(obs)
+
+    f, obs, command = decide(block, 2.69)
+    assert f.horizon_for(obs) == pytest.approx((2 * 1.08 + f.margin) / 1.51)
+    assert f.overrides == 1 and command.heading < 0  # away from the block, across the mover's line
+    velocity = command.speed * np.array([math.cos(command.heading), math.sin(command.heading)])
+    mover = obs.neighbours[0]
+    assert time_to_conflict(mover.position, mover.velocity - velocity, 1.08 + f.margin)[0] > 2 * f.horizon_for(obs)
+    for rects, speed in [(block + [0, 0.4, 0, 0], 2.69), (block, 1.4)]:
+        f, obs, command = decide(rects, speed)
+        assert f.horizon_for(obs) == pytest.approx((2 * 0.54 + f.margin) / 1.51)
+        assert f.overrides == 0 and (command.speed, command.heading) == (1.51, 0.0)

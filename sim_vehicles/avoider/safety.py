@@ -283,10 +283,33 @@ class SafetyFilter:
         return self.overrides / self.decisions if self.decisions else 0.0
 
     def horizon_for(self, obs: Observation) -> float:
-        """How far ahead this decision looks (s)."""
+        """How far ahead this decision looks (s): with ``dodge``, long enough to step out of a mover's way,
+        across it where a block may close the near side (``_crossing_time``)."""
         if not self.dodge:
             return self.horizon
-        return max(self.horizon, (2 * obs.radius + self.margin) / max(obs.max_speed, 1e-6))
+        return max(self.horizon, (2 * obs.radius + self.margin) / max(obs.max_speed, 1e-6), self._crossing_time(obs))
+
+    def _crossing_time(self, obs: Observation) -> float:
+        """The time to cross the whole way of a mover that is faster than the vehicle and closing in, while a
+        block is nearer than that mover's conflict distance (0 when there is none).
+
+        The dodge look is the time to step one's own width aside, out of a mover's way on the side the vehicle
+        is on. A block that near may close that side, and a mover faster than the vehicle cannot be outrun: the
+        way out is across the mover's line, twice its conflict distance (2 (r + r_j) + margin) at the vehicle's
+        speed. Found on validation case 189 of ``cases --regime uav --agents 10 --count 1000 --seed 9983``: a
+        1.5 m/s UAV along a block's south side, 0.33 m from it, a 2.7 m/s mover closing from behind on a line
+        that rose into its own; the filter stepped in 0.8 s before contact, with no way out left."""
+        if not len(obs.blocked_rects) or not obs.neighbours:
+            return 0.0
+        n = obs.arrays
+        faster = ~n.static & (n.speed_sq > obs.max_speed**2)
+        if not faster.any():
+            return 0.0
+        closing = (n.offset * (n.velocity - obs.velocity)).sum(axis=1) < 0
+        reach = n.radius + obs.radius + self.margin
+        near_block = float(rectangle_distance(obs.position, obs.blocked_rects).min())
+        crossing = faster & closing & (reach > near_block)
+        return float(2 * reach[crossing].max() - self.margin) / max(obs.max_speed, 1e-6) if crossing.any() else 0.0
 
     def _first_conflict(self, obs: Observation, neighbours: ConflictGeometry, velocities: np.ndarray, horizon: float) -> np.ndarray:
         """For each candidate velocity (K, 2), the earliest conflict time over all neighbours (and what they can
