@@ -10,7 +10,7 @@ from sim_vehicles.avoider.env import LEARNER
 from sim_vehicles.avoider.evaluate import run_case
 from sim_vehicles.avoider.regime import Case
 from sim_vehicles.avoider.base import NeighbourList, Observation
-from sim_vehicles.avoider.way_round import sensed_obstacles, way_round
+from sim_vehicles.avoider.way_round import REACHED, sensed_obstacles, way_round
 
 # two blocks that touch: a wall from y = -0.8 to 18.2 with a pocket on its east side
 POCKET = np.array([[-7.0, -0.8, 4.2, 9.1], [-5.2, 6.8, 1.8, 18.2]])
@@ -36,10 +36,20 @@ def test_nothing_to_go_round_when_the_target_is_in_sight():
     assert way_round(np.array([3.5, 12.5]), np.array([-8.8, 12.5]), np.zeros((0, 4)), RADIUS) is None
 
 
-def test_a_vehicle_pressed_against_the_wall_is_first_led_out_to_free_space():
-    pressed = np.array([2.45, 12.5])  # 0.65 m from the wall: outside its radius, inside the grid's clearance
+def test_a_vehicle_pressed_against_the_wall_is_shown_the_way_on_from_the_free_space_beside_it():
+    # 0.65 m from the wall: outside its radius, inside the grid's clearance, within REACHED of a free cell. Shown
+    # that cell, it was reached at once, and in a gap between two blocks the filter (which looks past the cell)
+    # turned the vehicle back and forth between two cells until its time ran out (a validation case)
+    pressed = np.array([2.45, 12.5])
     out = way_round(pressed, np.array([-8.8, 12.5]), POCKET, RADIUS)
-    assert out is not None and np.hypot(*(out - pressed)) < 1.0 and rectangle_distance(out, POCKET).min() > 0.65
+    assert out is not None and out[1] > POCKET[1, 3]  # round the top of the wall
+    assert clear_of(np.linspace(pressed, out, 200), POCKET, RADIUS)
+
+
+def test_a_vehicle_deeper_in_the_clearance_is_first_led_out_to_free_space():
+    deep = np.array([2.2, 12.5])  # farther than REACHED from the nearest free cell
+    out = way_round(deep, np.array([-8.8, 12.5]), POCKET, RADIUS)
+    assert out is not None and REACHED < np.hypot(*(out - deep)) < 1.0 and rectangle_distance(out, POCKET).min() > 0.65
 
 
 def test_the_drl_avoider_gets_out_of_the_pocket():

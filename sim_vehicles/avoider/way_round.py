@@ -51,7 +51,12 @@ def way_round(position: np.ndarray, target: np.ndarray, rects: np.ndarray, radiu
     except NoPathError:
         return None
     if ends[0] != (float(position[0]), float(position[1])):
-        return np.array(ends[0])  # within the clearance of a wall: out to the free point first, and look again from there
+        if np.hypot(*(np.array(ends[0]) - position)) > REACHED:
+            return np.array(ends[0])  # within the clearance of a wall: out to the free point first, and look again from there
+        # as good as at the free point (reached as soon as shown): the way on from it. Shown the point itself,
+        # a vehicle in a 1.54 m gap between two blocks (a 1.2 m UAV) flew to a cell 0.15 m off, was turned back by
+        # its filter, which looks past the point, and was shown the cell again, until its time ran out
+        position = np.array(ends[0])
     # the way's own ends are the vehicle and the target; but a target within the clearance (a pursuit point
     # inside a building) is flown to as a free point (where the target itself would press the vehicle into
     # the wall), and that point is the way's last corner
