@@ -18,6 +18,8 @@ How often it overrides is counted, so its influence can be reported.
 With ``dodge`` (the UAV regime's avoider) the horizon is at least the time the vehicle takes to
 move its own width aside, (2 radius + margin) / max speed: a 1 m/s UAV needs 1.3 s to clear a
 5 m/s mover's line, and a 0.5 s look would see the conflict too late (GA3C-CADRL's regime keeps 0.5 s).
+Beside a block, which may close the near side, a faster mover closing in is looked at for as long as
+crossing its whole way takes (``SafetyFilter._crossing_time``).
 """
 
 from __future__ import annotations
