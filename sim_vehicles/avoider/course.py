@@ -51,6 +51,19 @@ NUDGES = np.radians([3, -3, 6, -6, 9, -9, 12, -12])  # a near miss is eased off 
 NUDGE_UNITS = np.column_stack([np.cos(NUDGES), np.sin(NUDGES)])
 
 
+def conflicts_within(obs: Observation, neighbours: ConflictGeometry, velocities: np.ndarray, look: float) -> tuple[np.ndarray, np.ndarray]:
+    """For each course (K, 2) flown from the host for `look` s: the neighbours it conflicts with (K, M) and
+    whether it runs into a rectangle (K,)."""
+    walled = first_rect_entry(obs.position, obs.radius, obs.blocked_rects, velocities, look, obs.dt) <= look
+    return neighbours.conflict_times(velocities) <= look, walled
+
+
+def clear_within(obs: Observation, neighbours: ConflictGeometry, velocities: np.ndarray, look: float) -> np.ndarray:
+    """For each course (K, 2): whether it stays clear of every neighbour and rectangle for `look` s."""
+    conflicts, walled = conflicts_within(obs, neighbours, velocities, look)
+    return ~walled & ~conflicts.any(axis=1)
+
+
 @dataclass(frozen=True)
 class ClearCourse:
     horizon: float = 2.0  # s of constant-velocity projection
@@ -88,8 +101,7 @@ class ClearCourse:
         units = UNITS if turns else UNITS[:1]  # without turns of its own only the straight course matters
         velocities = turned(units, course) * speed  # the straight course, then each turn from it
         neighbours = ConflictGeometry.of(obs, self.margin)
-        conflicts = neighbours.conflict_times(velocities) <= look  # (K, M)
-        walled = first_rect_entry(obs.position, obs.radius, obs.blocked_rects, velocities, look, obs.dt) <= look
+        conflicts, walled = conflicts_within(obs, neighbours, velocities, look)
         if not walled[0] and not conflicts[0].any():
             return Command(speed, course), False
         if not turns or (not self.turn_round_movers and neighbours.moving[conflicts[0]].any()):
@@ -102,10 +114,7 @@ class ClearCourse:
         """The smallest of the small turns (``NUDGES``) whose course stays clear, or None (the policy decides).
         Checked only once the straight course is in conflict: checked with it, every clear decision with a
         block in sight sampled nine courses along the block instead of one (30-70 us more a decision)."""
-        velocities = turned(NUDGE_UNITS, course) * speed
-        clear = ~(neighbours.conflict_times(velocities) <= look).any(axis=1)
-        clear &= ~(first_rect_entry(obs.position, obs.radius, obs.blocked_rects, velocities, look, obs.dt) <= look)
-        first = np.flatnonzero(clear)
+        first = np.flatnonzero(clear_within(obs, neighbours, turned(NUDGE_UNITS, course) * speed, look))
         return Command(speed, course + float(NUDGES[first[0]])) if len(first) else None
 
 
@@ -130,9 +139,7 @@ class ActionCourse(ClearCourse):
         speed, look = self.speed_and_look(obs, math.hypot(gap[0], gap[1]), turn_at_target)
         headings = obs.heading + ACTION_TURNS
         velocities = np.column_stack([np.cos(headings), np.sin(headings)]) * (ACTION_SPEEDS * speed)[:, None]
-        times = ConflictGeometry.of(obs, self.margin).conflict_times(velocities).min(axis=1, initial=np.inf)
-        times = np.minimum(times, first_rect_entry(obs.position, obs.radius, obs.blocked_rects, velocities, look, obs.dt))
-        clear = np.flatnonzero((times > look) & (ACTION_SPEEDS > 0))
+        clear = np.flatnonzero(clear_within(obs, ConflictGeometry.of(obs, self.margin), velocities, look) & (ACTION_SPEEDS > 0))
         if not len(clear):
             return None, True
         progress = ACTION_SPEEDS[clear] * np.cos(headings[clear] - math.atan2(gap[1], gap[0]))
