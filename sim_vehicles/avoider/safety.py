@@ -308,7 +308,7 @@ class SafetyFilter:
         if not faster.any():
             return 0.0
         closing = (n.offset * (n.velocity - obs.velocity)).sum(axis=1) < 0
-        reach = n.radius + obs.radius + self.margin
+        reach = _margin_free_terms(obs)[0] + self.margin  # both radii, as the conflict geometry's
         near_block = float(rectangle_distance(obs.position, obs.blocked_rects).min())
         crossing = faster & closing & (reach > near_block)
         return float(2 * reach[crossing].max() - self.margin) / max(obs.max_speed, 1e-6) if crossing.any() else 0.0
