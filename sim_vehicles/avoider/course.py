@@ -89,25 +89,29 @@ class ClearCourse:
         """``command`` and whether the straight course was in conflict (the decisions the policy is measured on).
         `turn_at_target`: the target is a corner the vehicle turns at (a detour's way round), so the course is
         looked at no farther than it (beyond, it may run into what the corner leads round)."""
+        return self._resolve(obs, target, turn_at_target)[:2]
+
+    def _resolve(self, obs: Observation, target: np.ndarray, turn_at_target: bool) -> tuple[Command | None, bool, ConflictGeometry | None]:
+        """``resolve``, and the conflict geometry it built (None where it needed none)."""
         gap = target - obs.position
         to_target = math.hypot(gap[0], gap[1])
         if to_target < 1e-9:
-            return None, False
+            return None, False, None
         speed, look = self.speed_and_look(obs, to_target, turn_at_target)
         course = math.atan2(gap[1], gap[0])
         if not obs.neighbours and not len(obs.blocked_rects):
-            return Command(speed, course), False
+            return Command(speed, course), False, None
         turns = self.turn_round_static or self.turn_round_movers
         units = UNITS if turns else UNITS[:1]  # without turns of its own only the straight course matters
         velocities = turned(units, course) * speed  # the straight course, then each turn from it
         neighbours = ConflictGeometry.of(obs, self.margin)
         conflicts, walled = conflicts_within(obs, neighbours, velocities, look)
         if not walled[0] and not conflicts[0].any():
-            return Command(speed, course), False
+            return Command(speed, course), False, neighbours
         if not turns or (not self.turn_round_movers and neighbours.moving[conflicts[0]].any()):
-            return (self._nudge(obs, neighbours, course, speed, look) if self.nudge else None), True
+            return (self._nudge(obs, neighbours, course, speed, look) if self.nudge else None), True, neighbours
         clear = np.flatnonzero(~walled & ~conflicts.any(axis=1))
-        return (Command(speed, course + float(TURNS[clear[0]])) if len(clear) else None), True
+        return (Command(speed, course + float(TURNS[clear[0]])) if len(clear) else None), True, neighbours
 
     @staticmethod
     def _nudge(obs: Observation, neighbours: ConflictGeometry, course: float, speed: float, look: float) -> Command | None:
@@ -132,14 +136,14 @@ class ActionCourse(ClearCourse):
     turn_round_static: bool = False
 
     def resolve(self, obs: Observation, target: np.ndarray, turn_at_target: bool = False) -> tuple[Command | None, bool]:
-        command, conflict = super().resolve(obs, target, turn_at_target)
+        command, conflict, neighbours = self._resolve(obs, target, turn_at_target)
         if not conflict:
             return command, False
         gap = target - obs.position
         speed, look = self.speed_and_look(obs, math.hypot(gap[0], gap[1]), turn_at_target)
         headings = obs.heading + ACTION_TURNS
         velocities = np.column_stack([np.cos(headings), np.sin(headings)]) * (ACTION_SPEEDS * speed)[:, None]
-        clear = np.flatnonzero(clear_within(obs, ConflictGeometry.of(obs, self.margin), velocities, look) & (ACTION_SPEEDS > 0))
+        clear = np.flatnonzero(clear_within(obs, neighbours, velocities, look) & (ACTION_SPEEDS > 0))
         if not len(clear):
             return None, True
         progress = ACTION_SPEEDS[clear] * np.cos(headings[clear] - math.atan2(gap[1], gap[0]))
