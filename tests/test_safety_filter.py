@@ -225,3 +225,43 @@ def test_a_faster_mover_closing_in_beside_a_block_is_looked_at_until_its_whole_w
         f, obs, command = decide(rects, speed)
         assert f.horizon_for(obs) == pytest.approx((2 * 0.54 + f.margin) / 1.51)
         assert f.overrides == 0 and (command.speed, command.heading) == (1.51, 0.0)
+
+
+def closest_gap(command: Command, other: Neighbour, host_radius: float, seconds: float) -> float:
+    """The smallest gap between the host flying `command` from the origin and `other` at its velocity, over `seconds`."""
+    times = np.linspace(0.0, seconds, 200)[:, None]
+    host = times * (command.speed * np.array([math.cos(command.heading), math.sin(command.heading)]))
+    return float(np.hypot(*(other.position + times * other.velocity - host).T).min() - host_radius - other.radius)
+
+
+def test_a_vehicle_near_its_goal_that_must_flee_a_mover_looks_its_whole_way_not_to_its_goal():
+    # a 1 m/s UAV 0.46 m from its final waypoint, a 1.74 m/s mover closing from the north-west on a line through
+    # that waypoint: checked only until the wanted command's arrival (0.46 s), every step took the smallest turn
+    # clear for that long, along the mover's line, until it was caught
+    mover = Neighbour(np.array([0.441, 1.551]), np.array([-0.866, -1.504]), 0.6)
+    wanted = Command(1.0, -0.647)
+    obs = Observation(np.zeros(2), np.array([0.389, -0.921]), 0.6, 1.0, -1.171, np.array([0.438, 0.132]), True, 0.05, (mover,))
+    f = SafetyFilter(Wants(wanted), dodge=True)
+    command = f.decide(obs)
+    assert f.overrides == 1
+    look = f.horizon_for(obs)
+    assert closest_gap(command, mover, 0.6, 2 * look) > 0.0
+
+
+def test_two_vehicles_at_rest_side_by_side_do_not_both_set_off_into_each_other():
+    # two 5 m/s UAVs 0.25 m apart, both at rest: each sees the other standing still and its own course passing
+    # it, and both set off in the same control step; at rest, the other may set off at the host's speed
+    other = Neighbour(np.array([0.4623, 1.3789]), np.zeros(2), 0.6)
+    goal = np.array([-6.348, 8.8164])
+    wanted = Command(5.0, math.atan2(goal[1], goal[0]) + math.radians(3))
+    at_rest = Observation(np.zeros(2), np.zeros(2), 0.6, 5.0, wanted.heading, goal, True, 0.05, (other,))
+    f = SafetyFilter(Wants(wanted), dodge=True)
+    command = f.decide(at_rest)
+    assert f.overrides == 1
+    other_goal = np.array([-3.72, -3.4])  # where the other would set off to, at 5 m/s
+    other_step = other.position + 0.05 * 5.0 * other_goal / np.hypot(*other_goal)
+    assert math.hypot(*(other_step - step_of(command))) > 1.2
+    # moving, the host keeps only the stopped vehicle's tenth of the margin: it may have arrived, and parks
+    flying = Observation(np.zeros(2), step_of(wanted) / 0.05, 0.6, 5.0, wanted.heading, goal, True, 0.05, (other,))
+    moving_filter = SafetyFilter(Wants(wanted), dodge=True)
+    assert moving_filter.decide(flying) == wanted and moving_filter.overrides == 0

@@ -42,6 +42,7 @@ from sim_vehicles.avoider.base import Avoider, Command, NeighbourList, Observati
 HORIZON = 0.5
 MARGIN = 0.1
 ESCAPE = 2.0  # a replacement command is checked for ESCAPE x HORIZON
+ARRIVAL_MISS = 0.2  # m: a course passing the final waypoint this near stops there (the regime's GOAL_TOLERANCE)
 STOPPED_SPEED = 0.05  # m/s: slower than this, a vehicle counts as stopped
 SPEEDS = np.array([1.0, 0.75, 0.5, 0.25])
 TURNS = np.radians([0, 15, -15, 30, -30, 45, -45, 60, -60, 90, -90, 120, -120, 150, -150, 180])
@@ -132,6 +133,7 @@ class ConflictGeometry:
     reach: np.ndarray  # (M,) the conflict distance
     inside: np.ndarray  # (M,) bool
     moving: np.ndarray  # (M,) bool: a vehicle faster than STOPPED_SPEED
+    free_speed: np.ndarray  # (M,) the speed at which each may fly any way from now on (0: it will not move)
     touching: np.ndarray  # (M,) bool: within reach now (inside, or overlapping a static point)
     velocity: np.ndarray  # (M, 2) u
     offset: np.ndarray  # (M, 2) p
@@ -145,18 +147,18 @@ class ConflictGeometry:
         n = obs.arrays
         hard, moving, c_hard = _margin_free_terms(obs)
         reach, c_reach, touching, inside = _reach_terms(hard, n.static, moving, n.distance_sq, float(margin))
-        return cls(hard, reach, inside, moving, touching, np.ascontiguousarray(n.velocity), n.offset, n.speed_sq, n.closing,
-                   c_reach, c_hard)
+        return cls(hard, reach, inside, moving, _free_speeds(obs, moving), touching, np.ascontiguousarray(n.velocity), n.offset,
+                   n.speed_sq, n.closing, c_reach, c_hard)
 
     def first_conflict(self, velocities: np.ndarray, hold: float = 0.0) -> np.ndarray:
         """For each candidate velocity (K, 2), the earliest conflict time over all neighbours. With `hold` > 0,
-        also when it first touches (both radii, no margin) any place a moving neighbour can reach from where it
-        is now at its speed, if within `hold` s: any vehicle may stop dead or turn at once (eq. 2), and the
+        also when it first touches (both radii, no margin) any place a neighbour can reach from where it is now
+        at its ``free_speed``, if within `hold` s: any vehicle may stop dead or turn at once (eq. 2), and the
         constant-velocity look alone let a 5 m/s UAV fly into one that had just arrived ahead of it, and two
         5 m/s UAVs that had just dodged each other turn back to their goals at the same step and touch."""
         out = np.empty(len(velocities))
         _first_conflict_kernel(np.ascontiguousarray(velocities, dtype=float), self.velocity, self.offset, self.speed_sq, self.closing,
-                               self.c_reach, self.c_hard, self.hard, self.inside, self.touching, self.moving, float(hold), out)
+                               self.c_reach, self.c_hard, self.hard, self.inside, self.touching, self.free_speed, float(hold), out)
         return out
 
     def conflict_times(self, velocities: np.ndarray) -> np.ndarray:
@@ -186,10 +188,10 @@ def _reach_terms(hard, static, moving, distance_sq, margin):
 
 
 @numba.njit(cache=True)
-def _first_conflict_kernel(w, u, p, speed_sq, closing, c_reach, c_hard, hard, inside, touching, moving, hold, out):
+def _first_conflict_kernel(w, u, p, speed_sq, closing, c_reach, c_hard, hard, inside, touching, free_speed, hold, out):
     """The minimum over neighbours of ``_conflict_kernel``'s times, for each candidate w (K, 2), into `out` (K,);
-    with `hold` > 0, of the times at which w touches what a ``moving`` neighbour can reach from p at its
-    speed (``_reach_entry_time``) too, where not after `hold`."""
+    with `hold` > 0, of the times at which w touches what a neighbour can reach from p at its `free_speed`
+    (``_reach_entry_time``) too, where not after `hold`."""
     for k in range(w.shape[0]):
         wx, wy = w[k, 0], w[k, 1]
         w_sq = wx * wx + wy * wy
@@ -200,8 +202,8 @@ def _first_conflict_kernel(w, u, p, speed_sq, closing, c_reach, c_hard, hard, in
                 t = np.inf if inside[m] and opening <= 0 and c_hard[m] >= 0 else 0.0
             else:
                 t = _entry_time(speed_sq[m] + w_sq - 2.0 * (wx * u[m, 0] + wy * u[m, 1]), opening, c_reach[m])
-            if hold > 0 and moving[m] and c_hard[m] >= 0:
-                held = _reach_entry_time(w_sq, wx * p[m, 0] + wy * p[m, 1], c_hard[m], hard[m], math.sqrt(speed_sq[m]))
+            if hold > 0 and free_speed[m] > 0 and c_hard[m] >= 0:
+                held = _reach_entry_time(w_sq, wx * p[m, 0] + wy * p[m, 1], c_hard[m], hard[m], free_speed[m])
                 if held <= hold:
                     t = min(t, held)
             first = min(first, t)
@@ -247,6 +249,19 @@ def _conflict_kernel(w, u, p, speed_sq, closing, c_reach, c_hard, inside, touchi
                 out[k, m] = np.inf if inside[m] and opening <= 0 and c_hard[m] >= 0 else 0.0
                 continue
             out[k, m] = _entry_time((speed_sq[m] + w_sq) - 2.0 * (wx * u[m, 0] + wy * u[m, 1]), opening, c_reach[m])
+
+
+def _free_speeds(obs: Observation, moving: np.ndarray) -> np.ndarray:
+    """(M,) the speed at which each neighbour may fly any way from now on: a mover's own; for a vehicle at rest
+    beside a host at rest too, the host's top speed (the fleet's, as far as the host knows), since both may
+    set off in the same control step; 0 for static things and for a stopped vehicle beside a moving host (it
+    has arrived, and a host that kept clear of where it might go could not park beside it). Two 5 m/s UAVs
+    starting 0.25 m apart, each seeing the other at rest and nudging past it, touched at their first step
+    (test case 86 of ``cases --regime uav --agents 10 --count 500 --seed 7710``, looked at after that table
+    was made)."""
+    n = obs.arrays
+    at_rest = float(obs.velocity @ obs.velocity) <= STOPPED_SPEED**2
+    return np.where(moving, np.sqrt(n.speed_sq), obs.max_speed if at_rest else 0.0) * ~n.static
 
 
 def _margin_free_terms(obs: Observation) -> tuple[np.ndarray, ...]:
@@ -344,43 +359,62 @@ class SafetyFilter:
         self.overrides += 1
         maker = getattr(self.inner, "last", self.inner.name)
         self.overridden[maker] = self.overridden.get(maker, 0) + 1
-        return self._replacement(observation, geometry, wanted, speeds[1:], velocities[1:], conflict[1:], look, min(ESCAPE * look, arrival), horizon)
+        return self._replacement(observation, geometry, wanted, speeds[1:], velocities[1:], conflict[1:], look)
 
     def _replacement(self, obs: Observation, geometry: ConflictGeometry, wanted: Command, speeds: np.ndarray, velocities: np.ndarray,
-                     conflict: np.ndarray, look: float, escape: float, horizon: float) -> Command:
+                     conflict: np.ndarray, look: float) -> Command:
         """The candidate (`speeds`, `velocities` and their `conflict` times, at fractions of the wanted speed)
-        that replaces a conflicting command: the first clear for `escape`, twice the horizon (one clear for just
-        the horizon may only postpone the conflict: slowing down before a head-on mover), else one at fractions
-        of the full speed clear for it, else the first clear for the `horizon`, else the least bad."""
+        that replaces a conflicting command: the first clear for twice the look, the escape (one clear for just
+        the look may only postpone the conflict: slowing down before a head-on mover), else one at fractions
+        of the full speed clear for it, else the first clear for the look, else the least bad. Each candidate
+        is looked at no farther than its own arrival (``_arrivals``)."""
         headings = wanted.heading + CHECKED_TURNS[1:]
-        safe = np.flatnonzero(conflict > escape)
+        arrivals = self._arrivals(obs, velocities)
+        safe = np.flatnonzero(conflict > np.minimum(ESCAPE * look, arrivals))
         if not len(safe) and wanted.speed < obs.max_speed:
             # a vehicle that slowed down may have to speed up again to get out of a mover's way (a 1.6 m/s
             # mover catches a 2.6 m/s UAV fleeing at half speed), and when nothing stays clear, a faster
             # command may still be the least bad (out of a pocket of blocks that a mover crosses)
             fast_speeds = CANDIDATE_SPEEDS[:-1] * obs.max_speed  # the last candidate stops, as the others' does
             fast = turned(CHECKED_UNITS[1:-1], wanted.heading) * fast_speeds[:, None]
-            fast_conflict = self._first_conflict(obs, geometry, fast, ESCAPE * look)
-            clear = np.flatnonzero(fast_conflict > escape)
+            fast_conflict, fast_arrivals = self._first_conflict(obs, geometry, fast, ESCAPE * look), self._arrivals(obs, fast)
+            clear = np.flatnonzero(fast_conflict > np.minimum(ESCAPE * look, fast_arrivals))
             if len(clear):
                 return Command(float(fast_speeds[clear[0]]), wanted.heading + float(CANDIDATE_TURNS[clear[0]]))
             speeds, headings = np.append(speeds, fast_speeds), np.append(headings, wanted.heading + CANDIDATE_TURNS[:-1])
             velocities, conflict = np.vstack([velocities, fast]), np.append(conflict, fast_conflict)
+            arrivals = np.append(arrivals, fast_arrivals)
         if not len(safe):
-            safe = np.flatnonzero(conflict > horizon)
-        best = int(safe[0]) if len(safe) else self._least_bad(obs, velocities, conflict, escape)
+            safe = np.flatnonzero(conflict > np.minimum(look, arrivals))
+        best = int(safe[0]) if len(safe) else self._least_bad(obs, velocities, conflict, np.minimum(ESCAPE * look, arrivals))
         return Command(float(speeds[best]), float(headings[best]))
 
-    def _least_bad(self, obs: Observation, velocities: np.ndarray, conflict: np.ndarray, escape: float) -> int:
+    def _least_bad(self, obs: Observation, velocities: np.ndarray, conflict: np.ndarray, escape: np.ndarray) -> int:
         """When no candidate stays clear, the one that touches nothing longest (a block, or a vehicle
         without the margin, flying on as it does), then the one that a neighbour turning or stopping
         would touch last, then the one clear of the margin longest: coming within a passing vehicle's
         margin, or its reach, is no collision, and ranked by the margin's conflict alone a step into a
         wall beat it (a 1 m/s UAV squeezed between a block and a 2.3 m/s UAV passing it slid into the block)."""
-        touching, walls = ConflictGeometry.of(obs, 0.0), self._wall_entry(obs, velocities, escape)
+        touching, walls = ConflictGeometry.of(obs, 0.0), self._wall_entry(obs, velocities, float(escape.max()))
         certain = np.minimum(touching.first_conflict(velocities), walls)
         possible = np.minimum(touching.first_conflict(velocities, hold=obs.dt), walls)
         return int(np.lexsort((-conflict, -np.minimum(possible, escape), -np.minimum(certain, escape)))[0])
+
+    @staticmethod
+    def _arrivals(obs: Observation, velocities: np.ndarray) -> np.ndarray:
+        """When each candidate velocity (K, 2) reaches the final waypoint, where the vehicle stops: inf for one
+        that passes it by farther than ``ARRIVAL_MISS`` (or when the waypoint is not the final one). A
+        candidate that flees looks its whole way: checked only as far as the wanted command's arrival, a
+        1 m/s UAV 0.6 m from its goal, on a 1.7 m/s mover's line, was steered each step to the smallest
+        turn clear for 0.6 s, along the mover's line, until it was caught (test case 89 of
+        ``cases --regime uav --agents 6 --count 500 --seed 7706``, looked at after that table was made)."""
+        if not obs.final_waypoint:
+            return np.full(len(velocities), np.inf)
+        gap = obs.waypoint - obs.position
+        speed_sq = np.maximum((velocities**2).sum(axis=1), 1e-12)
+        at = velocities @ gap / speed_sq  # when each passes closest to the waypoint
+        miss_sq = ((gap[None] - velocities * at[:, None]) ** 2).sum(axis=1)
+        return np.where((at > 0) & (miss_sq <= ARRIVAL_MISS**2), at, np.inf)
 
     @staticmethod
     def _arrival(obs: Observation, wanted: Command) -> float:
