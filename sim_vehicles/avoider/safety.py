@@ -12,7 +12,9 @@ none is, the one that touches nothing longest (a block, or a vehicle without the
 the one a neighbour turning or stopping would touch last, then the one clear of the margin
 longest. Any vehicle may also stop dead or turn at once (eq. 2: at its goal, or back to it after
 a dodge), so within the next control step a command must not touch any place a moving neighbour
-can reach from where it is now at its speed either.
+can reach from where it is now at its speed either (and, while the host is at rest, any place a vehicle
+at rest beside it can reach at the host's speed: both may set off in the same step). A replacement is
+looked at as far as its own arrival at the final waypoint, not the wanted command's.
 How often it overrides is counted, so its influence can be reported.
 
 With ``dodge`` (the UAV regime's avoider) the horizon is at least the time the vehicle takes to
