@@ -27,6 +27,7 @@ from planner.scenario import Scenario, load_scenario
 from planner.service import PlanningService, mission_key
 from utm_protocol.avoiders import AVOIDER_NAMES, DEFAULT_AVOIDER
 from utm_protocol.credentials import Credentials
+from utm_protocol.liveness import FIRST_HEARTBEAT_S, SPAWNED_FIRST_HEARTBEAT_S
 
 EPHEMERAL_PREFIX = "utm-flight-keys-"  # keys made for one flight of spawned vehicles
 PAPER = Path(__file__).resolve().parent.parent / "scenarios" / "paper.toml"
@@ -62,14 +63,15 @@ def fly(scenario: Scenario, args: argparse.Namespace, say=print) -> int:
         raise exits.CliError(f"--gcs-listen {args.gcs_listen} is beyond loopback: that needs MAVLink signing "
                              "(--signing-key, or `gcs keys init`; not --no-signing)")
     options = StationOptions(db=args.db, out=Path(args.out), speedup=args.speedup, live=not args.quiet,
-                             heartbeat_timeout=args.connect_timeout, replan=not args.no_replan,
+                             heartbeat_timeout=args.connect_timeout or (SPAWNED_FIRST_HEARTBEAT_S if args.spawn_sitl else FIRST_HEARTBEAT_S),
+                             replan=not args.no_replan,
                              signing_key=secrets.signing_key, zenoh_credentials=secrets.zenoh)
     try:
         if args.spawn_sitl:
             fleet = SpawnedFleet(scenario.path, args.speedup, count=len(scenario.uavs), avoider=args.avoider,
                                  networks=networks_for(u.id for u in scenario.uavs),
                                  signing_key=secrets.signing_key, zenoh_tls=secrets.zenoh_directory, log_dir=Path(args.out)).start()
-            options.gcs_port, options.zenoh_connect = fleet.gcs_port, [fleet.zenoh]
+            options.gcs_port, options.zenoh_connect, options.spawned_failures = fleet.gcs_port, [fleet.zenoh], fleet.failures
             say(f"spawned sim-vehicles ({len(scenario.uavs)} UAVs, speed-up {args.speedup:g}x) on UDP {fleet.base}+ and {fleet.zenoh}"
                 + (" (mutual TLS, access control)" if secrets.zenoh else "") + f"; its output: {fleet.logs[0]}")
         else:
@@ -286,7 +288,9 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--quiet", action="store_true", help="no live view")
         p.add_argument("--avoider", default=DEFAULT_AVOIDER, choices=AVOIDER_NAMES,
                        help="the spawned vehicles' avoider: drl (default), safe, drl-raw or straight")
-        p.add_argument("--connect-timeout", type=exits.positive_float, default=20.0, help="seconds to wait for the vehicles (default 20)")
+        p.add_argument("--connect-timeout", type=exits.positive_float, default=None,
+                       help=f"seconds to wait for the vehicles (default {FIRST_HEARTBEAT_S:g}; {SPAWNED_FIRST_HEARTBEAT_S:g} for --spawn-sitl, "
+                            "whose first start compiles the vehicles' kernels)")
         p.add_argument("--time-limit", type=exits.positive_float, default=None, metavar="S",
                        help="simulated seconds the flight may take (default 3x the longest mission at top speed, plus 10)")
         p.add_argument("--signing-key", default=None, metavar="FILE",

@@ -43,7 +43,7 @@ from planner.service import PlanningService, PlanResult
 from planner.world import Raster
 from utm_protocol.bus import DEFAULT_ENDPOINT, Bus, make_config, zenoh_error
 from utm_protocol.credentials import Credentials
-from utm_protocol.liveness import heartbeat_period
+from utm_protocol.liveness import FIRST_HEARTBEAT_S, heartbeat_period
 from utm_protocol.messages import Forecast, Mission, State
 from utm_protocol.ports import SYSTEMS_PER_NETWORK, networks_for
 from utm_protocol.signing import read_key
@@ -58,7 +58,8 @@ class StationOptions:
     out: Path = Path("gcs-output")
     wind_source: str = "auto"  # "auto" (forecast if it answers, else the scenario), "forecast", "scenario"
     lost_after: float = 3.0  # seconds of the vehicles' clock without a heartbeat (utm_protocol.liveness)
-    heartbeat_timeout: float = 20.0
+    heartbeat_timeout: float = FIRST_HEARTBEAT_S  # wall seconds to wait for the vehicles' first heartbeats
+    spawned_failures: Callable[[], list[str]] | None = None  # for vehicles this station started: what those that exited said
     live: bool = True
     speedup: float = 1.0
     signing_key: Path | None = None  # the fleet key file: MAVLink 2 signing (None: unsigned)
@@ -71,6 +72,7 @@ def id_list(ids: list[int], shown: int = 12) -> str:
     return str(list(ids)) if len(ids) <= shown else f"{len(ids)} UAVs, ids {min(ids)}-{max(ids)}"
 
 
+STALL_S = 20.0  # wall seconds without the vehicles' clock moving after which a flight is given up
 PARALLEL_LINKS = 32  # vehicles set up at once (threads waiting on their answers); missions go up through gcs.transfers
 UNREAD_STREAMS = (  # telemetry a UTM station does not read: positions come from the zenoh bus, progress from MISSION_CURRENT
     mavlink.MAVLINK_MSG_ID_SYS_STATUS, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE,
@@ -201,8 +203,7 @@ class GroundStation:
         ids = [u.id for u in self.scenario.uavs]
         self.say(f"waiting up to {self.options.heartbeat_timeout:g} s for the heartbeats of vehicle(s) {id_list(ids)} on {self.udp_ports()}")
         try:
-            self.client.wait_heartbeats(ids, self.options.heartbeat_timeout,
-                                        lambda missing, left: self.say(f"  still waiting for the heartbeat of vehicle(s) {id_list(missing)}: {left:.0f} s left"))
+            self.client.wait_heartbeats(ids, self.options.heartbeat_timeout, self._still_waiting)
         except LinkError as exc:
             raise NoVehiclesError(str(exc)) from None
         self._wait_for_states(ids)
@@ -215,6 +216,13 @@ class GroundStation:
             f"{networks} MAVLink networks of {SYSTEMS_PER_NETWORK}: UAV k is system (k - 1) % {SYSTEMS_PER_NETWORK} + 1 "
             f"of network (k - 1) // {SYSTEMS_PER_NETWORK}")
         self.say(f"connected to {len(ids)} vehicles on {self.udp_ports()} ({naming}) and on zenoh")
+
+    def _still_waiting(self, missing: list[int], left: float) -> None:
+        """Once a second while the heartbeats are awaited: say so, and give up at once on spawned vehicles that exited."""
+        failures = self.options.spawned_failures() if self.options.spawned_failures is not None else []
+        if failures:
+            raise NoVehiclesError(f"the vehicles exited before their first heartbeat: {'; '.join(failures)}")
+        self.say(f"  still waiting for the heartbeat of vehicle(s) {id_list(missing)}: {left:.0f} s left")
 
     def udp_ports(self) -> str:
         ports = self.client.ports
@@ -409,12 +417,18 @@ class GroundStation:
         return self.monitor
 
     def _watch(self, time_limit: float, on_tick: Callable[[Monitor], None] | None) -> None:
-        """Until every UAV has finished or `time_limit` simulated seconds of flight (or, should the
-        vehicles' clock stall, that long in wall time plus 20 s)."""
+        """Until every UAV has finished or `time_limit` simulated seconds of flight, or the vehicles' clock
+        stalls for ``STALL_S`` of wall time. A fleet that runs behind its speed-up (a loaded machine) is
+        waited for as long as its clock moves: a deadline in wall time cut such flights short."""
         monitor = self.monitor
-        deadline = time.time() + time_limit / self.options.speedup + 20.0
+        progress_at, progress = time.time(), monitor.flight_time()
         next_line = 0.0
-        while time.time() < deadline:
+        while True:
+            if monitor.flight_time() > progress:
+                progress_at, progress = time.time(), monitor.flight_time()
+            elif time.time() - progress_at > STALL_S:
+                self.say(f"the vehicles' clock stalled at {progress:.0f} s of flight for {STALL_S:.0f} s: unfinished UAVs stay so")
+                return
             monitor.check_links()
             self._check_wind_reports()
             if self.replanner is not None:

@@ -27,6 +27,7 @@ from gcs.sitl import SpawnedFleet
 from gcs.station import GroundStation, StationOptions
 from planner.scenario import load_scenario
 from utm_protocol import credentials
+from utm_protocol.liveness import SPAWNED_FIRST_HEARTBEAT_S
 from utm_protocol.signing import new_key
 
 
@@ -41,11 +42,16 @@ class Flight:
                                   avoider=avoider, signing_key=key, zenoh_tls=out / "zenoh").start()
         options = StationOptions(db=db or str(out / "history.sqlite"), gcs_port=self.fleet.gcs_port,
                                  zenoh_connect=[self.fleet.zenoh], out=out, live=False, speedup=speedup, signing_key=key,
-                                 zenoh_credentials=credentials.load(out / "zenoh", "station"))
+                                 zenoh_credentials=credentials.load(out / "zenoh", "station"),
+                                 heartbeat_timeout=SPAWNED_FIRST_HEARTBEAT_S, spawned_failures=self.fleet.failures)
         self.messages: list[str] = []
         self.station = GroundStation(self.scenario, options, self.messages.append)
-        self.station.connect()
         self.speedup = speedup
+        try:
+            self.station.connect()
+        except BaseException:
+            self.close()  # the fixture never saw this flight: stop its fleet here, or it flies on beside the next tests
+            raise
 
     @property
     def client(self):
@@ -58,8 +64,10 @@ class Flight:
         return self.station.run(direct, time_limit, on_tick)
 
     def close(self) -> None:
-        self.station.close()
-        self.fleet.stop()
+        try:
+            self.station.close()
+        finally:
+            self.fleet.stop()
 
 
 @pytest.fixture
@@ -72,5 +80,11 @@ def sitl_fleet(tmp_path):
         return flight
 
     yield start
-    for flight in flights:
-        flight.close()
+    errors = []
+    for flight in flights:  # every fleet is stopped, even when closing an earlier flight fails
+        try:
+            flight.close()
+        except Exception as exc:  # raised below, once the others are stopped
+            errors.append(exc)
+    if errors:
+        raise errors[0]

@@ -7,6 +7,7 @@ import json
 import subprocess
 import sys
 import threading
+import time
 
 import pytest
 from pymavlink import mavutil
@@ -222,3 +223,79 @@ def test_spawned_fleets_reserve_their_whole_port_layout_on_the_host():
         holder.kill()
         holder.wait()
     assert theirs not in list(_live_layouts().values())  # gone with its process
+
+
+def test_spawned_vehicles_that_exit_before_their_heartbeat_end_the_wait_at_once(tmp_path):
+    from gcs.station import GroundStation, NoVehiclesError, StationOptions
+    from planner.scenario import load_scenario
+
+    said: list[str] = []
+    options = StationOptions(db=str(tmp_path / "h.sqlite"), gcs_port=free_port(), zenoh_connect=[f"tcp/127.0.0.1:{free_port()}"],
+                             out=tmp_path, live=False, heartbeat_timeout=60.0,
+                             spawned_failures=lambda: ["sim-vehicles exited with status 1: error: no such avoider"])
+    station = GroundStation(load_scenario(SMALL), options, said.append)
+    began = time.time()
+    try:
+        with pytest.raises(NoVehiclesError, match="exited before their first heartbeat: sim-vehicles exited with status 1: error: no such"):
+            station.connect()
+    finally:
+        station.close()
+    assert time.time() - began < 10  # not the 60 s of the timeout
+
+
+class _Clock:
+    """A monitor whose flight clock moves `rate` simulated s per wall s until `stops_at` (a fleet running behind)."""
+
+    def __init__(self, rate: float, stops_at: float) -> None:
+        self.began, self.rate, self.stops_at = time.time(), rate, stops_at
+
+    def flight_time(self) -> float:
+        return min((time.time() - self.began) * self.rate, self.stops_at)
+
+    def check_links(self) -> None:
+        pass
+
+    def finished(self) -> bool:
+        return False
+
+
+def test_a_flight_is_watched_while_the_vehicles_clock_moves_and_given_up_when_it_stalls(tmp_path, monkeypatch):
+    import gcs.station as station_module
+    from gcs.station import GroundStation, StationOptions
+    from planner.scenario import load_scenario
+
+    monkeypatch.setattr(station_module, "STALL_S", 0.5)
+    said: list[str] = []
+    station = GroundStation(load_scenario(SMALL), StationOptions(out=tmp_path, live=False, speedup=50.0), said.append)
+    station.client = type("NoVehicles", (), {"vehicles": {}})()
+    station.monitor = _Clock(rate=4.0, stops_at=float("inf"))  # 4x where 50x was asked: 10 s of flight take 2.5 s, not 0.2
+    began = time.time()
+    station._watch(10.0, None)
+    assert time.time() - began >= 2.4 and station.monitor.flight_time() >= 10.0
+    assert any("time limit: 10 s of flight" in s for s in said), said
+
+    station.monitor = _Clock(rate=4.0, stops_at=2.0)  # the clock stops after 2 s of flight
+    began = time.time()
+    station._watch(10.0, None)
+    assert 0.9 <= time.time() - began < 3.0
+    assert any("stalled at 2 s of flight" in s for s in said), said
+
+
+@pytest.mark.fleet
+def test_a_flight_whose_station_cannot_connect_stops_its_vehicles(tmp_path, monkeypatch):
+    from gcs.sitl import SpawnedFleet
+    from gcs.station import GroundStation, NoVehiclesError
+    from gcs.testing import Flight
+
+    started: list[SpawnedFleet] = []
+    real_start = SpawnedFleet.start
+    monkeypatch.setattr(SpawnedFleet, "start", lambda self: started.append(self) or real_start(self))
+
+    def refuse(self) -> None:
+        raise NoVehiclesError("no heartbeat from vehicle(s) [1, 2, 3] within 20 s")
+
+    monkeypatch.setattr(GroundStation, "connect", refuse)
+    with pytest.raises(NoVehiclesError):
+        Flight(SMALL, 20.0, tmp_path / "flight", separate=False, db=None)
+    assert started and started[0].processes
+    assert all(p.poll() is not None for p in started[0].processes.values())  # no fleet left flying beside the next tests

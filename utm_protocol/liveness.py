@@ -14,6 +14,8 @@ from __future__ import annotations
 MIN_PERIOD_S = 0.1
 MAX_PERIOD_S = 1.0
 MIN_SILENCE_S = 1.0  # two sessions saw 0.5 s pauses of a whole process on a loaded 2-core host mark every vehicle lost at 50x
+FIRST_HEARTBEAT_S = 20.0  # wall seconds a station waits for vehicles already running (`--connect-timeout`)
+SPAWNED_FIRST_HEARTBEAT_S = 120.0  # for vehicles it starts itself: their first start compiles their kernels (numba's cache)
 
 
 def heartbeat_period(speedup: float) -> float:
