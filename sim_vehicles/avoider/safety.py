@@ -135,7 +135,6 @@ class ConflictGeometry:
     reach: np.ndarray  # (M,) the conflict distance
     inside: np.ndarray  # (M,) bool
     moving: np.ndarray  # (M,) bool: a vehicle faster than STOPPED_SPEED
-    free_speed: np.ndarray  # (M,) the speed at which each may fly any way from now on (0: it will not move)
     touching: np.ndarray  # (M,) bool: within reach now (inside, or overlapping a static point)
     velocity: np.ndarray  # (M, 2) u
     offset: np.ndarray  # (M, 2) p
@@ -149,18 +148,21 @@ class ConflictGeometry:
         n = obs.arrays
         hard, moving, c_hard = _margin_free_terms(obs)
         reach, c_reach, touching, inside = _reach_terms(hard, n.static, moving, n.distance_sq, float(margin))
-        return cls(hard, reach, inside, moving, _free_speeds(obs, moving), touching, np.ascontiguousarray(n.velocity), n.offset,
+        return cls(hard, reach, inside, moving, touching, np.ascontiguousarray(n.velocity), n.offset,
                    n.speed_sq, n.closing, c_reach, c_hard)
 
-    def first_conflict(self, velocities: np.ndarray, hold: float = 0.0) -> np.ndarray:
+    def first_conflict(self, velocities: np.ndarray, hold: float = 0.0, free_speed: np.ndarray | None = None) -> np.ndarray:
         """For each candidate velocity (K, 2), the earliest conflict time over all neighbours. With `hold` > 0,
         also when it first touches (both radii, no margin) any place a neighbour can reach from where it is now
-        at its ``free_speed``, if within `hold` s: any vehicle may stop dead or turn at once (eq. 2), and the
-        constant-velocity look alone let a 5 m/s UAV fly into one that had just arrived ahead of it, and two
-        5 m/s UAVs that had just dodged each other turn back to their goals at the same step and touch."""
+        at its `free_speed` (``free_speeds``), if within `hold` s: any vehicle may stop dead or turn at once
+        (eq. 2), and the constant-velocity look alone let a 5 m/s UAV fly into one that had just arrived ahead
+        of it, and two 5 m/s UAVs that had just dodged each other turn back to their goals at the same step and touch."""
+        if hold > 0 and free_speed is None:
+            raise ValueError("first_conflict: a hold needs the neighbours' free speeds")
         out = np.empty(len(velocities))
         _first_conflict_kernel(np.ascontiguousarray(velocities, dtype=float), self.velocity, self.offset, self.speed_sq, self.closing,
-                               self.c_reach, self.c_hard, self.hard, self.inside, self.touching, self.free_speed, float(hold), out)
+                               self.c_reach, self.c_hard, self.hard, self.inside, self.touching,
+                               self.hard if free_speed is None else free_speed, float(hold), out)
         return out
 
     def conflict_times(self, velocities: np.ndarray) -> np.ndarray:
@@ -253,17 +255,21 @@ def _conflict_kernel(w, u, p, speed_sq, closing, c_reach, c_hard, inside, touchi
             out[k, m] = _entry_time((speed_sq[m] + w_sq) - 2.0 * (wx * u[m, 0] + wy * u[m, 1]), opening, c_reach[m])
 
 
-def _free_speeds(obs: Observation, moving: np.ndarray) -> np.ndarray:
+def free_speeds(obs: Observation) -> np.ndarray:
     """(M,) the speed at which each neighbour may fly any way from now on: a mover's own; for a vehicle at rest
     beside a host at rest too, the host's top speed (the fleet's, as far as the host knows), since both may
     set off in the same control step; 0 for static things and for a stopped vehicle beside a moving host (it
     has arrived, and a host that kept clear of where it might go could not park beside it). Two 5 m/s UAVs
     starting 0.25 m apart, each seeing the other at rest and nudging past it, touched at their first step
     (test case 86 of ``cases --regime uav --agents 10 --count 500 --seed 7710``, looked at after that table
-    was made)."""
-    n = obs.arrays
-    at_rest = float(obs.velocity @ obs.velocity) <= STOPPED_SPEED**2
-    return np.where(moving, np.sqrt(n.speed_sq), obs.max_speed if at_rest else 0.0) * ~n.static
+    was made). Built once per observation, and only by the filter's reach check that reads it."""
+    speeds = obs.__dict__.get("_free_speeds")
+    if speeds is None:
+        n = obs.arrays
+        at_rest = float(obs.velocity @ obs.velocity) <= STOPPED_SPEED**2
+        moving = _margin_free_terms(obs)[1]
+        speeds = obs.__dict__["_free_speeds"] = np.where(moving, np.sqrt(n.speed_sq), obs.max_speed if at_rest else 0.0) * ~n.static
+    return speeds
 
 
 def _margin_free_terms(obs: Observation) -> tuple[np.ndarray, ...]:
@@ -333,7 +339,7 @@ class SafetyFilter:
     def _first_conflict(self, obs: Observation, neighbours: ConflictGeometry, velocities: np.ndarray, horizon: float) -> np.ndarray:
         """For each candidate velocity (K, 2), the earliest conflict time over all neighbours (and what they can
         reach within the next control step) and rectangles."""
-        return np.minimum(neighbours.first_conflict(velocities, hold=obs.dt), self._wall_entry(obs, velocities, horizon))
+        return np.minimum(neighbours.first_conflict(velocities, obs.dt, free_speeds(obs)), self._wall_entry(obs, velocities, horizon))
 
     @staticmethod
     def _wall_entry(obs: Observation, velocities: np.ndarray, horizon: float) -> np.ndarray | float:
@@ -399,7 +405,7 @@ class SafetyFilter:
         wall beat it (a 1 m/s UAV squeezed between a block and a 2.3 m/s UAV passing it slid into the block)."""
         touching, walls = ConflictGeometry.of(obs, 0.0), self._wall_entry(obs, velocities, float(escape.max()))
         certain = np.minimum(touching.first_conflict(velocities), walls)
-        possible = np.minimum(touching.first_conflict(velocities, hold=obs.dt), walls)
+        possible = np.minimum(touching.first_conflict(velocities, obs.dt, free_speeds(obs)), walls)
         return int(np.lexsort((-conflict, -np.minimum(possible, escape), -np.minimum(certain, escape)))[0])
 
     @staticmethod
