@@ -265,3 +265,24 @@ def test_two_vehicles_at_rest_side_by_side_do_not_both_set_off_into_each_other()
     flying = Observation(np.zeros(2), step_of(wanted) / 0.05, 0.6, 5.0, wanted.heading, goal, True, 0.05, (other,))
     moving_filter = SafetyFilter(Wants(wanted), dodge=True)
     assert moving_filter.decide(flying) == wanted and moving_filter.overrides == 0
+
+
+def test_beside_a_block_a_faster_mover_closing_in_is_got_out_of_at_speed_not_slowly():
+    # a 1.5 m/s UAV flying north 0.69 m east of a block's east wall, a 2.68 m/s mover coming through the block
+    # from the west on a line 1 m south of it (a validation case): the smallest change clear for the escape look
+    # was a quarter of its speed on its heading, which left it in the mover's way with 0.23 m to spare, until a
+    # third vehicle closed the way north and the mover caught it. Beside a block, a faster mover is got out of at speed
+    block = np.array([[-7.3291, -4.9322, -1.2941, 4.4953]])
+    mover = Neighbour(np.array([-5.0858, 0.814]), np.array([2.6776, -0.9825]), 0.6)
+    other = Neighbour(np.array([-1.3655, 5.1417]), np.array([2.0095, -0.4518]), 0.6)
+    wall = Neighbour(np.array([-1.2941, 0.0]), np.zeros(2), 0.0, "static")
+    wanted = Command(1.5, 1.942)
+    obs = Observation(np.zeros(2), np.array([-0.5442, 1.398]), 0.6, 1.5, 1.942, np.array([-31.79, 13.65]), True, 0.05,
+                      (other, mover, wall), block)
+    f = SafetyFilter(Wants(wanted), dodge=True)
+    command = f.decide(obs)
+    assert f.overrides == 1 and command.speed == pytest.approx(1.5)
+    escape = 2 * f.horizon_for(obs)
+    assert closest_gap(command, mover, 0.6, escape) > f.margin
+    times = np.linspace(0.0, escape, 100)[:, None]
+    assert (rectangle_distance(times * step_of(command) / 0.05, block) >= 0.6).all()

@@ -373,12 +373,15 @@ class SafetyFilter:
                      conflict: np.ndarray, look: float) -> Command:
         """The candidate (`speeds`, `velocities` and their `conflict` times, at fractions of the wanted speed)
         that replaces a conflicting command: the first clear for twice the look, the escape (one clear for just
-        the look may only postpone the conflict: slowing down before a head-on mover), else one at fractions
+        the look may only postpone the conflict: slowing down before a head-on mover; beside a block with a faster
+        mover closing in, the first at speed, ``_at_speed``), else one at fractions
         of the full speed clear for it, else the first clear for the look, else the least bad. Each candidate
         is looked at no farther than its own arrival (``_arrivals``)."""
         headings = wanted.heading + CHECKED_TURNS[1:]
         arrivals = self._arrivals(obs, velocities)
         safe = np.flatnonzero(conflict > np.minimum(ESCAPE * look, arrivals))
+        if len(safe) and self.dodge and self._crossing_time(obs) > 0:
+            safe = self._at_speed(safe, speeds)
         if not len(safe) and wanted.speed < obs.max_speed:
             # a vehicle that slowed down may have to speed up again to get out of a mover's way (a 1.6 m/s
             # mover catches a 2.6 m/s UAV fleeing at half speed), and when nothing stays clear, a faster
@@ -396,6 +399,17 @@ class SafetyFilter:
             safe = np.flatnonzero(conflict > np.minimum(look, arrivals))
         best = int(safe[0]) if len(safe) else self._least_bad(obs, velocities, conflict, np.minimum(ESCAPE * look, arrivals))
         return Command(float(speeds[best]), float(headings[best]))
+
+    @staticmethod
+    def _at_speed(safe: np.ndarray, speeds: np.ndarray) -> np.ndarray:
+        """Of the clear candidates (indices `safe` into `speeds`), those at the top speed looked at, if any: beside a
+        block, a faster mover closing in is got out of at speed. The smallest change clear for the escape look was
+        often a quarter of the speed on the same heading, which stays in the mover's way with little to spare: a
+        1.5 m/s UAV flying along a block's wall, a 2.68 m/s mover coming through the block on a line 1 m south of
+        it, crept north at 0.38 m/s until a third vehicle closed the way north and the mover caught it (validation
+        case 584 of ``cases --regime uav --agents 10 --count 1000 --seed 9993``)."""
+        at_speed = safe[speeds[safe] >= speeds.max() - 1e-9]
+        return at_speed if len(at_speed) else safe
 
     def _least_bad(self, obs: Observation, velocities: np.ndarray, conflict: np.ndarray, escape: np.ndarray) -> int:
         """When no candidate stays clear, the one that touches nothing longest (a block, or a vehicle
