@@ -162,7 +162,7 @@ class ConflictGeometry:
         out = np.empty(len(velocities))
         _first_conflict_kernel(np.ascontiguousarray(velocities, dtype=float), self.velocity, self.offset, self.speed_sq, self.closing,
                                self.c_reach, self.c_hard, self.hard, self.inside, self.touching,
-                               self.hard if free_speed is None else free_speed, float(hold), out)
+                               self.hard if free_speed is None else free_speed, float(hold), out)  # unread without a hold
         return out
 
     def conflict_times(self, velocities: np.ndarray) -> np.ndarray:
@@ -323,9 +323,16 @@ class SafetyFilter:
         way out is across the mover's line, twice its conflict distance (2 (r + r_j) + margin) at the vehicle's
         speed. Found on validation case 189 of ``cases --regime uav --agents 10 --count 1000 --seed 9983``: a
         1.5 m/s UAV along a block's south side, 0.33 m from it, a 2.7 m/s mover closing from behind on a line
-        that rose into its own; the filter stepped in 0.8 s before contact, with no way out left."""
+        that rose into its own; the filter stepped in 0.8 s before contact, with no way out left. Kept in the
+        observation, as ``free_speeds`` is: the look and the replacement (``_at_speed``) both ask."""
         if not len(obs.blocked_rects) or not obs.neighbours:
             return 0.0
+        key = ("_crossing_time", self.margin)
+        if key not in obs.__dict__:
+            obs.__dict__[key] = self._crossing_time_now(obs)
+        return obs.__dict__[key]
+
+    def _crossing_time_now(self, obs: Observation) -> float:
         n = obs.arrays
         faster = ~n.static & (n.speed_sq > obs.max_speed**2)
         if not faster.any():
