@@ -9,7 +9,7 @@ import pytest
 
 from planner.geometry import rectangle_distance
 from sim_vehicles.avoider import Command, Neighbour, Observation, SafetyFilter, StraightAvoider
-from sim_vehicles.avoider.safety import ConflictGeometry, first_rect_entry, time_to_conflict
+from sim_vehicles.avoider.safety import HEADING_FIRST, PROGRESS_FIRST, ConflictGeometry, first_rect_entry, time_to_conflict
 
 
 def test_time_to_conflict_solves_the_closing_quadratic():
@@ -286,3 +286,29 @@ def test_beside_a_block_a_faster_mover_closing_in_is_got_out_of_at_speed_not_slo
     assert closest_gap(command, mover, 0.6, escape) > f.margin
     times = np.linspace(0.0, escape, 100)[:, None]
     assert (rectangle_distance(times * step_of(command) / 0.05, block) >= 0.6).all()
+
+
+def test_in_the_uav_regime_a_replacement_keeps_the_most_progress_not_the_heading():
+    """A 1 m wide vehicle crossing 3 m ahead at 0.5 m/s: heading first, the filter slowed a 5 m/s UAV to a quarter
+    of its speed on its heading (three quarters of its progress lost); by progress, it turns 15 degrees at speed (3%)."""
+    crossing = Neighbour(np.array([3.0, -1.0]), np.array([0.0, 0.5]), 0.6)
+    view = Observation(np.zeros(2), np.array([5.0, 0.0]), 0.6, 5.0, 0.0, np.array([10.0, 0.0]), False, 0.05, (crossing,))
+    by_heading = SafetyFilter(StraightAvoider(), dodge=True)
+    by_heading.candidates = HEADING_FIRST
+    slowed = by_heading.decide(view)
+    by_progress = SafetyFilter(StraightAvoider(), dodge=True)
+    assert by_progress.candidates is PROGRESS_FIRST
+    turned = by_progress.decide(view)
+    assert by_heading.overrides == by_progress.overrides == 1
+    assert (slowed.speed, slowed.heading) == (1.25, 0.0)
+    assert turned.speed == 5.0 and turned.heading == pytest.approx(math.radians(15))
+    velocity = turned.speed * np.array([math.cos(turned.heading), math.sin(turned.heading)])
+    escape = 2 * by_progress.horizon_for(view)
+    assert time_to_conflict(crossing.position, crossing.velocity - velocity, 1.2 + by_progress.margin)[0] > escape
+
+
+def test_candidates_by_progress_put_a_30_degree_turn_at_speed_before_slowing_and_stopping_last():
+    order = list(zip(np.degrees(PROGRESS_FIRST.turns).round().astype(int), PROGRESS_FIRST.speeds))
+    assert order[:6] == [(0, 1.0), (15, 1.0), (-15, 1.0), (30, 1.0), (-30, 1.0), (0, 0.75)]
+    assert order[-1] == (0, 0.0) and sorted(order) == sorted(zip(np.degrees(HEADING_FIRST.turns).round().astype(int), HEADING_FIRST.speeds))
+    assert SafetyFilter(StraightAvoider()).candidates is HEADING_FIRST  # GA3C-CADRL's regime keeps its order

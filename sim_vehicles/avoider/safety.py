@@ -5,8 +5,9 @@ velocity (no farther than the final waypoint, where it stops), would it come wit
 moving at their tracked velocities), or within its own radius of a static obstacle or
 strong-wind boundary (the zero-velocity objects of paper III.C; rectangles are checked
 exactly, other shapes by their closest points)? If not, the command stands. Otherwise the filter picks,
-among speed fractions x heading changes, the command closest to the inner one (heading first,
-then speed; stopping only when no moving command is safe) that is safe for twice the horizon
+among speed fractions x heading changes, the command closest to the inner one (``Candidates``: heading
+first, then speed, in GA3C-CADRL's regime; the least progress lost along it in the UAV regime; stopping
+only when no moving command is safe) that is safe for twice the horizon
 (a vehicle that slowed down also tries fractions of its full speed), else for the horizon; if
 none is, the one that touches nothing longest (a block, or a vehicle without the margin), then
 the one a neighbour turning or stopping would touch last, then the one clear of the margin
@@ -48,14 +49,49 @@ ARRIVAL_MISS = 0.2  # m: a course passing the final waypoint this near stops the
 STOPPED_SPEED = 0.05  # m/s: slower than this, a vehicle counts as stopped
 SPEEDS = np.array([1.0, 0.75, 0.5, 0.25])
 TURNS = np.radians([0, 15, -15, 30, -30, 45, -45, 60, -60, 90, -90, 120, -120, 150, -150, 180])
-# candidates in order of preference: the smallest heading change first, then the highest speed;
-# stopping comes last (were it preferred, a vehicle facing a stopped one would wait forever)
-CANDIDATE_TURNS = np.append(np.repeat(TURNS, len(SPEEDS)), 0.0)
-CANDIDATE_SPEEDS = np.append(np.tile(SPEEDS, len(TURNS)), 0.0)
-# what one decision checks: the wanted command (turn 0, its own speed, set per decision), then the candidates
-CHECKED_TURNS = np.append(0.0, CANDIDATE_TURNS)
-CHECKED_SPEEDS = np.append(1.0, CANDIDATE_SPEEDS)
-CHECKED_UNITS = np.column_stack([np.cos(CHECKED_TURNS), np.sin(CHECKED_TURNS)])
+
+
+@dataclass(frozen=True, eq=False)
+class Candidates:
+    """The replacement commands a filter tries, in its order of preference (heading changes `turns` at speed
+    fractions `speeds`), stopping last: were it preferred, a vehicle facing a stopped one would wait forever.
+    One decision checks the ``checked_*`` rows: the wanted command (turn 0 at its own speed, set per
+    decision), then the candidates."""
+
+    turns: np.ndarray
+    speeds: np.ndarray
+
+    @classmethod
+    def ordered_by(cls, cost: np.ndarray) -> "Candidates":
+        """Every turn x speed, cheapest `cost` (one per pair, turns major) first, ties in the order of ``TURNS``
+        and ``SPEEDS``; then the stop."""
+        order = np.argsort(np.round(cost, 9), kind="stable")
+        return cls(np.append(np.repeat(TURNS, len(SPEEDS))[order], 0.0), np.append(np.tile(SPEEDS, len(TURNS))[order], 0.0))
+
+    @functools.cached_property
+    def checked_turns(self) -> np.ndarray:
+        return np.append(0.0, self.turns)
+
+    @functools.cached_property
+    def checked_speeds(self) -> np.ndarray:
+        return np.append(1.0, self.speeds)
+
+    @functools.cached_property
+    def checked_units(self) -> np.ndarray:
+        return np.column_stack([np.cos(self.checked_turns), np.sin(self.checked_turns)])
+
+
+# GA3C-CADRL's regime: the smallest heading change first, then the highest speed
+HEADING_FIRST = Candidates.ordered_by(np.zeros(len(TURNS) * len(SPEEDS)))
+# the UAV regime: the least progress lost along the wanted command, 1 - fraction x cos(turn), so a 30 degree
+# turn at speed (0.13) comes before three quarters of the speed straight on (0.25). Heading first, a quarter
+# of the speed on the wanted heading was often the first clear for the escape look: it costs three quarters
+# of a step's progress, where a 15 degree turn costs 3%. On 1000 2-agent validation cases (`cases --regime
+# uav --agents 2 --count 1000 --seed 99000`) extra time p50/p75/p90 went from 0.0208/0.072/1.10 s to
+# 0.0185/0.061/0.83 (ORCA 0.0201/0.089/2.69), on 300 10-agent ones (seed 9993) from -0.003/0.135/0.651 to
+# -0.006/0.121/0.564, and fewer overrides left more of the decisions in conflict to the policy (66.1 to 71.7%
+# and 53.3 to 55.3%).
+PROGRESS_FIRST = Candidates.ordered_by(1 - np.tile(SPEEDS, len(TURNS)) * np.cos(np.repeat(TURNS, len(SPEEDS))))
 
 
 @numba.njit(cache=True)
@@ -291,13 +327,14 @@ def warm_up() -> None:
     flight: from a cold cache that takes a second or more, in which a fleet at 50x would fall behind."""
     obs = Observation(np.zeros(2), np.zeros(2), 0.5, 1.0, 0.0, np.ones(2), False, 0.05,
                       NeighbourList(np.array([[1.0, 0.0]]), np.array([[-1.0, 0.0]]), np.array([0.5]), ["vehicle"]))
-    ConflictGeometry.of(obs, MARGIN).first_conflict(turned(CHECKED_UNITS, 0.0))
+    ConflictGeometry.of(obs, MARGIN).first_conflict(turned(HEADING_FIRST.checked_units, 0.0))
 
 
 class SafetyFilter:
     def __init__(self, inner: Avoider, horizon: float = HORIZON, margin: float = MARGIN, name: str | None = None, dodge: bool = False) -> None:
         warm_up()
         self.inner, self.horizon, self.margin, self.dodge = inner, horizon, margin, dodge
+        self.candidates = PROGRESS_FIRST if dodge else HEADING_FIRST
         self.name = name or f"safe-{inner.name}"
         self.decisions = 0
         self.overrides = 0
@@ -364,9 +401,10 @@ class SafetyFilter:
         look = self.horizon_for(observation)
         horizon = min(look, arrival)
         # the wanted command first, then the candidates: one evaluation serves both the check and the search
-        speeds = CHECKED_SPEEDS * max(wanted.speed, 0.25 * observation.max_speed)
+        candidates = self.candidates
+        speeds = candidates.checked_speeds * max(wanted.speed, 0.25 * observation.max_speed)
         speeds[0] = wanted.speed
-        velocities = turned(CHECKED_UNITS, wanted.heading) * speeds[:, None]
+        velocities = turned(candidates.checked_units, wanted.heading) * speeds[:, None]
         geometry = ConflictGeometry.of(observation, self.margin)
         conflict = self._first_conflict(observation, geometry, velocities, ESCAPE * look)
         if conflict[0] > horizon:
@@ -384,7 +422,8 @@ class SafetyFilter:
         mover closing in, the first at speed, ``_at_speed``), else one at fractions
         of the full speed clear for it, else the first clear for the look, else the least bad. Each candidate
         is looked at no farther than its own arrival (``_arrivals``)."""
-        headings = wanted.heading + CHECKED_TURNS[1:]
+        candidates = self.candidates
+        headings = wanted.heading + candidates.turns
         arrivals = self._arrivals(obs, velocities)
         safe = np.flatnonzero(conflict > np.minimum(ESCAPE * look, arrivals))
         if len(safe) and self.dodge and self._crossing_time(obs) > 0:
@@ -393,13 +432,13 @@ class SafetyFilter:
             # a vehicle that slowed down may have to speed up again to get out of a mover's way (a 1.6 m/s
             # mover catches a 2.6 m/s UAV fleeing at half speed), and when nothing stays clear, a faster
             # command may still be the least bad (out of a pocket of blocks that a mover crosses)
-            fast_speeds = CANDIDATE_SPEEDS[:-1] * obs.max_speed  # the last candidate stops, as the others' does
-            fast = turned(CHECKED_UNITS[1:-1], wanted.heading) * fast_speeds[:, None]
+            fast_speeds = candidates.speeds[:-1] * obs.max_speed  # the last candidate stops, as the others' does
+            fast = turned(candidates.checked_units[1:-1], wanted.heading) * fast_speeds[:, None]
             fast_conflict, fast_arrivals = self._first_conflict(obs, geometry, fast, ESCAPE * look), self._arrivals(obs, fast)
             clear = np.flatnonzero(fast_conflict > np.minimum(ESCAPE * look, fast_arrivals))
             if len(clear):
-                return Command(float(fast_speeds[clear[0]]), wanted.heading + float(CANDIDATE_TURNS[clear[0]]))
-            speeds, headings = np.append(speeds, fast_speeds), np.append(headings, wanted.heading + CANDIDATE_TURNS[:-1])
+                return Command(float(fast_speeds[clear[0]]), wanted.heading + float(candidates.turns[clear[0]]))
+            speeds, headings = np.append(speeds, fast_speeds), np.append(headings, wanted.heading + candidates.turns[:-1])
             velocities, conflict = np.vstack([velocities, fast]), np.append(conflict, fast_conflict)
             arrivals = np.append(arrivals, fast_arrivals)
         if not len(safe):
