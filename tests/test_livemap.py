@@ -17,7 +17,7 @@ from gcs.livemap import MapServer
 from gcs.mapview import FlightFrame, UavView, world_view
 from planner.colours import uav_colour
 from planner.scenario import load_scenario
-from tests.helpers.browser import chromium, loaded_from_elsewhere, open_page, page_data, page_text, wait_page_data
+from tests.helpers.browser import chromium, loaded_from_elsewhere, open_page, page_data, page_snapshot, page_text, wait_page_data
 from tests.helpers.paths import ROOT, SCENARIOS
 from tests.helpers.processes import free_port, stop_process
 
@@ -146,9 +146,10 @@ def test_a_page_of_250_uavs_keeps_up(tmp_path):
             got = browser.execute_async_script(MEASURE, swarm.t0, 6.0)
             browser.execute_script("Bokeh.documents[0].get_model_by_name('selected').value = '5'")  # as choosing it in the list
             sensing = wait_page_data(browser, "sensing", lambda d: len(d["x"]) == 1, 10, "UAV 5's sensing range")
-            tracked = wait_page_data(browser, "tracked", lambda d: len(d["x"]) == 2, 10, "the two UAVs UAV 5 tracks")
-            uavs = _positions(page_data(browser, "uavs"))
-            assert sensing["r"] == [swarm.world.sensing_range]
+            wait_page_data(browser, "tracked", lambda d: len(d["x"]) == 2, 10, "the two UAVs UAV 5 tracks")
+            tracked, shown = page_snapshot(browser, "tracked", "uavs")  # the UAVs fly 2 m an update: both of one update
+            uavs = _positions(shown)
+            assert sensing["r"] == [swarm.world.sensing_range] and len(tracked["x"]) == 2
             assert all(min(math.dist((x, y), uavs[i]) for i in (4, 6)) < 5.0 for x, y in zip(tracked["x"], tracked["y"]))
             _screenshot(browser, tmp_path, "live-map-250.png")
     finally:

@@ -13,13 +13,14 @@ import time
 CHROMIUM = ("chromium", "chromium-browser", "google-chrome")
 PAGE_DATA = """
 const doc = window.Bokeh && Bokeh.documents && Bokeh.documents[0];
-if (!doc) return null;
-const model = doc.get_model_by_name(arguments[0]);
-if (!model) return null;
-const data = model.data;
-const out = {};
-for (const key of Object.keys(data)) out[key] = Array.from(data[key], v => (v && v.length !== undefined && typeof v !== 'string') ? Array.from(v) : v);
-return out;
+return arguments[0].map(name => {
+  const model = doc && doc.get_model_by_name(name);
+  if (!model) return null;
+  const data = model.data;
+  const out = {};
+  for (const key of Object.keys(data)) out[key] = Array.from(data[key], v => (v && v.length !== undefined && typeof v !== 'string') ? Array.from(v) : v);
+  return out;
+});
 """
 
 
@@ -51,7 +52,13 @@ def chromium(width: int = 1500, height: int = 950):
 
 def page_data(driver, name: str) -> dict | None:
     """The columns of the page's Bokeh data source `name`, as the page holds them now."""
-    return driver.execute_script(PAGE_DATA, name)
+    return page_snapshot(driver, name)[0]
+
+
+def page_snapshot(driver, *names: str) -> list[dict | None]:
+    """The columns of several data sources at one instant (one script, so no server update falls between
+    them: read one after another, UAVs that move between updates were compared across two of them)."""
+    return driver.execute_script(PAGE_DATA, list(names))
 
 
 def wait_page_data(driver, name: str, ready, timeout: float, what: str) -> dict:
