@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numba
@@ -62,11 +63,12 @@ class Candidates:
     speeds: np.ndarray
 
     @classmethod
-    def ordered_by(cls, cost: np.ndarray) -> "Candidates":
-        """Every turn x speed, cheapest `cost` (one per pair, turns major) first, ties in the order of ``TURNS``
-        and ``SPEEDS``; then the stop."""
-        order = np.argsort(np.round(cost, 9), kind="stable")
-        return cls(np.append(np.repeat(TURNS, len(SPEEDS))[order], 0.0), np.append(np.tile(SPEEDS, len(TURNS))[order], 0.0))
+    def ordered_by(cls, cost: Callable[[np.ndarray, np.ndarray], np.ndarray]) -> "Candidates":
+        """Every turn x speed, cheapest ``cost(turns, speeds)`` first, ties in the order of ``TURNS`` (each with
+        every speed of ``SPEEDS``, highest first); then the stop."""
+        turns, speeds = np.repeat(TURNS, len(SPEEDS)), np.tile(SPEEDS, len(TURNS))
+        order = np.argsort(np.round(cost(turns, speeds), 9), kind="stable")
+        return cls(np.append(turns[order], 0.0), np.append(speeds[order], 0.0))
 
     @functools.cached_property
     def checked_turns(self) -> np.ndarray:
@@ -82,7 +84,7 @@ class Candidates:
 
 
 # GA3C-CADRL's regime: the smallest heading change first, then the highest speed
-HEADING_FIRST = Candidates.ordered_by(np.zeros(len(TURNS) * len(SPEEDS)))
+HEADING_FIRST = Candidates.ordered_by(lambda turns, speeds: np.zeros(len(turns)))
 # the UAV regime: the least progress lost along the wanted command, 1 - fraction x cos(turn), so a 30 degree
 # turn at speed (0.13) comes before three quarters of the speed straight on (0.25). Heading first, a quarter
 # of the speed on the wanted heading was often the first clear for the escape look: it costs three quarters
@@ -91,7 +93,7 @@ HEADING_FIRST = Candidates.ordered_by(np.zeros(len(TURNS) * len(SPEEDS)))
 # 0.0185/0.061/0.83 (ORCA 0.0201/0.089/2.69), on 300 10-agent ones (seed 9993) from -0.003/0.135/0.651 to
 # -0.006/0.121/0.564, and fewer overrides left more of the decisions in conflict to the policy (66.1 to 71.7%
 # and 53.3 to 55.3%).
-PROGRESS_FIRST = Candidates.ordered_by(1 - np.tile(SPEEDS, len(TURNS)) * np.cos(np.repeat(TURNS, len(SPEEDS))))
+PROGRESS_FIRST = Candidates.ordered_by(lambda turns, speeds: 1 - speeds * np.cos(turns))
 
 
 @numba.njit(cache=True)
