@@ -142,3 +142,26 @@ def test_a_way_out_a_little_wider_than_the_vehicle_is_found():
     assert corner is not None
     assert corner[1] > 1.5 and corner[0] < here[0]  # up and west, towards the gap (x < -3.29, 3.23 < y < 4.75)
     assert clear_of(np.linspace(here, corner, 200), rects, RADIUS)
+
+
+# two blocks with a 1.57 m gap between them, a 5 m/s UAV parked at its goal east of the gap's mouth (as the
+# square of its radius), and a 1 m/s UAV beside the mouth bound west through it (validation case 53 of 2
+# agents, seed 99001)
+GAP = np.array([[5.1231, -1.2548, 10.3485, 2.0587], [-2.935, 3.6274, 6.6107, 7.5], [7.6249, 4.164, 8.8249, 5.364]])
+THROUGH_THE_GAP = np.array([3.0896, 0.6193])
+
+
+def test_a_corner_within_reach_is_passed_over_for_the_way_on():
+    # 0.14 m from the free cell that leads into the gap: shown that cell, the vehicle had reached it at once and
+    # was shown it again every step, while its filter (looking past the cell into the block) kept it from it
+    here = np.array([6.755, 2.901])
+    corner = way_round(here, THROUGH_THE_GAP, GAP, RADIUS, toward=THROUGH_THE_GAP)
+    assert corner is not None and np.hypot(*(corner - here)) > REACHED
+    assert corner[0] < GAP[0, 0] + 0.5 and GAP[0, 3] + RADIUS < corner[1] < GAP[1, 1] - RADIUS  # on, through the gap
+    assert clear_of(np.linspace(here, corner, 200), GAP, RADIUS)
+
+
+def test_the_drl_avoider_flies_through_the_gap():
+    agents = np.array([[7.1374, -4.936, 8.2249, 4.764, 5.0, 0.6], [0.8745, 9.369, 3.0896, 0.6193, 1.0, 0.6]])
+    case = Case(agents[:, :2], agents[:, 2:4], agents[:, 4], agents[:, 5], np.full(2, LEARNER), GAP[:2])
+    assert run_case(case, "drl", 0.05)["outcome"] == "success"

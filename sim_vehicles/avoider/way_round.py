@@ -70,14 +70,21 @@ def _first_corner(space: FreeSpace, position: np.ndarray, corners: np.ndarray, e
     """The first of `corners` to fly to before `end` (None: the last corner is the way's end): one within
     NEAR is passed over for what follows it, if that is in sight (a corner just missed is not skipped when
     the way on cuts the block's edge; nor is the last one when the end is not in sight from here: a vehicle
-    that had reached its corner but not yet rounded it was shown nothing and slid back along the wall)."""
+    that had reached its corner but not yet rounded it was shown nothing and slid back along the wall). One
+    within REACHED, reached already, is passed over for the next corner even if that is not quite in sight
+    from here: shown it, a vehicle 0.14 m from the cell that leads into a gap between two blocks was turned
+    away by its filter, which looks past the cell into the block, and shown the cell again for the rest of
+    its case (validation case 53 of 2 agents, seed 99001)."""
     here = (float(position[0]), float(position[1]))
     for k, corner in enumerate(corners):
-        if np.hypot(*(corner - position)) > NEAR:
+        distance = float(np.hypot(*(corner - position)))
+        if distance > NEAR:
             return corner.copy()
         after = corners[k + 1] if k + 1 < len(corners) else end
         if after is None:
             return None
+        if distance <= REACHED and k + 1 < len(corners):
+            continue  # as good as at it (the detour counts it reached at once, and would be shown it again): the way on
         if not space.segment_is_free(here, (float(after[0]), float(after[1]))):
             return corner.copy()  # near, but the way on is not in sight from here
     return None
