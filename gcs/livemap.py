@@ -44,7 +44,7 @@ class MapError(CliError):
 class MapPage:
     """One browser page: its document's models, updated from the source every ``UPDATE_S``."""
 
-    def __init__(self, doc, source: FrameSource) -> None:
+    def __init__(self, doc, source: FrameSource, backend: str = "canvas") -> None:
         from bokeh.layouts import column, row
         from bokeh.models import ColorBar, ColumnDataSource, CheckboxGroup, Div, HoverTool, LinearColorMapper, Select, Slider
         from bokeh.plotting import figure
@@ -53,7 +53,7 @@ class MapPage:
         w = self.world
         x0, x1, y0, y1 = w.bounds
         self.mapper = LinearColorMapper(palette=wind_palette(), low=w.wind_range[0], high=w.wind_range[1])
-        fig = figure(x_range=(x0, x1), y_range=(y0, y1), match_aspect=True, output_backend="canvas", sizing_mode="stretch_both",
+        fig = figure(x_range=(x0, x1), y_range=(y0, y1), match_aspect=True, output_backend=backend, sizing_mode="stretch_both",
                      tools="pan,wheel_zoom,box_zoom,reset,tap,save", active_scroll="wheel_zoom", min_height=480,
                      x_axis_label="east (m)", y_axis_label="north (m)", title=f"{w.name}: live traffic map")
         self.figure = fig
@@ -238,10 +238,11 @@ def _seconds(value) -> str:
 
 
 class MapServer:
-    """The Bokeh server of the map, on its own thread and event loop, bound to 127.0.0.1 only."""
+    """The Bokeh server of the map, on its own thread and event loop, bound to 127.0.0.1 only; its pages draw
+    on `backend` (Bokeh's output backend: "canvas", or "webgl", which ``bench/livemap.py`` measures against)."""
 
-    def __init__(self, source: FrameSource, port: int = DEFAULT_PORT) -> None:
-        self.source, self.port = source, port
+    def __init__(self, source: FrameSource, port: int = DEFAULT_PORT, backend: str = "canvas") -> None:
+        self.source, self.port, self.backend = source, port, backend
         self._thread: threading.Thread | None = None
         self._server = None
         self._loop = None
@@ -270,7 +271,7 @@ class MapServer:
         asyncio.set_event_loop(asyncio.new_event_loop())
         try:
             origins = [f"127.0.0.1:{self.port}", f"localhost:{self.port}"]
-            self._server = Server({"/": Application(FunctionHandler(lambda doc: MapPage(doc, self.source)))}, io_loop=IOLoop.current(),
+            self._server = Server({"/": Application(FunctionHandler(lambda doc: MapPage(doc, self.source, self.backend)))}, io_loop=IOLoop.current(),
                                   port=self.port, address="127.0.0.1", allow_websocket_origin=origins)
             self._server.start()
         except OSError as exc:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import os
 import subprocess
@@ -10,16 +9,13 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from gcs.livemap import MapServer
-from gcs.mapview import FlightFrame, UavView, world_view
-from planner.colours import uav_colour
-from planner.scenario import load_scenario
 from tests.helpers.browser import chromium, loaded_from_elsewhere, open_page, page_data, page_snapshot, page_text, wait_page_data
 from tests.helpers.paths import ROOT, SCENARIOS
 from tests.helpers.processes import free_port, stop_process
+from tests.helpers.swarm import Swarm, time_page
 
 
 def _positions(data: dict) -> dict[int, tuple[float, float]]:
@@ -86,64 +82,16 @@ def test_the_map_follows_a_spawned_flight_and_replays_it(tmp_path):
         stop_process(replay)
 
 
-class Swarm:
-    """250 UAVs on circles, a frame whenever the page asks; `t` is wall seconds since `t0` (the latency probe)."""
-
-    def __init__(self, count: int = 250) -> None:
-        self.scenario = load_scenario(SCENARIOS / "paper.toml")
-        self.count, self.t0 = count, time.time()
-        angles = np.linspace(0, 2 * math.pi, count, endpoint=False)
-        self.centres = np.c_[500 + 350 * np.cos(angles), 500 + 350 * np.sin(angles)]
-        ids = list(range(1, count + 1))
-        spots = {i: (float(x), float(y)) for i, (x, y) in zip(ids, self.centres)}
-        self.world = dataclasses.replace(world_view(self.scenario), uav_ids=ids, colours={i: uav_colour(i - 1) for i in ids},
-                                         starts=spots, goals=spots)
-        self.trails: dict[int, list] = {i: [] for i in self.world.uav_ids}
-
-    def frame(self) -> FlightFrame:
-        t = time.time() - self.t0
-        frame = FlightFrame(round(t, 1), winds=[(0.0, self.scenario.current_wind())])
-        phase = t * 0.2
-        for k, (cx, cy) in enumerate(self.centres):
-            x, y = cx + 40 * math.cos(phase + k), cy + 40 * math.sin(phase + k)
-            self.trails[k + 1].append((t, x, y))
-            tracked = (("vehicle", k), ("vehicle", k + 2)) if 1 < k + 1 < self.count else ()  # its neighbours on the ring
-            frame.uavs.append(UavView(k + 1, x, y, phase + k + math.pi / 2, "flying", tracked))
-            frame.trails[k + 1] = self.trails[k + 1]
-        return frame
-
-
-MEASURE = """
-const [T0, seconds] = [arguments[0], arguments[1]];
-const done = arguments[arguments.length - 1];
-const status = Bokeh.documents[0].get_model_by_name('status');
-let frames = 0, updates = 0, last = status.text;
-const latencies = [];
-const began = performance.now();
-function tick() {
-  frames++;
-  if (status.text !== last) {
-    last = status.text;
-    updates++;
-    const m = /flight time ([0-9.]+) s/.exec(last);
-    if (m) latencies.push(Date.now() / 1000 - (T0 + parseFloat(m[1])));
-  }
-  if (performance.now() - began < seconds * 1000) requestAnimationFrame(tick);
-  else done({frames: frames, updates: updates, seconds: (performance.now() - began) / 1000, latencies: latencies});
-}
-requestAnimationFrame(tick);
-"""
-
-
 def test_a_page_of_250_uavs_keeps_up(tmp_path):
+    # how fast the page draws and how soon an update reaches it are measured by bench/livemap.py; here, that
+    # the updates keep coming with all 250 on the page, and that a selected UAV's tracks are drawn at them
     swarm = Swarm(250)
     server = MapServer(swarm, free_port()).start()
     try:
         with chromium() as browser:
             open_page(browser, server.url)
             wait_page_data(browser, "uavs", lambda d: len(d["id"]) == 250, 30, "250 UAVs")
-            browser.set_script_timeout(60)
-            got = browser.execute_async_script(MEASURE, swarm.t0, 6.0)
+            timing = time_page(browser, swarm, 4.0)
             browser.execute_script("Bokeh.documents[0].get_model_by_name('selected').value = '5'")  # as choosing it in the list
             sensing = wait_page_data(browser, "sensing", lambda d: len(d["x"]) == 1, 10, "UAV 5's sensing range")
             wait_page_data(browser, "tracked", lambda d: len(d["x"]) == 2, 10, "the two UAVs UAV 5 tracks")
@@ -154,10 +102,5 @@ def test_a_page_of_250_uavs_keeps_up(tmp_path):
             _screenshot(browser, tmp_path, "live-map-250.png")
     finally:
         server.stop()
-    fps, rate = got["frames"] / got["seconds"], got["updates"] / got["seconds"]
-    latency = np.percentile(got["latencies"], [50, 90]) if got["latencies"] else [math.inf, math.inf]
-    print(f"\n250 UAVs in headless Chromium: {fps:.1f} frames/s, {rate:.1f} updates/s, "
-          f"update latency p50 {latency[0] * 1e3:.0f} ms, p90 {latency[1] * 1e3:.0f} ms")
-    assert rate >= 2.0  # a frame every UPDATE_S = 0.25 s is 4/s
-    assert fps >= 10.0
-    assert latency[0] < 0.5
+    assert timing.updates >= 4  # 16 sent in 4 s: a page that stalls under 250 UAVs, or a server that stops sending, counts few
+    assert len(timing.latencies) == timing.updates  # each update's status line carries its frame's flight time

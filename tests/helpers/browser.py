@@ -24,7 +24,7 @@ return arguments[0].map(name => {
 """
 
 
-def _binary(names: tuple[str, ...]) -> str:
+def find_binary(names: tuple[str, ...]) -> str:
     for name in names:
         found = shutil.which(name)
         if found:
@@ -42,8 +42,8 @@ def chromium(width: int = 1500, height: int = 950):
     for arg in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage", f"--window-size={width},{height}",
                 "--enable-unsafe-swiftshader", "--proxy-server=127.0.0.1:9"):
         options.add_argument(arg)  # all but loopback (which Chromium never proxies) goes to a dead proxy: the page must need no internet
-    options.binary_location = _binary(CHROMIUM)
-    driver = webdriver.Chrome(service=Service(_binary(("chromedriver",))), options=options)
+    options.binary_location = find_binary(CHROMIUM)
+    driver = webdriver.Chrome(service=Service(find_binary(("chromedriver",))), options=options)
     try:
         yield driver
     finally:
