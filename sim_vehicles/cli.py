@@ -252,6 +252,8 @@ def add_avoider_commands(p: argparse.ArgumentParser) -> None:
     distill_p.add_argument("--teacher", choices=("drl", "geometric", "actions"), default="drl",
                            help="drl: the drl avoider (default); geometric: its course turning round every conflict itself; "
                                 "actions: the same, with the clear action of the policy's own that makes the most progress")
+    distill_p.add_argument("--detour", action="store_true",
+                           help="the teacher keeps the drl avoider's detour, and the student is shown the goal the detour shows it")
     distill_p.add_argument("--course", action="store_true",
                            help="the student flies behind the drl avoider's course and learns only the decisions in conflict "
                                 "(the network of drl; --init defaults to its shipped weights)")
@@ -364,12 +366,14 @@ def _distill(args: argparse.Namespace, argv: list[str]) -> int:
         raise ValueError(f"--override-weight {args.override_weight}: must be positive")
     if not 0 <= args.teacher_pad < 10:
         raise ValueError(f"--teacher-pad {args.teacher_pad}: must be at least 0 m and under 10 m")
+    if args.detour and args.course:
+        raise ValueError("--detour and --course: the network behind the course is taught without the detour (the course steers to the goal)")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "provenance.json").write_text(json.dumps(_provenance(argv), indent=2))
     cfg = DistillConfig(rounds=args.rounds, steps=args.steps, envs=args.envs, seed=args.seed, threads=args.threads,
                         epochs=args.epochs, override_weight=args.override_weight, teacher=args.teacher, course=args.course,
-                        teacher_pad=args.teacher_pad)
+                        teacher_pad=args.teacher_pad, detour=args.detour)
     checkpoint = distill(out, regime, cfg, init, progress=(lambda _: None) if args.quiet else print)
     print(f"checkpoint {checkpoint}; snapshots {out / 'snapshots'}; log {out / 'log.csv'}")
     return 0

@@ -12,7 +12,7 @@ import pytest
 
 from sim_vehicles.avoider.course import ClearCourse
 from sim_vehicles.avoider.distill import Teachers, labelled_steps
-from sim_vehicles.avoider.drl import load_policy
+from sim_vehicles.avoider.drl import LOOKAHEAD, load_policy
 from sim_vehicles.avoider.env import LEARNER, MultiAgentEnv
 from sim_vehicles.avoider.imitation import nearest_action
 from sim_vehicles.avoider.inference import ACTIONS
@@ -114,3 +114,22 @@ def test_a_student_behind_the_course_is_taught_only_the_encounters_by_a_course_t
         turned_round += sum(a.inner.last == "course" for a in teachers._avoiders.values())
     assert conflicts > 0 and labelled == conflicts  # the encounters and nothing else
     assert turned_round > 0  # the teacher's course resolves encounters itself
+
+
+def test_with_its_detour_the_teacher_names_the_goal_the_student_is_shown():
+    env = MultiAgentEnv(2, 3, np.random.default_rng(7), uav_regime())
+    teachers = Teachers(env, seed=1, detour=True)
+    learner = teachers.commands()[0]
+    gap, shown = env.goal - env.position, teachers.shown - env.position
+    distance = np.hypot(*np.moveaxis(gap, -1, 0))
+    # no detour yet: its own goal, or a far one LOOKAHEAD ahead on the line to it, as a vehicle is shown it
+    np.testing.assert_allclose(np.hypot(*np.moveaxis(shown, -1, 0))[learner], np.minimum(distance, LOOKAHEAD)[learner])
+    e, i = map(int, np.argwhere(learner)[0])
+    detour = teachers._avoiders[e, i].inner.detour
+    corner = env.position[e, i] + [2.0, -1.0]
+    detour.via, detour.remaining = corner.copy(), 5.0  # as a stalled vehicle's way round leaves it
+    labelled_steps(env, teachers, None, 1)
+    np.testing.assert_allclose(teachers.shown[e, i], corner)
+    host, _, _ = env.observe(True, teachers.shown)
+    own, _, _ = env.observe(True)
+    assert not np.allclose(host[e, i], own[e, i])  # the student sees the corner, not its goal

@@ -68,15 +68,17 @@ class DistillConfig:
     teacher: str = "drl"  # "drl": the drl avoider; "geometric" / "actions": its course resolving every conflict itself (make_teacher)
     course: bool = False  # the student flies behind the drl avoider's course and learns only the decisions in conflict
     teacher_pad: float = 0.0  # m added to the teacher's radius: it keeps that much more clearance than the student needs
+    detour: bool = False  # the teacher keeps its detour, and the student is shown the detour's goal as the teacher is
 
 
-def make_teacher(kind: str, seed: int, policy: NumpyPolicy, sensing_range: float) -> SafetyFilter:
+def make_teacher(kind: str, seed: int, policy: NumpyPolicy, sensing_range: float, detour: bool = False) -> SafetyFilter:
     """A teacher for one agent: the ``drl`` avoider without its detour, drawing no random actions; "geometric"
     is the same avoider whose course turns round every conflict itself, movers too (the smallest clear turn,
     left first, at the preferred speed: velocity obstacles), and leaves the policy only what it cannot clear;
     "actions" resolves a conflict with the clear action of the policy's own that makes the most progress
-    (``course.ActionCourse``), then as "geometric"."""
-    teacher = make_drl(seed=seed, policy=policy, sensing_range=sensing_range, temperature=0.0, detour=False)
+    (``course.ActionCourse``), then as "geometric". With `detour` it keeps the ``drl`` avoider's detour, whose goal
+    the student is shown too (``Teachers.shown``)."""
+    teacher = make_drl(seed=seed, policy=policy, sensing_range=sensing_range, temperature=0.0, detour=detour)
     if kind == "geometric":
         teacher.inner.course = ClearCourse(turn_round_movers=True)
     elif kind == "actions":
@@ -87,15 +89,17 @@ def make_teacher(kind: str, seed: int, policy: NumpyPolicy, sensing_range: float
 class Teachers:
     """One teacher (``make_teacher``) per agent slot of an environment, renewed with each new case; ``conflict``
     marks the learners whose straight course was in conflict at the last ``commands``, ``overridden`` those
-    whose safety filter replaced the policy's command."""
+    whose safety filter replaced the policy's command, ``shown`` the goal each was decided for (with `detour`, the
+    detour's corner while it flies to one: the student sees the commitment its teacher remembers)."""
 
-    def __init__(self, env: MultiAgentEnv, seed: int, kind: str = "drl", pad: float = 0.0) -> None:
-        self.env, self.seed, self.kind, self.pad = env, seed, kind, pad
+    def __init__(self, env: MultiAgentEnv, seed: int, kind: str = "drl", pad: float = 0.0, detour: bool = False) -> None:
+        self.env, self.seed, self.kind, self.pad, self.detour = env, seed, kind, pad, detour
         self.policy = load_policy(weights_for(course=True))
         self._cases = [None] * env.E
         self._avoiders: dict[tuple[int, int], object] = {}
         self.conflict = np.zeros((env.E, env.N), dtype=bool)
         self.overridden = np.zeros((env.E, env.N), dtype=bool)
+        self.shown = env.goal.copy()
 
     def commands(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(learner mask, speed, heading), each (E, N): what the whole avoider commands every learner now."""
@@ -104,13 +108,14 @@ class Teachers:
         speed, heading = np.zeros((env.E, env.N)), np.zeros((env.E, env.N))
         self.conflict = np.zeros((env.E, env.N), dtype=bool)
         self.overridden = np.zeros((env.E, env.N), dtype=bool)
+        self.shown = env.goal.copy()
         rect_points = env.rect_points()
         for e in range(env.E):
             case = env.goal[e].tobytes()
             if case != self._cases[e]:
                 self._cases[e] = case
                 for i in range(env.N):
-                    self._avoiders[e, i] = make_teacher(self.kind, self.seed + 1000 * e + i, self.policy, env.sensing_range)
+                    self._avoiders[e, i] = make_teacher(self.kind, self.seed + 1000 * e + i, self.policy, env.sensing_range, self.detour)
         for e, i in zip(*np.nonzero(learner)):
             a = self._avoiders[e, i]
             conflicts, overrides = a.inner.conflicts, a.overrides
@@ -121,6 +126,7 @@ class Teachers:
             self.conflict[e, i] = a.inner.conflicts > conflicts
             self.overridden[e, i] = a.overrides > overrides
             speed[e, i], heading[e, i] = command.speed, command.heading
+            self.shown[e, i] = a.inner.shown
         return learner, speed, heading
 
 
@@ -133,8 +139,8 @@ def labelled_steps(env: MultiAgentEnv, teachers: Teachers, student: PolicyNetwor
     normalised = bool(student.speed_normalised) if student is not None else env.regime.speed_normalised
     data = []
     for _ in range(steps):
-        host, other, count = env.observe(normalised)
-        learner, speed, heading = teachers.commands()
+        learner, speed, heading = teachers.commands()  # first: with a detour it names the goal the student is shown
+        host, other, count = env.observe(normalised, teachers.shown if teachers.detour else None)
         velocity = np.stack([speed * np.cos(heading), speed * np.sin(heading)], axis=-1)
         label = nearest_action(velocity.reshape(-1, 2), env.heading.reshape(-1), env.speed.reshape(-1),
                                heading.reshape(-1)).reshape(env.E, env.N)
@@ -183,7 +189,7 @@ def distill(out: Path, regime: Regime, cfg: DistillConfig, init: Path, progress=
         rng = np.random.default_rng([cfg.seed, round_])
         for agents in cfg.agents:
             env = MultiAgentEnv(cfg.envs, agents, rng, regime, course=ClearCourse(turn_round_static=False) if cfg.course else None)
-            data.append(labelled_steps(env, Teachers(env, cfg.seed + round_, cfg.teacher, cfg.teacher_pad), None if round_ == 0 else net.eval(), cfg.steps,
+            data.append(labelled_steps(env, Teachers(env, cfg.seed + round_, cfg.teacher, cfg.teacher_pad, cfg.detour), None if round_ == 0 else net.eval(), cfg.steps,
                                        cfg.override_weight))
         data = [_merge(data)]
         net.train()

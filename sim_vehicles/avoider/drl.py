@@ -180,6 +180,7 @@ class DrlPolicy:
         self.drawn = 0  # decisions the policy made (the others were clear courses)
         self.conflicts = 0  # decisions whose straight course was in conflict (all of them for the bare policy)
         self.last = "policy"  # who made the last decision: "policy" or "course"
+        self.shown: np.ndarray | None = None
         observation_warm_up()  # compiled now, as the forward pass
 
     def decide(self, observation: Observation) -> Command:
@@ -195,6 +196,7 @@ class DrlPolicy:
             target = self.detour.target(observation.position, observation.waypoint, target, min(self._since, period),
                                         lambda: sensed_obstacles(observation, self.detour.remember(observation.blocked_rects)),
                                         observation.radius, observation.max_speed)
+        self.shown = target  # the goal this decision was made for: the waypoint, its pursuit point or the detour's
         at_corner = self.detour is not None and self.detour.via is not None
         command, conflict = (None, True) if self.course is None else self.course.resolve(observation, target, at_corner)
         self.conflicts += conflict

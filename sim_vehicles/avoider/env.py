@@ -78,10 +78,11 @@ class MultiAgentEnv:
         offset = points - self.position[:, :, None, :]
         return points, np.hypot(offset[..., 0], offset[..., 1])
 
-    def observe(self, speed_normalised: bool = False):
-        """The learners' observations (host, others, counts); `speed_normalised`: ``in_seconds``."""
+    def observe(self, speed_normalised: bool = False, goals: np.ndarray | None = None):
+        """The learners' observations (host, others, counts); `speed_normalised`: ``in_seconds``; `goals` (E, N, 2):
+        the goals they are shown, if not their own (a detour's corner)."""
         visible = np.ones((self.E, self.N), dtype=bool)
-        host, others, counts = build_batch(self.position, self.heading, self.goal, np.where(self.active, self.speed, 0.0), self.radius,
+        host, others, counts = build_batch(self.position, self.heading, self.goal if goals is None else goals, np.where(self.active, self.speed, 0.0), self.radius,
                                            self.velocity, visible, self.sensing_range, self.rect_points()[0])
         if speed_normalised:
             host, others = in_seconds(host, others, self.speed)
