@@ -27,6 +27,12 @@ A student imitates only roughly, and one that follows a teacher flying at the ed
 runs into what the teacher just missed. ``--teacher-pad`` widens the teacher: it decides as a vehicle
 that much larger would, so its labels keep that much more clearance than the student strictly needs.
 
+The teacher above has no detour because the student could not see its memory. ``--detour`` gives both
+one: the teacher keeps the ``drl`` avoider's detour, run on the student's own flight, and the student is
+shown the goal that detour shows (the corner of a way round the blocks it has committed to, or its
+turned goal), as a ``drl-raw`` vehicle flying with the detour would be. So the commitment is in the
+student's input, where the network can learn it.
+
 In the first round the teacher flies the learners (behaviour cloning); from then on the
 student flies them and the teacher only labels what it meets (DAgger, Ross, Gordon and Bagnell
 2011: the student is taught in the states its own mistakes lead to). Every round's labels are
