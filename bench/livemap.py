@@ -5,15 +5,17 @@ Each backend gets a fresh map server on a free loopback port and a fresh browser
 page the page's own probe counts its animation frames and the server's updates for `--seconds` and times
 each update from the frame leaving the station to the page's model holding it. The targets: at least 10
 frames and 2 updates a second (the server sends 4), the update latency's median under 0.5 s. The browser
-renders without a GPU here, as on most ground-station laptops' headless CI, so WebGL runs in software.
+has no GPU here (as in CI), so WebGL runs in software (SwiftShader). Browser, page server and probe share
+the machine's cores, so the frame rate spreads from round to round: each figure is the median of `--rounds`.
 
-Run: python bench/livemap.py [--uavs 250] [--seconds 6] [--backends canvas webgl]
+Run: python bench/livemap.py [--uavs 250] [--seconds 6] [--rounds 3] [--backends canvas webgl]
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import statistics
 import subprocess
 import sys
 from pathlib import Path
@@ -48,27 +50,37 @@ def browser_version() -> str:
         return f"unknown ({exc})"
 
 
+def summary(rounds: list[PageTiming]) -> dict[str, float]:
+    """The median over rounds of each figure, and the spread of the frame rate."""
+    fps = [t.fps for t in rounds]
+    return {"fps": statistics.median(fps), "fps_min": min(fps), "fps_max": max(fps),
+            "updates": statistics.median(t.updates_per_s for t in rounds),
+            "p50": statistics.median(t.latency(50) for t in rounds), "p90": statistics.median(t.latency(90) for t in rounds)}
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--uavs", type=int, default=250)
     parser.add_argument("--seconds", type=float, default=6.0)
+    parser.add_argument("--rounds", type=int, default=3, help="fresh server and browser per round; medians are shown")
     parser.add_argument("--backends", nargs="+", default=["canvas", "webgl"], choices=["canvas", "webgl"])
     args = parser.parse_args()
-    logging.getLogger("bokeh").setLevel(logging.ERROR)  # not the updates still in flight to a browser that has closed
+    logging.getLogger("bokeh.server.views.ws").setLevel(logging.ERROR)  # not the updates still in flight to a browser that has closed
     print(f"machine: {machine()}; browser: {browser_version()} (headless)")
-    print(f"{args.uavs} UAVs moving, {args.seconds:g} s measured per backend")
-    print(f"{'backend':>8} {'frames/s':>9} {'updates/s':>10} {'latency p50 ms':>15} {'p90 ms':>7}")
-    timings = {}
+    print(f"{args.uavs} UAVs moving; per backend {args.rounds} rounds of {args.seconds:g} s, medians (frames/s: min-max)")
+    print(f"{'backend':>8} {'frames/s':>9} {'min-max':>11} {'updates/s':>10} {'latency p50 ms':>15} {'p90 ms':>7}")
+    got = {}
     for backend in args.backends:
-        t = timings[backend] = measure(backend, args.uavs, args.seconds)
-        print(f"{backend:>8} {t.fps:>9.1f} {t.updates_per_s:>10.1f} {t.latency(50) * 1e3:>15.0f} {t.latency(90) * 1e3:>7.0f}")
-    if {"canvas", "webgl"} <= set(timings):
-        canvas, webgl = timings["canvas"], timings["webgl"]
-        print(f"canvas / webgl: {canvas.fps / max(webgl.fps, 1e-9):.1f}x the frames per second, "
-              f"{webgl.latency(50) / max(canvas.latency(50), 1e-9):.1f}x lower median latency")
-    if "canvas" in timings:
-        t = timings["canvas"]
-        met = t.fps >= 10 and t.updates_per_s >= 2 and t.latency(50) < 0.5
+        s = got[backend] = summary([measure(backend, args.uavs, args.seconds) for _ in range(args.rounds)])
+        print(f"{backend:>8} {s['fps']:>9.1f} {s['fps_min']:>5.1f}-{s['fps_max']:<5.1f} {s['updates']:>10.1f} "
+              f"{s['p50'] * 1e3:>15.0f} {s['p90'] * 1e3:>7.0f}")
+    if {"canvas", "webgl"} <= set(got):
+        canvas, webgl = got["canvas"], got["webgl"]
+        print(f"canvas / webgl: {canvas['fps'] / max(webgl['fps'], 1e-9):.1f}x the frames per second, "
+              f"{webgl['p50'] / max(canvas['p50'], 1e-9):.1f}x lower median latency")
+    if "canvas" in got:
+        s = got["canvas"]
+        met = s["fps"] >= 10 and s["updates"] >= 2 and s["p50"] < 0.5
         print(f"targets (>= 10 frames/s, >= 2 updates/s, latency p50 < 0.5 s) on the map's canvas: {'met' if met else 'NOT met'}")
     return 0
 
