@@ -5,8 +5,8 @@ over its WebSocket as binary arrays, a whole column replaced or only new rows ap
 (``stream``), so a frame of 250 UAVs is a few kilobytes and a trail costs only its new points;
 and BokehJS is served from the installed package, so the page loads nothing from the internet.
 The page draws on a 2-D canvas, not WebGL: without a GPU a browser renders WebGL in software, and
-a page of 250 UAVs then drew 1.6 frames a second against 25.6 on the canvas (headless Chromium,
-this project's CI machine).
+a page of 250 UAVs then draws 10-15 frames a second against 49 on the canvas (``bench/livemap.py``,
+headless Chromium on this project's 2-core CI machine).
 
 Each page polls its ``FrameSource`` (``gcs.mapview``) every ``UPDATE_S`` and draws: the wind
 regions coloured by speed (regions above zeta hatched and outlined), the static obstacles, every
