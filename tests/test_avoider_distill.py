@@ -11,9 +11,11 @@ import numpy as np
 import pytest
 
 from sim_vehicles.avoider.course import ClearCourse
+from sim_vehicles.avoider import weights
 from sim_vehicles.avoider.distill import Teachers, labelled_steps
 from sim_vehicles.avoider.drl import LOOKAHEAD, load_policy
 from sim_vehicles.avoider.env import LEARNER, MultiAgentEnv
+from sim_vehicles.avoider.factory import make_avoider
 from sim_vehicles.avoider.imitation import nearest_action
 from sim_vehicles.avoider.inference import ACTIONS
 from sim_vehicles.avoider.network import PolicyNetwork
@@ -67,6 +69,19 @@ def test_rounds_are_checkpointed_resumed_and_their_snapshots_fly(tmp_path):
     policy = load_policy(out / "snapshots" / "round-03.pt")
     assert policy.speed_normalised and abs(policy.decision_period - 0.05) < 1e-6
     assert policy.logits(np.array([10.0, 0.1, 1.0, 0.12]), np.zeros((1, 7))).shape == (11,)
+    assert not policy.detour and make_avoider("drl-raw", policy=policy).detour is None
+
+
+def test_weights_taught_with_the_detour_fly_drl_raw_with_it(tmp_path):
+    out = tmp_path / "distill"
+    run = distill("--detour", "--rounds", "1", "--steps", "8", "--envs", "2", "--out", str(out))
+    assert run.returncode == 0, run.stderr
+    taught = load_policy(out / "snapshots" / "round-01.pt")
+    assert taught.detour and make_avoider("drl-raw", policy=taught).detour is not None
+    numpy_copy = weights.save_numpy(weights.load(out / "snapshots" / "round-01.pt"), tmp_path / "taught.pt")
+    assert load_policy(numpy_copy).detour  # the setting travels to the .npz the vehicles fly
+    with_course = distill("--detour", "--course", "--out", str(tmp_path / "c"))
+    assert with_course.returncode != 0 and "--detour and --course" in with_course.stderr and "Traceback" not in with_course.stderr
 
 
 def test_bad_distill_options_are_refused_with_a_message(tmp_path):

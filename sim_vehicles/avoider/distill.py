@@ -30,8 +30,8 @@ that much larger would, so its labels keep that much more clearance than the stu
 The teacher above has no detour because the student could not see its memory. ``--detour`` gives both
 one: the teacher keeps the ``drl`` avoider's detour, run on the student's own flight, and the student is
 shown the goal that detour shows (the corner of a way round the blocks it has committed to, or its
-turned goal), as a ``drl-raw`` vehicle flying with the detour would be. So the commitment is in the
-student's input, where the network can learn it.
+turned goal). So the commitment is in the student's input, where the network can learn it; its weights
+say so (``PolicyNetwork.detour``), and ``drl-raw`` flies them with the detour.
 
 In the first round the teacher flies the learners (behaviour cloning); from then on the
 student flies them and the teacher only labels what it meets (DAgger, Ross, Gordon and Bagnell
@@ -181,7 +181,7 @@ def distill(out: Path, regime: Regime, cfg: DistillConfig, init: Path, progress=
     torch.manual_seed(cfg.seed)
     (out / "snapshots").mkdir(parents=True, exist_ok=True)
     checkpoint, labels = out / "checkpoint.pt", out / "labels.npz"
-    net = PolicyNetwork(speed_normalised=regime.speed_normalised, decision_period=regime.decision_period)
+    net = PolicyNetwork(speed_normalised=regime.speed_normalised, decision_period=regime.decision_period, detour=cfg.detour)
     load_parameters(net, torch.load(init, map_location="cpu", weights_only=True))
     done, data = 0, []
     if checkpoint.exists():

@@ -160,18 +160,20 @@ def load_policy(path: Path = WEIGHTS) -> NumpyPolicy:
 
 
 class DrlPolicy:
-    """The learned policy; bare (no course, no detour, no filter) it is the paper's DRL, ``drl-raw``."""
+    """The learned policy; bare (no course, no filter) it is the paper's DRL, ``drl-raw``: every command is the network's.
+    `detour` None: as its weights were taught (with the detour's goals only if ``distill --detour`` taught them)."""
 
     name = "drl-raw"
 
     def __init__(self, policy: NumpyPolicy | None = None, sensing_range: float = Vehicles.sensing_range, temperature: float = TEMPERATURE,
-                 seed: int = 0, detour: bool = False, course: ClearCourse | None = None) -> None:
+                 seed: int = 0, detour: bool | None = None, course: ClearCourse | None = None) -> None:
         self.policy = policy or load_policy(weights_for(course is not None))
         self.sensing_range = sensing_range
         self.temperature = temperature
         self.rng = np.random.default_rng(seed)
         self._held: Command | None = None
         self._since = math.inf
+        detour = self.policy.detour if detour is None else detour
         self.detour = Detour() if detour else None
         if detour:
             way_round_warm_up()

@@ -25,7 +25,7 @@ ACTION_TURNS = np.array([turn for _, turn in ACTIONS])
 HOST_SCALE = np.array([10.0, math.pi, 1.0, 1.0], dtype=np.float32)
 OTHER_SCALE = np.array([5.0, 5.0, 1.0, 1.0, 1.0, 1.0, 5.0], dtype=np.float32)
 # how the network was trained, stored with its weights (absent from the first weights: GA3C-CADRL's regime)
-SETTINGS = {"speed_normalised": 0.0, "decision_period": 0.1}
+SETTINGS = {"speed_normalised": 0.0, "decision_period": 0.1, "detour": 0.0}
 PARAMETERS = ("lstm.weight_ih_l0", "lstm.weight_hh_l0", "lstm.bias_ih_l0", "lstm.bias_hh_l0", "body.0.weight", "body.0.bias",
               "body.2.weight", "body.2.bias", "policy.weight", "policy.bias", "value.weight", "value.bias")
 
@@ -46,6 +46,7 @@ class NumpyPolicy:
         settings = {k: float(np.asarray(state.get(k, v)).reshape(-1)[0]) for k, v in SETTINGS.items()}
         self.speed_normalised = settings["speed_normalised"] > 0.5  # it sees observation.in_seconds
         self.decision_period = settings["decision_period"]  # s: how often it was asked in training
+        self.detour = settings["detour"] > 0.5  # taught with the detour's goals (``distill --detour``): drl-raw flies with it
         # compiled now, not at the first conflict in flight: from a cold cache that takes seconds, in which a
         # fleet at 50x sends no heartbeat and its station counts every vehicle lost
         self.logits(np.zeros(len(HOST_SCALE)), np.zeros((1, len(OTHER_SCALE))))

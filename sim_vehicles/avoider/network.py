@@ -4,8 +4,8 @@ The LSTM (hidden 64) reads the others' vectors farthest first; its state after t
 one is concatenated with the host vector and fed through two fully connected layers of 256
 (ReLU) to a softmax over the discrete actions and a value head. Inputs are scaled by fixed
 constants. Vehicles fly the same network without torch (``inference.NumpyPolicy``). How it was
-trained (speed-normalised observations or not, its decision period) travels in its state as
-two buffers.
+trained (speed-normalised observations or not, its decision period, whether it was shown a detour's
+goals) travels in its state as three buffers.
 """
 
 from __future__ import annotations
@@ -19,10 +19,11 @@ from sim_vehicles.avoider.observation import HOST_SIZE, OTHER_SIZE
 
 class PolicyNetwork(nn.Module):
     def __init__(self, actions: int = len(ACTIONS), speed_normalised: bool = False,
-                 decision_period: float = SETTINGS["decision_period"]) -> None:
+                 decision_period: float = SETTINGS["decision_period"], detour: bool = False) -> None:
         super().__init__()
         self.register_buffer("speed_normalised", torch.tensor([float(speed_normalised)]))
         self.register_buffer("decision_period", torch.tensor([float(decision_period)]))
+        self.register_buffer("detour", torch.tensor([float(detour)]))
         self.lstm = nn.LSTM(OTHER_SIZE, HIDDEN, batch_first=True)
         self.body = nn.Sequential(nn.Linear(HIDDEN + HOST_SIZE, WIDTH), nn.ReLU(), nn.Linear(WIDTH, WIDTH), nn.ReLU())
         self.policy = nn.Linear(WIDTH, actions)
