@@ -9,6 +9,7 @@ import sys
 
 import numpy as np
 import pytest
+import torch
 
 from sim_vehicles.avoider.course import ClearCourse
 from sim_vehicles.avoider import weights
@@ -70,6 +71,18 @@ def test_rounds_are_checkpointed_resumed_and_their_snapshots_fly(tmp_path):
     assert policy.speed_normalised and abs(policy.decision_period - 0.05) < 1e-6
     assert policy.logits(np.array([10.0, 0.1, 1.0, 0.12]), np.zeros((1, 7))).shape == (11,)
     assert not policy.detour and make_avoider("drl-raw", policy=policy).detour is None
+
+
+def test_a_checkpoint_from_before_the_detour_setting_resumes(tmp_path):
+    out = tmp_path / "distill"
+    assert distill("--rounds", "1", "--steps", "8", "--envs", "2", "--out", str(out)).returncode == 0
+    state = torch.load(out / "checkpoint.pt", weights_only=True)
+    del state["net"]["detour"]  # as a run begun before the setting wrote it
+    torch.save(state, out / "checkpoint.pt")
+    again = distill("--rounds", "2", "--steps", "8", "--envs", "2", "--out", str(out))
+    assert again.returncode == 0, again.stderr
+    assert [r[0] for r in csv.reader(open(out / "log.csv"))] == ["1", "2"]
+    assert not load_policy(out / "snapshots" / "round-02.pt").detour
 
 
 def test_weights_taught_with_the_detour_fly_drl_raw_with_it(tmp_path):

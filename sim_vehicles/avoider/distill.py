@@ -55,7 +55,7 @@ from sim_vehicles.avoider.drl import load_policy, make_drl, weights_for
 from sim_vehicles.avoider.env import LEARNER, MultiAgentEnv
 from sim_vehicles.avoider.imitation import nearest_action, warm_start
 from sim_vehicles.avoider.inference import NumpyPolicy
-from sim_vehicles.avoider.network import PolicyNetwork, load_parameters
+from sim_vehicles.avoider.network import PolicyNetwork, load_checkpoint, load_parameters
 from sim_vehicles.avoider.regime import Regime
 from sim_vehicles.avoider.safety import SafetyFilter
 
@@ -186,7 +186,7 @@ def distill(out: Path, regime: Regime, cfg: DistillConfig, init: Path, progress=
     done, data = 0, []
     if checkpoint.exists():
         state = torch.load(checkpoint, weights_only=True)  # tensors and plain data only, never code
-        net.load_state_dict(state["net"])
+        load_checkpoint(net, state["net"])
         done = state["round"]
         with np.load(labels) as stored:
             data = [{k: stored[k] for k in ("host", "others", "counts", "labels", "weights") if k in stored}]

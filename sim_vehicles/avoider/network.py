@@ -44,6 +44,12 @@ class PolicyNetwork(nn.Module):
         return self.policy(features), self.value(features).squeeze(-1)
 
 
+def load_checkpoint(net: PolicyNetwork, state: dict) -> None:
+    """A training checkpoint's network, its settings with it, into `net`; a setting newer than the checkpoint
+    (``detour``, say) keeps `net`'s value, so runs begun before it resume."""
+    net.load_state_dict({k: v for k, v in net.state_dict().items() if k in SETTINGS} | state)
+
+
 def load_parameters(net: PolicyNetwork, state: dict) -> None:
     """Another network's learned parameters into `net`, keeping `net`'s settings (weights of any regime
     start a run of another)."""

@@ -28,7 +28,7 @@ from torch import nn
 from sim_vehicles.avoider import weights
 from sim_vehicles.avoider.course import ClearCourse
 from sim_vehicles.avoider.env import MultiAgentEnv
-from sim_vehicles.avoider.network import PolicyNetwork, load_parameters
+from sim_vehicles.avoider.network import PolicyNetwork, load_checkpoint, load_parameters
 from sim_vehicles.avoider.regime import Regime, regime_named
 
 
@@ -189,7 +189,7 @@ def train(out: Path, cfg: TrainConfig, progress: bool = True, weights: Path | No
     start, history = 0, []
     if checkpoint.exists():
         state = torch.load(checkpoint, weights_only=True)  # tensors and plain data only, never code
-        net.load_state_dict(state["net"])
+        load_checkpoint(net, state["net"])
         optim.load_state_dict(state["optim"])
         start, history = state["iteration"], state["history"]
         rng.bit_generator.state = state["rng"]
