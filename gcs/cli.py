@@ -246,10 +246,14 @@ def cmd_replay(args: argparse.Namespace) -> int:
     source = ReplaySource(flight, args.speed, loop=args.loop)
     live_map = serve_map(source, args.map if args.map is not None else 5006, print)
     print(f"replaying {flight.scenario.name}: {flight.duration:.1f} s of flight at {args.speed:g}x "
-          f"({flight.duration / args.speed:.1f} s){', looped' if args.loop else ''}; Ctrl-C stops")
-    said = False
+          f"({flight.duration / args.speed:.1f} s){', looped' if args.loop else ''}, from when the map is first opened; "
+          f"Ctrl-C stops")
+    said = started = False
     try:
         while True:
+            if source.started() and not started:
+                started = True
+                print("replay started: the map was opened")
             if source.finished() and not said:
                 said = True
                 print("replay finished: the map shows the end of the flight until Ctrl-C")

@@ -102,12 +102,16 @@ def _last_at(entries: list, t: float, key=lambda e: e[0]):
 
 
 class ReplaySource:
-    """``gcs.mapview`` frames of a finished flight, `speed` flight seconds per wall second."""
+    """``gcs.mapview`` frames of a finished flight, `speed` flight seconds per wall second.
+
+    The clock starts at the first frame asked for, that is when the first page opens the map, so a
+    replay is seen from its start however long the browser takes to come up.
+    """
 
     def __init__(self, flight: Flight, speed: float = 10.0, loop: bool = False) -> None:
         self.flight, self.speed, self.loop = flight, speed, loop
         self.world = world_view(flight.scenario)
-        self.began = time.time()
+        self.began: float | None = None  # wall time of the first frame
         timeline = flight.timeline
         self.winds = [(float(w["t"]), np.asarray(w["speeds"], dtype=float)) for w in timeline.get("winds", [])]
         self.uavs = timeline.get("uavs", {})
@@ -115,15 +119,23 @@ class ReplaySource:
         replans = replan_events((flight.report.get("replanning") or {}).get("replans", []))
         self.events = [e for e in merged(flight.report.get("events", []), replans) if isinstance(e.get("flight_time_s"), (int, float))]
 
+    def started(self) -> bool:
+        return self.began is not None
+
+    def _played(self) -> float:
+        """Flight seconds played so far (0 until the first frame)."""
+        return 0.0 if self.began is None else (time.time() - self.began) * self.speed
+
     def now(self) -> float:
-        t = (time.time() - self.began) * self.speed
-        duration = max(self.flight.duration, 1e-6)
+        t, duration = self._played(), max(self.flight.duration, 1e-6)
         return t % duration if self.loop else min(t, duration)
 
     def finished(self) -> bool:
-        return not self.loop and (time.time() - self.began) * self.speed >= self.flight.duration
+        return not self.loop and self.started() and self._played() >= self.flight.duration
 
     def frame(self) -> FlightFrame:
+        if self.began is None:
+            self.began = time.time()
         return self.frame_at(self.now())
 
     def frame_at(self, t: float) -> FlightFrame:

@@ -105,3 +105,16 @@ def test_a_taken_port_is_said_so(tmp_path):
         with pytest.raises(MapError, match="cannot serve the map on 127.0.0.1:.*in use"):
             MapServer(ReplaySource(flight), taken.getsockname()[1]).start()
 
+
+
+def test_a_replay_waits_for_its_first_page(tmp_path, monkeypatch):
+    clock = [1000.0]
+    monkeypatch.setattr("gcs.replay.time.time", lambda: clock[0])
+    source = ReplaySource(load_flight(_flown(tmp_path)), speed=2.0)
+    clock[0] += 60.0  # a browser slow to come up: the flight's 20 s would be over at 2x
+    assert not source.started() and not source.finished() and source.now() == 0.0
+    assert source.frame().t == 0.0 and source.started()
+    clock[0] += 3.0
+    assert source.frame().t == pytest.approx(6.0) and not source.finished()
+    clock[0] += 7.0
+    assert source.frame().t == pytest.approx(20.0) and source.finished()
