@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import math
+from dataclasses import replace
 import subprocess
 import sys
 
@@ -13,7 +14,8 @@ import torch
 
 from sim_vehicles.avoider.course import ClearCourse
 from sim_vehicles.avoider import weights
-from sim_vehicles.avoider.distill import Teachers, labelled_steps
+from sim_vehicles.avoider.base import Neighbour, Observation
+from sim_vehicles.avoider.distill import Teachers, labelled_steps, widened
 from sim_vehicles.avoider.drl import LOOKAHEAD, load_policy
 from sim_vehicles.avoider.env import LEARNER, MultiAgentEnv
 from sim_vehicles.avoider.factory import make_avoider
@@ -161,3 +163,16 @@ def test_with_its_detour_the_teacher_names_the_goal_the_student_is_shown():
     host, _, _ = env.observe(True, teachers.shown)
     own, _, _ = env.observe(True)
     assert not np.allclose(host[e, i], own[e, i])  # the student sees the corner, not its goal
+
+
+def test_a_padded_teacher_is_never_widened_into_what_it_is_near():
+    """A pad wider than half the gap to the nearest thing shrinks to that half: the teacher never sees itself inside a
+    wall the student is only near (there its filter has no clear command, and its labels turned into the wall)."""
+    wall = Neighbour(np.array([0.0, -0.8]), np.zeros(2), 0.0, "static")  # 0.2 m below a 0.6 m UAV
+    near = Observation(np.zeros(2), np.zeros(2), 0.6, 5.0, 0.0, np.array([20.0, 0.0]), True, 0.05, (wall,))
+    assert widened(near, 0.4).radius == pytest.approx(0.7)  # half the 0.2 m gap
+    far = replace(near, neighbours=(replace(wall, position=np.array([0.0, -3.0])),))
+    assert widened(far, 0.4).radius == pytest.approx(1.0)  # the whole pad
+    assert widened(replace(near, neighbours=()), 0.4).radius == pytest.approx(1.0)
+    inside = replace(near, neighbours=(replace(wall, position=np.array([0.0, -0.5])),))
+    assert widened(inside, 0.4).radius == pytest.approx(0.6)  # already touching: no pad

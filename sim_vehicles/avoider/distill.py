@@ -25,7 +25,9 @@ last stage).
 
 A student imitates only roughly, and one that follows a teacher flying at the edge of its margins
 runs into what the teacher just missed. ``--teacher-pad`` widens the teacher: it decides as a vehicle
-that much larger would, so its labels keep that much more clearance than the student strictly needs.
+that much larger would, so its labels keep that much more clearance than the student strictly needs;
+closer to something than twice the pad, it is widened by half its gap (``widened``), so it never
+decides as a vehicle already inside what the student is only near.
 
 The teacher above has no detour because the student could not see its memory. ``--detour`` gives both
 one: the teacher keeps the ``drl`` avoider's detour, run on the student's own flight, and the student is
@@ -52,6 +54,7 @@ import torch
 
 from sim_vehicles.avoider.course import ActionCourse, ClearCourse
 from sim_vehicles.avoider.drl import load_policy, make_drl, weights_for
+from sim_vehicles.avoider.base import Observation
 from sim_vehicles.avoider.env import LEARNER, MultiAgentEnv
 from sim_vehicles.avoider.imitation import nearest_action, warm_start
 from sim_vehicles.avoider.inference import NumpyPolicy
@@ -92,6 +95,18 @@ def make_teacher(kind: str, seed: int, policy: NumpyPolicy, sensing_range: float
     return teacher
 
 
+def widened(observation: Observation, pad: float) -> Observation:
+    """`observation` as a vehicle `pad` wider sees it, but wider by no more than half its gap to the nearest thing it
+    senses. Widened past that, the teacher sees itself inside a wall, where its filter has no clear command to keep:
+    its labels there turned into the wall, and the student learned them (validation case 47 of 4 agents, seed 9998:
+    0.17 m from a block, a 5 m/s student turned 30 degrees into it, as its teacher widened by 0.4 m did)."""
+    n = observation.arrays
+    if len(n.radius):
+        nearest = float(np.min(np.sqrt(n.distance_sq) - n.radius)) - observation.radius
+        pad = min(pad, max(nearest, 0.0) / 2)
+    return replace(observation, radius=observation.radius + pad)
+
+
 class Teachers:
     """One teacher (``make_teacher``) per agent slot of an environment, renewed with each new case; ``conflict``
     marks the learners whose straight course was in conflict at the last ``commands``, ``overridden`` those
@@ -127,7 +142,7 @@ class Teachers:
             conflicts, overrides = a.inner.conflicts, a.overrides
             observation = env._observation(e, i, rect_points)
             if self.pad:  # the teacher keeps clear as a wider vehicle would: room for the student's imitation errors
-                observation = replace(observation, radius=observation.radius + self.pad)
+                observation = widened(observation, self.pad)
             command = a.decide(observation)
             self.conflict[e, i] = a.inner.conflicts > conflicts
             self.overridden[e, i] = a.overrides > overrides
