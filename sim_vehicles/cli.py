@@ -254,6 +254,9 @@ def add_avoider_commands(p: argparse.ArgumentParser) -> None:
                                 "actions: the same, with the clear action of the policy's own that makes the most progress")
     distill_p.add_argument("--detour", action="store_true",
                            help="the teacher keeps the drl avoider's detour, and the student is shown the goal the detour shows it")
+    distill_p.add_argument("--nearness", type=float, default=0.0, metavar="S",
+                           help="the student also reads exp(-gap / S) of each other it senses, gaps in seconds of flight, its "
+                                "weights for it starting at zero (default 0: as --init reads them)")
     distill_p.add_argument("--course", action="store_true",
                            help="the student flies behind the drl avoider's course and learns only the decisions in conflict "
                                 "(the network of drl; --init defaults to its shipped weights)")
@@ -366,6 +369,8 @@ def _distill(args: argparse.Namespace, argv: list[str]) -> int:
         raise ValueError(f"--override-weight {args.override_weight}: must be positive")
     if not 0 <= args.teacher_pad < 10:
         raise ValueError(f"--teacher-pad {args.teacher_pad}: must be at least 0 m and under 10 m")
+    if not 0 <= args.nearness <= 5:
+        raise ValueError(f"--nearness {args.nearness}: must be at least 0 s (0: none) and at most 5 s")
     if args.detour and args.course:
         raise ValueError("--detour and --course: the network behind the course is taught without the detour (the course steers to the goal)")
     out = Path(args.out)
@@ -373,7 +378,7 @@ def _distill(args: argparse.Namespace, argv: list[str]) -> int:
     (out / "provenance.json").write_text(json.dumps(_provenance(argv), indent=2))
     cfg = DistillConfig(rounds=args.rounds, steps=args.steps, envs=args.envs, seed=args.seed, threads=args.threads,
                         epochs=args.epochs, override_weight=args.override_weight, teacher=args.teacher, course=args.course,
-                        teacher_pad=args.teacher_pad, detour=args.detour)
+                        teacher_pad=args.teacher_pad, detour=args.detour, nearness=args.nearness)
     checkpoint = distill(out, regime, cfg, init, progress=(lambda _: None) if args.quiet else print)
     print(f"checkpoint {checkpoint}; snapshots {out / 'snapshots'}; log {out / 'log.csv'}")
     return 0

@@ -18,7 +18,7 @@ from sim_vehicles.avoider.drl import GA3C_WEIGHTS, DrlPolicy, load_policy
 from sim_vehicles.avoider.env import MultiAgentEnv
 from sim_vehicles.avoider.evaluate import case_from_json, case_to_json, load_cases, run_case
 from sim_vehicles.avoider.inference import ACTIONS
-from sim_vehicles.avoider.network import PolicyNetwork, load_parameters
+from sim_vehicles.avoider.network import PolicyNetwork, load_parameters, network_for
 from sim_vehicles.avoider.observation import build, build_batch, in_seconds
 from sim_vehicles.avoider.regime import GA3C, LEARNER, NONCOOPERATIVE, STATIC, Case, uav_regime
 from tests.helpers.paths import ROOT
@@ -184,3 +184,33 @@ def test_no_agent_stands_still_on_a_goal_even_one_of_an_agent_made_to_fly():
         on_goal = np.hypot(*(case.start[:, None] - case.goal[None]).transpose(2, 0, 1)) < case.radius[:, None] + case.radius[None]
         np.fill_diagonal(on_goal, False)
         assert not (on_goal & (case.kind == STATIC)[:, None] & (case.kind != STATIC)[None, :]).any()
+
+
+def test_a_network_that_reads_nearness_starts_as_the_weights_it_came_from_and_flies_as_trained(tmp_path):
+    """``--nearness``: weights without the input load into a network that reads it with its weights zero (the same
+    logits), vehicles fly the torch network's numbers without torch, and the input tells near gaps apart."""
+    plain = PolicyNetwork(speed_normalised=True, decision_period=0.05)
+    near = PolicyNetwork(speed_normalised=True, decision_period=0.05, nearness=0.25)
+    load_parameters(near, plain.state_dict())
+    host = torch.tensor([[2.0, 0.1, 1.0, 0.1]])
+    others = torch.tensor([[[1.0, -0.2, 0.1, 0.0, 0.1, 0.2, 0.9], [0.3, 0.1, 0.0, 0.0, 0.0, 0.12, 0.01]]])
+    with torch.no_grad():
+        assert torch.equal(near(host, others, torch.tensor([2]))[0], plain(host, others, torch.tensor([2]))[0])
+        near.lstm.weight_ih_l0[:, -1] = torch.linspace(-3.0, 3.0, near.lstm.weight_ih_l0.shape[0])  # as if it had learned to use it
+        logits = near(host, others, torch.tensor([2]))[0][0].numpy()
+    path = tmp_path / "near.pt"
+    torch.save(near.state_dict(), path)
+    weights.save_numpy({k: v.numpy() for k, v in near.state_dict().items()}, path)
+    for stored in (path, path.with_suffix(".npz")):
+        flown = load_policy(stored)
+        assert flown.nearness == pytest.approx(0.25)
+        np.testing.assert_allclose(flown.logits(host[0].numpy(), others[0].numpy()), logits, rtol=1e-4, atol=1e-5)
+    again = network_for(torch.load(path, weights_only=True))
+    assert float(again.nearness) == pytest.approx(0.25) and torch.equal(again.lstm.weight_ih_l0, near.lstm.weight_ih_l0)
+    touching, farther = others.clone(), others.clone()
+    touching[0, 1, 6], farther[0, 1, 6] = 0.004, 0.04  # a block 0.02 m and 0.2 m away at 5 m/s
+    with torch.no_grad():
+        moved = lambda net: float((net(host, touching, torch.tensor([2]))[0] - net(host, farther, torch.tensor([2]))[0]).abs().max())  # noqa: E731
+        assert moved(near) > 10 * moved(plain)  # the gap column alone barely tells them apart
+    with pytest.raises(ValueError, match="network_for"):
+        load_parameters(PolicyNetwork(), near.state_dict())

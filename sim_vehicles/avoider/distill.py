@@ -35,6 +35,10 @@ shown the goal that detour shows (the corner of a way round the blocks it has co
 turned goal). So the commitment is in the student's input, where the network can learn it; its weights
 say so (``PolicyNetwork.detour``), and ``drl-raw`` flies them with the detour.
 
+A student that reads only the gap column cannot tell the last tenths of a second before contact apart
+(``inference.nearness``); ``--nearness S`` gives it the nearness input at scale S, its weights for it
+starting at zero, so the first round's student is the network it started from.
+
 In the first round the teacher flies the learners (behaviour cloning); from then on the
 student flies them and the teacher only labels what it meets (DAgger, Ross, Gordon and Bagnell
 2011: the student is taught in the states its own mistakes lead to). Every round's labels are
@@ -78,6 +82,7 @@ class DistillConfig:
     course: bool = False  # the student flies behind the drl avoider's course and learns only the decisions in conflict
     teacher_pad: float = 0.0  # m added to the teacher's radius: it keeps that much more clearance than the student needs
     detour: bool = False  # the teacher keeps its detour, and the student is shown the detour's goal as the teacher is
+    nearness: float = 0.0  # > 0: the student reads each other's nearness at this scale (s) too (network.PolicyNetwork)
 
 
 def make_teacher(kind: str, seed: int, policy: NumpyPolicy, sensing_range: float, detour: bool = False) -> SafetyFilter:
@@ -196,8 +201,11 @@ def distill(out: Path, regime: Regime, cfg: DistillConfig, init: Path, progress=
     torch.manual_seed(cfg.seed)
     (out / "snapshots").mkdir(parents=True, exist_ok=True)
     checkpoint, labels = out / "checkpoint.pt", out / "labels.npz"
-    net = PolicyNetwork(speed_normalised=regime.speed_normalised, decision_period=regime.decision_period, detour=cfg.detour)
-    load_parameters(net, torch.load(init, map_location="cpu", weights_only=True))
+    initial = torch.load(init, map_location="cpu", weights_only=True)
+    nearness = cfg.nearness or float(initial.get("nearness", torch.zeros(1)).reshape(-1)[0])  # kept from weights that read it
+    net = PolicyNetwork(speed_normalised=regime.speed_normalised, decision_period=regime.decision_period, detour=cfg.detour,
+                        nearness=nearness)
+    load_parameters(net, initial)
     done, data = 0, []
     if checkpoint.exists():
         state = torch.load(checkpoint, weights_only=True)  # tensors and plain data only, never code

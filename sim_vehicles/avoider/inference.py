@@ -25,9 +25,19 @@ ACTION_TURNS = np.array([turn for _, turn in ACTIONS])
 HOST_SCALE = np.array([10.0, math.pi, 1.0, 1.0], dtype=np.float32)
 OTHER_SCALE = np.array([5.0, 5.0, 1.0, 1.0, 1.0, 1.0, 5.0], dtype=np.float32)
 # how the network was trained, stored with its weights (absent from the first weights: GA3C-CADRL's regime)
-SETTINGS = {"speed_normalised": 0.0, "decision_period": 0.1, "detour": 0.0}
+SETTINGS = {"speed_normalised": 0.0, "decision_period": 0.1, "detour": 0.0, "nearness": 0.0}
 PARAMETERS = ("lstm.weight_ih_l0", "lstm.weight_hh_l0", "lstm.bias_ih_l0", "lstm.bias_hh_l0", "body.0.weight", "body.0.bias",
               "body.2.weight", "body.2.bias", "policy.weight", "policy.bias", "value.weight", "value.bias")
+
+
+GAP = 6  # the others' column of the gap (centre distance minus both radii; seconds, speed-normalised)
+
+
+def nearness(gap: np.ndarray, scale: float) -> np.ndarray:
+    """exp(-gap / scale), 1 at contact (``network.PolicyNetwork`` computes the same in torch): an input that tells
+    a gap of 0.05 s from one of 0.2 s. The gap column alone, scaled to the sensing range, does not: at 5 m/s a block
+    0.02 m away and one 1 m away differed by 0.04 in it, and the network flew on into both."""
+    return np.exp(-np.maximum(gap, 0.0) / np.float32(scale)).astype(np.float32)
 
 
 class NumpyPolicy:
@@ -47,13 +57,18 @@ class NumpyPolicy:
         self.speed_normalised = settings["speed_normalised"] > 0.5  # it sees observation.in_seconds
         self.decision_period = settings["decision_period"]  # s: how often it was asked in training
         self.detour = settings["detour"] > 0.5  # taught with the detour's goals (``distill --detour``): drl-raw flies with it
+        self.nearness = settings["nearness"]  # > 0: each other's row is read with its ``nearness`` (network.PolicyNetwork)
+        self.scale = np.append(OTHER_SCALE, np.float32(1.0)) if self.nearness > 0 else OTHER_SCALE
         # compiled now, not at the first conflict in flight: from a cold cache that takes seconds, in which a
         # fleet at 50x sends no heartbeat and its station counts every vehicle lost
         self.logits(np.zeros(len(HOST_SCALE)), np.zeros((1, len(OTHER_SCALE))))
 
     def logits(self, host: np.ndarray, others: np.ndarray) -> np.ndarray:
         (w1, b1), (w2, b2) = self.layers
-        return _forward(np.ascontiguousarray(others, dtype=np.float32).reshape(-1, len(OTHER_SCALE)) / OTHER_SCALE,
+        others = np.asarray(others, dtype=np.float32).reshape(-1, len(OTHER_SCALE))
+        if self.nearness > 0:
+            others = np.column_stack([others, nearness(others[:, GAP], self.nearness)])
+        return _forward(np.ascontiguousarray(others) / self.scale,
                         np.asarray(host, dtype=np.float32) / HOST_SCALE, self.w_ih, self.b, self.w_hh, w1, b1, w2, b2, self.w_pi, self.b_pi)
 
 
