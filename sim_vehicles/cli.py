@@ -254,6 +254,9 @@ def add_avoider_commands(p: argparse.ArgumentParser) -> None:
                                 "actions: the same, with the clear action of the policy's own that makes the most progress")
     distill_p.add_argument("--detour", action="store_true",
                            help="the teacher keeps the drl avoider's detour, and the student is shown the goal the detour shows it")
+    distill_p.add_argument("--unsafe-weight", type=float, default=0.0, metavar="W",
+                           help="also keep the student's probability off the actions the teacher's safety filter would not let "
+                                "stand, W times -log(1 - p) in the loss (default 0: the teacher's label alone)")
     distill_p.add_argument("--nearness", type=float, default=0.0, metavar="S",
                            help="the student also reads exp(-gap / S) of each other it senses, gaps in seconds of flight, its "
                                 "weights for it starting at zero (default 0: as --init reads them)")
@@ -369,6 +372,8 @@ def _distill(args: argparse.Namespace, argv: list[str]) -> int:
         raise ValueError(f"--override-weight {args.override_weight}: must be positive")
     if not 0 <= args.teacher_pad < 10:
         raise ValueError(f"--teacher-pad {args.teacher_pad}: must be at least 0 m and under 10 m")
+    if not 0 <= args.unsafe_weight < 100:
+        raise ValueError(f"--unsafe-weight {args.unsafe_weight}: must be at least 0 and under 100")
     if not 0 <= args.nearness <= 5:
         raise ValueError(f"--nearness {args.nearness}: must be at least 0 s (0: none) and at most 5 s")
     if args.detour and args.course:
@@ -378,7 +383,8 @@ def _distill(args: argparse.Namespace, argv: list[str]) -> int:
     (out / "provenance.json").write_text(json.dumps(_provenance(argv), indent=2))
     cfg = DistillConfig(rounds=args.rounds, steps=args.steps, envs=args.envs, seed=args.seed, threads=args.threads,
                         epochs=args.epochs, override_weight=args.override_weight, teacher=args.teacher, course=args.course,
-                        teacher_pad=args.teacher_pad, detour=args.detour, nearness=args.nearness)
+                        teacher_pad=args.teacher_pad, detour=args.detour, nearness=args.nearness,
+                        unsafe_weight=args.unsafe_weight)
     checkpoint = distill(out, regime, cfg, init, progress=(lambda _: None) if args.quiet else print)
     print(f"checkpoint {checkpoint}; snapshots {out / 'snapshots'}; log {out / 'log.csv'}")
     return 0

@@ -39,6 +39,12 @@ A student that reads only the gap column cannot tell the last tenths of a second
 (``inference.nearness``); ``--nearness S`` gives it the nearness input at scale S, its weights for it
 starting at zero, so the first round's student is the network it started from.
 
+A label names one action; most of the others would do as well, and a few would run into something.
+``--unsafe-weight W`` also marks, at every labelled decision, the actions the teacher's safety filter would
+not let stand (``SafetyFilter.clear``, for the student's own radius), and adds W times -log(1 - p) to the
+loss, p the probability the student puts on them as it is flown (``imitation.warm_start``): eleven answers
+per decision instead of one, where the imitation errors that collide are made.
+
 In the first round the teacher flies the learners (behaviour cloning); from then on the
 student flies them and the teacher only labels what it meets (DAgger, Ross, Gordon and Bagnell
 2011: the student is taught in the states its own mistakes lead to). Every round's labels are
@@ -61,7 +67,7 @@ from sim_vehicles.avoider.drl import load_policy, make_drl, weights_for
 from sim_vehicles.avoider.base import Observation
 from sim_vehicles.avoider.env import LEARNER, MultiAgentEnv
 from sim_vehicles.avoider.imitation import nearest_action, warm_start
-from sim_vehicles.avoider.inference import NumpyPolicy
+from sim_vehicles.avoider.inference import ACTION_SPEEDS, ACTION_TURNS, ACTIONS, NumpyPolicy
 from sim_vehicles.avoider.network import PolicyNetwork, load_checkpoint, load_parameters
 from sim_vehicles.avoider.regime import Regime
 from sim_vehicles.avoider.safety import SafetyFilter
@@ -83,6 +89,7 @@ class DistillConfig:
     teacher_pad: float = 0.0  # m added to the teacher's radius: it keeps that much more clearance than the student needs
     detour: bool = False  # the teacher keeps its detour, and the student is shown the detour's goal as the teacher is
     nearness: float = 0.0  # > 0: the student reads each other's nearness at this scale (s) too (network.PolicyNetwork)
+    unsafe_weight: float = 0.0  # weight of the loss on the probability the student puts on actions its filter would not let stand
 
 
 def make_teacher(kind: str, seed: int, policy: NumpyPolicy, sensing_range: float, detour: bool = False) -> SafetyFilter:
@@ -98,6 +105,12 @@ def make_teacher(kind: str, seed: int, policy: NumpyPolicy, sensing_range: float
     elif kind == "actions":
         teacher.inner.course = ActionCourse()
     return teacher
+
+
+def action_velocities(observation: Observation) -> np.ndarray:
+    """(A, 2): the velocity of each of the network's actions from where the vehicle heads now."""
+    heading = observation.heading + ACTION_TURNS
+    return np.column_stack([np.cos(heading), np.sin(heading)]) * (ACTION_SPEEDS * observation.max_speed)[:, None]
 
 
 def widened(observation: Observation, pad: float) -> Observation:
@@ -126,6 +139,7 @@ class Teachers:
         self.conflict = np.zeros((env.E, env.N), dtype=bool)
         self.overridden = np.zeros((env.E, env.N), dtype=bool)
         self.shown = env.goal.copy()
+        self.unsafe = np.zeros((env.E, env.N, len(ACTIONS)), dtype=bool)
 
     def commands(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(learner mask, speed, heading), each (E, N): what the whole avoider commands every learner now."""
@@ -135,6 +149,7 @@ class Teachers:
         self.conflict = np.zeros((env.E, env.N), dtype=bool)
         self.overridden = np.zeros((env.E, env.N), dtype=bool)
         self.shown = env.goal.copy()
+        self.unsafe = np.zeros((env.E, env.N, len(ACTIONS)), dtype=bool)
         rect_points = env.rect_points()
         for e in range(env.E):
             case = env.goal[e].tobytes()
@@ -146,6 +161,7 @@ class Teachers:
             a = self._avoiders[e, i]
             conflicts, overrides = a.inner.conflicts, a.overrides
             observation = env._observation(e, i, rect_points)
+            self.unsafe[e, i] = ~a.clear(observation, action_velocities(observation))  # as the student is, not padded
             if self.pad:  # the teacher keeps clear as a wider vehicle would: room for the student's imitation errors
                 observation = widened(observation, self.pad)
             command = a.decide(observation)
@@ -173,7 +189,8 @@ def labelled_steps(env: MultiAgentEnv, teachers: Teachers, student: PolicyNetwor
         rest = 0.0 if env.course is not None else 0.1
         keep = learner & (teachers.conflict | (env.rng.random(learner.shape) < rest))  # the encounters, and a tenth of the rest
         weight = np.where(teachers.overridden, override_weight, 1.0)
-        data.append({"host": host[keep], "others": other[keep], "counts": count[keep], "labels": label[keep], "weights": weight[keep]})
+        data.append({"host": host[keep], "others": other[keep], "counts": count[keep], "labels": label[keep], "weights": weight[keep],
+                     "unsafe": teachers.unsafe[keep]})
         if student is None:
             env.step(label, (learner, speed, heading))
             continue
@@ -191,7 +208,8 @@ def _merge(data: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     return {"host": np.concatenate([d["host"] for d in data]),
             "others": np.concatenate([np.pad(d["others"], ((0, 0), (0, width - d["others"].shape[1]), (0, 0))) for d in data]),
             "counts": np.concatenate([d["counts"] for d in data]), "labels": np.concatenate([d["labels"] for d in data]),
-            "weights": np.concatenate([d.get("weights", np.ones(len(d["labels"]))) for d in data])}
+            "weights": np.concatenate([d.get("weights", np.ones(len(d["labels"]))) for d in data]),
+            "unsafe": np.concatenate([d.get("unsafe", np.zeros((len(d["labels"]), len(ACTIONS)), dtype=bool)) for d in data])}
 
 
 def distill(out: Path, regime: Regime, cfg: DistillConfig, init: Path, progress=print) -> Path:
@@ -212,7 +230,7 @@ def distill(out: Path, regime: Regime, cfg: DistillConfig, init: Path, progress=
         load_checkpoint(net, state["net"])
         done = state["round"]
         with np.load(labels) as stored:
-            data = [{k: stored[k] for k in ("host", "others", "counts", "labels", "weights") if k in stored}]
+            data = [{k: stored[k] for k in ("host", "others", "counts", "labels", "weights", "unsafe") if k in stored}]
     for round_ in range(done, cfg.rounds):
         began = time.time()
         rng = np.random.default_rng([cfg.seed, round_])
@@ -222,7 +240,7 @@ def distill(out: Path, regime: Regime, cfg: DistillConfig, init: Path, progress=
                                        cfg.override_weight))
         data = [_merge(data)]
         net.train()
-        accuracy = warm_start(net, data[0], epochs=cfg.epochs, lr=cfg.lr, rng=rng)
+        accuracy = warm_start(net, data[0], epochs=cfg.epochs, lr=cfg.lr, rng=rng, unsafe_weight=cfg.unsafe_weight)
         np.savez(labels, **data[0])
         torch.save({"net": net.state_dict(), "round": round_ + 1}, checkpoint)
         torch.save(net.state_dict(), out / "snapshots" / f"round-{round_ + 1:02d}.pt")

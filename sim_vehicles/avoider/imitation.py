@@ -76,10 +76,21 @@ def demonstrations(envs: int, agents: int, steps: int, rng: np.random.Generator)
             "labels": np.concatenate(labels)}
 
 
+def unsafe_loss(logits: torch.Tensor, unsafe: torch.Tensor, temperature: float) -> torch.Tensor:
+    """-log(1 - p) per decision, p the probability of its `unsafe` actions (B, A) in the softmax of logits /
+    `temperature` (as the policy is drawn in flight); 0 where every action or none is unsafe (nothing to learn)."""
+    scaled = logits / temperature
+    safe = scaled.masked_fill(unsafe, float("-inf"))
+    mixed = unsafe.any(dim=1) & ~unsafe.all(dim=1)
+    loss = torch.logsumexp(scaled, dim=1) - torch.logsumexp(safe, dim=1)
+    return torch.where(mixed, loss, torch.zeros_like(loss))
+
+
 def warm_start(net: PolicyNetwork, data: dict[str, np.ndarray], epochs: int = 4, batch: int = 1024, lr: float = 1e-3,
-               rng: np.random.Generator | None = None) -> float:
-    """Fit the policy head to the demonstrated actions (each weighted by `data["weights"]`, if given); returns
-    the final training accuracy."""
+               rng: np.random.Generator | None = None, unsafe_weight: float = 0.0, temperature: float = 0.25) -> float:
+    """Fit the policy head to the demonstrated actions (each weighted by `data["weights"]`, if given), and with
+    `unsafe_weight` keep its probability off the actions `data["unsafe"]` marks (``unsafe_loss``, at the
+    `temperature` the policy is flown at); returns the final training accuracy."""
     rng = rng or np.random.default_rng(0)
     optim = torch.optim.Adam(net.parameters(), lr=lr)
     host = torch.as_tensor(data["host"], dtype=torch.float32)
@@ -87,6 +98,7 @@ def warm_start(net: PolicyNetwork, data: dict[str, np.ndarray], epochs: int = 4,
     counts = torch.as_tensor(data["counts"])
     labels = torch.as_tensor(data["labels"])
     weights = torch.as_tensor(data["weights"], dtype=torch.float32) if "weights" in data else torch.ones(len(labels))
+    unsafe = torch.as_tensor(data["unsafe"], dtype=torch.bool) if unsafe_weight and "unsafe" in data else None
     loss_fn = nn.CrossEntropyLoss(reduction="none")
     correct = 0
     for _ in range(epochs):
@@ -96,6 +108,8 @@ def warm_start(net: PolicyNetwork, data: dict[str, np.ndarray], epochs: int = 4,
             idx = order[start:start + batch]
             logits, _ = net(host[idx], others[idx], counts[idx])
             loss = (loss_fn(logits, labels[idx]) * weights[idx]).sum() / weights[idx].sum()
+            if unsafe is not None:
+                loss = loss + unsafe_weight * unsafe_loss(logits, unsafe[idx], temperature).mean()
             optim.zero_grad()
             loss.backward()
             optim.step()

@@ -416,6 +416,15 @@ class SafetyFilter:
         self.overridden[maker] = self.overridden.get(maker, 0) + 1
         return self._replacement(observation, geometry, wanted, speeds[1:], velocities[1:], conflict[1:], look)
 
+    def clear(self, obs: Observation, velocities: np.ndarray) -> np.ndarray:
+        """Which of these velocities (K, 2) the filter would let stand, wanted: none comes into conflict within its
+        look (or before it arrives, for one that reaches the final waypoint)."""
+        if not obs.neighbours and len(obs.blocked_rects) == 0:
+            return np.ones(len(velocities), dtype=bool)
+        look = self.horizon_for(obs)
+        conflict = self._first_conflict(obs, ConflictGeometry.of(obs, self.margin), velocities, ESCAPE * look)
+        return conflict > np.minimum(look, self._arrivals(obs, velocities))
+
     def _replacement(self, obs: Observation, geometry: ConflictGeometry, wanted: Command, speeds: np.ndarray, velocities: np.ndarray,
                      conflict: np.ndarray, look: float) -> Command:
         """The candidate (`speeds`, `velocities` and their `conflict` times, at fractions of the wanted speed)
