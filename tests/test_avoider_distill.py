@@ -15,11 +15,11 @@ import torch
 from sim_vehicles.avoider.course import ClearCourse
 from sim_vehicles.avoider import weights
 from sim_vehicles.avoider.base import Neighbour, Observation
-from sim_vehicles.avoider.distill import Teachers, labelled_steps, widened
+from sim_vehicles.avoider.distill import Teachers, action_velocities, labelled_steps, widened
 from sim_vehicles.avoider.drl import LOOKAHEAD, load_policy
 from sim_vehicles.avoider.env import LEARNER, MultiAgentEnv
 from sim_vehicles.avoider.factory import make_avoider
-from sim_vehicles.avoider.imitation import nearest_action
+from sim_vehicles.avoider.imitation import nearest_action, unsafe_loss
 from sim_vehicles.avoider.inference import ACTIONS
 from sim_vehicles.avoider.network import PolicyNetwork
 from sim_vehicles.avoider.regime import uav_regime
@@ -176,3 +176,37 @@ def test_a_padded_teacher_is_never_widened_into_what_it_is_near():
     assert widened(replace(near, neighbours=()), 0.4).radius == pytest.approx(1.0)
     inside = replace(near, neighbours=(replace(wall, position=np.array([0.0, -0.5])),))
     assert widened(inside, 0.4).radius == pytest.approx(0.6)  # already touching: no pad
+
+
+def test_the_actions_that_would_run_into_a_wall_are_marked_unsafe():
+    """``--unsafe-weight``: of a 5 m/s UAV's actions 0.3 m short of a wall ahead, the ones that fly on into it are
+    those its filter would not let stand, stopping and turning hard away are not; with nothing near, none is."""
+    wall = np.array([[0.9, -5.0, 3.0, 5.0]])
+    near = Observation(np.zeros(2), np.zeros(2), 0.6, 5.0, 0.0, np.array([20.0, 0.0]), True, 0.05,
+                       (Neighbour(np.array([0.9, 0.0]), np.zeros(2), 0.0, "static"),), blocked_rects=wall)
+    unsafe = ~make_avoider("drl").clear(near, action_velocities(near))
+    by_action = dict(zip(ACTIONS, unsafe))
+    assert by_action[(1.0, 0.0)] and by_action[(0.5, 0.0)]  # on into the wall
+    assert not by_action[(0.0, 0.0)]  # stopping short of it
+    open_air = replace(near, neighbours=(), blocked_rects=np.zeros((0, 4)))
+    assert not (~make_avoider("drl").clear(open_air, action_velocities(open_air))).any()
+
+
+def test_the_unsafe_loss_pulls_probability_off_the_unsafe_actions_only_where_there_is_a_choice():
+    logits = torch.tensor([[3.0, 0.0, 0.0], [3.0, 0.0, 0.0], [3.0, 0.0, 0.0], [0.0, 3.0, 0.0]], requires_grad=True)
+    unsafe = torch.tensor([[True, False, False], [True, True, True], [False, False, False], [True, False, False]])
+    loss = unsafe_loss(logits, unsafe, temperature=0.25)
+    assert loss[0] > 5.0 and loss[1] == 0.0 and loss[2] == 0.0  # all or none unsafe: nothing to learn
+    assert 0.0 < loss[3] < 1e-4  # the probable action is safe: almost no loss
+    loss.sum().backward()
+    assert logits.grad[0, 0] > 0 and logits.grad[0, 1] < 0  # descending lowers the unsafe logit, raises the safe ones
+
+
+def test_distilled_labels_keep_which_actions_were_unsafe(tmp_path):
+    out = tmp_path / "distill"
+    run = distill("--unsafe-weight", "2", "--rounds", "1", "--steps", "12", "--envs", "2", "--out", str(out))
+    assert run.returncode == 0, run.stderr
+    with np.load(out / "labels.npz") as labels:
+        assert labels["unsafe"].shape == (len(labels["labels"]), len(ACTIONS))
+    bad = distill("--unsafe-weight", "-1", "--out", str(tmp_path / "bad"))
+    assert bad.returncode != 0 and "--unsafe-weight -1" in bad.stderr and "Traceback" not in bad.stderr
