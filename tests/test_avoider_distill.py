@@ -210,3 +210,16 @@ def test_distilled_labels_keep_which_actions_were_unsafe(tmp_path):
         assert labels["unsafe"].shape == (len(labels["labels"]), len(ACTIONS))
     bad = distill("--unsafe-weight", "-1", "--out", str(tmp_path / "bad"))
     assert bad.returncode != 0 and "--unsafe-weight -1" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_teachers_mark_unsafe_actions_only_when_asked():
+    marked = {}
+    for mark in (False, True):
+        env = MultiAgentEnv(4, 4, np.random.default_rng(3), uav_regime())
+        teachers, count = Teachers(env, seed=1, mark_unsafe=mark), 0
+        for _ in range(40):
+            learner, speed, heading = teachers.commands()
+            count += int(teachers.unsafe.sum())
+            env.step(np.full((env.E, env.N), 2), (learner, speed, heading))
+        marked[mark] = count
+    assert marked[False] == 0 and marked[True] > 0

@@ -10,7 +10,7 @@ import torch
 
 from sim_vehicles.avoider.drl import ALONE_WEIGHTS, GA3C_ALONE_WEIGHTS, GA3C_WEIGHTS, WEIGHTS, load_policy
 from sim_vehicles.avoider.evaluate import evaluate, load_cases
-from sim_vehicles.avoider.network import PolicyNetwork, load_parameters, network_for
+from sim_vehicles.avoider.network import PolicyNetwork, load_parameters, network_for, stored_setting
 from tests.helpers.paths import ROOT
 
 CASES = ROOT / "tests" / "data" / "two_agent_cases.json"  # 20 cases of our own generator (env.sample_case, seed 123)
@@ -23,7 +23,7 @@ SHIPPED_IDS = ["drl", "drl-raw", "ga3c-drl", "ga3c-drl-raw"]
 @pytest.mark.parametrize("weights", SHIPPED, ids=SHIPPED_IDS)
 def test_weights_load_into_the_network_and_say_how_they_were_made(weights):
     state = torch.load(weights.with_suffix(".pt"), weights_only=True)
-    load_parameters(PolicyNetwork(nearness=float(state.get("nearness", torch.zeros(1))[0])), state)  # every tensor, every shape right
+    load_parameters(PolicyNetwork(nearness=stored_setting(state, "nearness")), state)  # every tensor, every shape right
     net = network_for(state)
     provenance = json.loads(weights.with_suffix(".json").read_text())
     assert provenance["command"].startswith(("sim-vehicles avoider train", "sim-vehicles avoider distill")) and len(provenance["commit"]) == 40

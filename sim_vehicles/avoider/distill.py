@@ -62,13 +62,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from sim_vehicles.avoider.base import Observation
 from sim_vehicles.avoider.course import ActionCourse, ClearCourse
 from sim_vehicles.avoider.drl import load_policy, make_drl, weights_for
-from sim_vehicles.avoider.base import Observation
 from sim_vehicles.avoider.env import LEARNER, MultiAgentEnv
 from sim_vehicles.avoider.imitation import nearest_action, warm_start
 from sim_vehicles.avoider.inference import ACTION_SPEEDS, ACTION_TURNS, ACTIONS, NumpyPolicy
-from sim_vehicles.avoider.network import PolicyNetwork, load_checkpoint, load_parameters
+from sim_vehicles.avoider.network import PolicyNetwork, load_checkpoint, load_parameters, stored_setting
 from sim_vehicles.avoider.regime import Regime
 from sim_vehicles.avoider.safety import SafetyFilter
 
@@ -129,13 +129,19 @@ class Teachers:
     """One teacher (``make_teacher``) per agent slot of an environment, renewed with each new case; ``conflict``
     marks the learners whose straight course was in conflict at the last ``commands``, ``overridden`` those
     whose safety filter replaced the policy's command, ``shown`` the goal each was decided for (with `detour`, the
-    detour's corner while it flies to one: the student sees the commitment its teacher remembers)."""
+    detour's corner while it flies to one: the student sees the commitment its teacher remembers); with
+    `mark_unsafe`, ``unsafe`` the actions of the student's own that the filter would not let stand."""
 
-    def __init__(self, env: MultiAgentEnv, seed: int, kind: str = "drl", pad: float = 0.0, detour: bool = False) -> None:
-        self.env, self.seed, self.kind, self.pad, self.detour = env, seed, kind, pad, detour
+    def __init__(self, env: MultiAgentEnv, seed: int, kind: str = "drl", pad: float = 0.0, detour: bool = False,
+                 mark_unsafe: bool = False) -> None:
+        self.env, self.seed, self.kind, self.pad, self.detour, self.mark_unsafe = env, seed, kind, pad, detour, mark_unsafe
         self.policy = load_policy(weights_for(course=True))
         self._cases = [None] * env.E
         self._avoiders: dict[tuple[int, int], object] = {}
+        self._clear_marks()
+
+    def _clear_marks(self) -> None:
+        env = self.env
         self.conflict = np.zeros((env.E, env.N), dtype=bool)
         self.overridden = np.zeros((env.E, env.N), dtype=bool)
         self.shown = env.goal.copy()
@@ -146,10 +152,7 @@ class Teachers:
         env = self.env
         learner = env.active & (env.kind == LEARNER)
         speed, heading = np.zeros((env.E, env.N)), np.zeros((env.E, env.N))
-        self.conflict = np.zeros((env.E, env.N), dtype=bool)
-        self.overridden = np.zeros((env.E, env.N), dtype=bool)
-        self.shown = env.goal.copy()
-        self.unsafe = np.zeros((env.E, env.N, len(ACTIONS)), dtype=bool)
+        self._clear_marks()
         rect_points = env.rect_points()
         for e in range(env.E):
             case = env.goal[e].tobytes()
@@ -161,7 +164,8 @@ class Teachers:
             a = self._avoiders[e, i]
             conflicts, overrides = a.inner.conflicts, a.overrides
             observation = env._observation(e, i, rect_points)
-            self.unsafe[e, i] = ~a.clear(observation, action_velocities(observation))  # as the student is, not padded
+            if self.mark_unsafe:  # as the student is, not padded
+                self.unsafe[e, i] = ~a.clear(observation, action_velocities(observation))
             if self.pad:  # the teacher keeps clear as a wider vehicle would: room for the student's imitation errors
                 observation = widened(observation, self.pad)
             command = a.decide(observation)
@@ -220,7 +224,7 @@ def distill(out: Path, regime: Regime, cfg: DistillConfig, init: Path, progress=
     (out / "snapshots").mkdir(parents=True, exist_ok=True)
     checkpoint, labels = out / "checkpoint.pt", out / "labels.npz"
     initial = torch.load(init, map_location="cpu", weights_only=True)
-    nearness = cfg.nearness or float(initial.get("nearness", torch.zeros(1)).reshape(-1)[0])  # kept from weights that read it
+    nearness = cfg.nearness or stored_setting(initial, "nearness")  # kept from weights that read it
     net = PolicyNetwork(speed_normalised=regime.speed_normalised, decision_period=regime.decision_period, detour=cfg.detour,
                         nearness=nearness)
     load_parameters(net, initial)
@@ -236,7 +240,7 @@ def distill(out: Path, regime: Regime, cfg: DistillConfig, init: Path, progress=
         rng = np.random.default_rng([cfg.seed, round_])
         for agents in cfg.agents:
             env = MultiAgentEnv(cfg.envs, agents, rng, regime, course=ClearCourse(turn_round_static=False) if cfg.course else None)
-            data.append(labelled_steps(env, Teachers(env, cfg.seed + round_, cfg.teacher, cfg.teacher_pad, cfg.detour), None if round_ == 0 else net.eval(), cfg.steps,
+            data.append(labelled_steps(env, Teachers(env, cfg.seed + round_, cfg.teacher, cfg.teacher_pad, cfg.detour, cfg.unsafe_weight > 0), None if round_ == 0 else net.eval(), cfg.steps,
                                        cfg.override_weight))
         data = [_merge(data)]
         net.train()

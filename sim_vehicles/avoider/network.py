@@ -15,6 +15,8 @@ with that input's weights zero, so it starts as the network it was.
 
 from __future__ import annotations
 
+import functools
+
 import torch
 from torch import nn
 
@@ -59,9 +61,14 @@ def load_checkpoint(net: PolicyNetwork, state: dict) -> None:
     net.load_state_dict({k: v for k, v in net.state_dict().items() if k in SETTINGS} | state)
 
 
+def stored_setting(state: dict, name: str) -> float:
+    """A setting (``inference.SETTINGS``) as `state` stores it, or its default for weights that predate it."""
+    return float(torch.as_tensor(state.get(name, SETTINGS[name])).reshape(-1)[0])
+
+
 def network_for(state: dict) -> PolicyNetwork:
     """A network shaped and set as `state` (weights or a checkpoint's network) says, its parameters loaded."""
-    setting = lambda k: float(torch.as_tensor(state.get(k, SETTINGS[k])).reshape(-1)[0])  # noqa: E731
+    setting = functools.partial(stored_setting, state)
     net = PolicyNetwork(speed_normalised=setting("speed_normalised") > 0.5, decision_period=setting("decision_period"),
                         detour=setting("detour") > 0.5, nearness=setting("nearness"))
     load_checkpoint(net, state)
