@@ -15,12 +15,12 @@ import torch
 from sim_vehicles.avoider.course import ClearCourse
 from sim_vehicles.avoider import weights
 from sim_vehicles.avoider.base import Neighbour, Observation
-from sim_vehicles.avoider.distill import Teachers, action_velocities, labelled_steps, widened
+from sim_vehicles.avoider.distill import Teachers, action_velocities, labelled_steps, near_something, widened
 from sim_vehicles.avoider.drl import LOOKAHEAD, load_policy
 from sim_vehicles.avoider.env import LEARNER, MultiAgentEnv
 from sim_vehicles.avoider.factory import make_avoider
 from sim_vehicles.avoider.imitation import nearest_action, unsafe_loss
-from sim_vehicles.avoider.inference import ACTIONS
+from sim_vehicles.avoider.inference import ACTIONS, GAP
 from sim_vehicles.avoider.network import PolicyNetwork
 from sim_vehicles.avoider.regime import uav_regime
 
@@ -43,6 +43,32 @@ def test_the_teacher_labels_the_encounters_and_a_tenth_of_the_rest():
         assert data["host"].shape == (len(data["labels"]), 4) and len(data["counts"]) == len(data["labels"])
     assert conflicts > 0  # the cases have encounters
     assert conflicts <= labelled < learners  # every encounter, and not every decision
+
+
+def test_decisions_near_something_are_labelled_when_asked():
+    """``--label-near``: every decision with something sensed within the gap is labelled, beside the encounters."""
+    counts_of = {}
+    for near in (0.0, 1.0):
+        env = MultiAgentEnv(4, 4, np.random.default_rng(3), uav_regime())
+        teachers, labelled, near_labels = Teachers(env, seed=1), 0, 0
+        for _ in range(40):
+            data = labelled_steps(env, teachers, None, 1, label_near=near)
+            labelled += len(data["labels"])
+            sensed = np.arange(data["others"].shape[1]) < data["counts"][:, None]
+            near_labels += int((sensed & (data["others"][..., GAP] < 1.0)).any(axis=1).sum())
+        counts_of[near] = labelled, near_labels
+    assert counts_of[1.0][0] > counts_of[0.0][0]  # more decisions labelled
+    assert counts_of[1.0][1] > counts_of[0.0][1]  # and the extra ones are near something
+
+
+def test_near_something_reads_only_the_others_sensed():
+    others = np.zeros((1, 2, 3, 7))
+    others[..., GAP] = 5.0
+    others[0, 0, 2, GAP] = 0.5  # the first learner has one 0.5 s away, the second one in a row beyond its count
+    others[0, 1, 1, GAP] = 0.5
+    counts = np.array([[3, 1]])
+    assert near_something(others, counts, 1.0).tolist() == [[True, False]]
+    assert near_something(others, counts, 0.4).tolist() == [[False, False]]
 
 
 def test_the_teacher_draws_nothing_at_random():
@@ -106,6 +132,8 @@ def test_bad_distill_options_are_refused_with_a_message(tmp_path):
     assert zero.returncode != 0 and "at least 1" in zero.stderr and "Traceback" not in zero.stderr
     pad = distill("--teacher-pad", "-0.5", "--out", str(tmp_path / "z"))
     assert pad.returncode != 0 and "--teacher-pad -0.5" in pad.stderr and "Traceback" not in pad.stderr
+    near = distill("--label-near", "-1", "--out", str(tmp_path / "w"))
+    assert near.returncode != 0 and "--label-near -1" in near.stderr and "Traceback" not in near.stderr
 
 
 def test_a_padded_teacher_keeps_clear_as_a_wider_vehicle_would():

@@ -15,7 +15,7 @@ from planner.geometry import rectangle_distance
 from sim_vehicles.avoider.env import LEARNER, STATIC, MultiAgentEnv, sample_case
 from sim_vehicles.avoider.regime import GA3C, uav_regime
 from sim_vehicles.avoider.evaluate import evaluate_file, load_cases, run_case
-from sim_vehicles.avoider.inference import ACTIONS, NumpyPolicy
+from sim_vehicles.avoider.inference import ACTIONS, NumpyPolicy, drawn
 from sim_vehicles.avoider.network import PolicyNetwork
 from sim_vehicles.avoider.observation import MAX_OTHERS, build, build_batch
 from sim_vehicles.avoider.train import TrainConfig, advantages, train
@@ -64,6 +64,17 @@ def test_numpy_forward_pass_equals_torch():
         with torch.no_grad():
             logits, _ = net(torch.tensor(host[None], dtype=torch.float32), torch.tensor(padded, dtype=torch.float32), torch.tensor([k]))
         np.testing.assert_allclose(ours.logits(host, others), logits[0].numpy(), rtol=1e-4, atol=1e-5)
+
+
+def test_a_draw_picks_each_action_in_proportion_to_its_softmax_share():
+    logits = np.array([0.0, 1.0, -2.0, 0.5], dtype=np.float32)
+    share = np.exp(logits / 0.5) / np.exp(logits / 0.5).sum()
+    bounds = np.cumsum(share)
+    for u in np.linspace(0.0, 0.999999, 2001):
+        assert drawn(logits, 0.5, u) == int(np.searchsorted(bounds, u, side="right"))  # the first share that exceeds it
+    picks = np.bincount([drawn(logits, 0.5, u) for u in np.random.default_rng(0).random(20000)], minlength=4) / 20000
+    np.testing.assert_allclose(picks, share, atol=0.01)
+    assert drawn(np.array([0.0, 50.0, 0.0], dtype=np.float32), 0.25, 0.999999) == 1  # a near-certain action, even at the top
 
 
 @pytest.mark.parametrize("regime", [GA3C, uav_regime()], ids=["ga3c", "uav"])

@@ -43,7 +43,9 @@ A label names one action; most of the others would do as well, and a few would r
 ``--unsafe-weight W`` also marks, at every labelled decision, the actions the teacher's safety filter would
 not let stand (``SafetyFilter.clear``, for the student's own radius), and adds W times -log(1 - p) to the
 loss, p the probability the student puts on them as it is flown (``imitation.warm_start``): eleven answers
-per decision instead of one, where the imitation errors that collide are made.
+per decision instead of one, where the imitation errors that collide are made. Most of those errors are made
+beside something the straight course clears (a slow UAV turning into the block it flies along), which the labels
+above seldom include; ``--label-near T`` labels every decision with something within T seconds of flight too.
 
 In the first round the teacher flies the learners (behaviour cloning); from then on the
 student flies them and the teacher only labels what it meets (DAgger, Ross, Gordon and Bagnell
@@ -67,7 +69,7 @@ from sim_vehicles.avoider.course import ActionCourse, ClearCourse
 from sim_vehicles.avoider.drl import load_policy, make_drl, weights_for
 from sim_vehicles.avoider.env import LEARNER, MultiAgentEnv
 from sim_vehicles.avoider.imitation import nearest_action, warm_start
-from sim_vehicles.avoider.inference import ACTION_SPEEDS, ACTION_TURNS, ACTIONS, NumpyPolicy
+from sim_vehicles.avoider.inference import ACTION_SPEEDS, ACTION_TURNS, ACTIONS, GAP, NumpyPolicy
 from sim_vehicles.avoider.network import PolicyNetwork, load_checkpoint, load_parameters, stored_setting
 from sim_vehicles.avoider.regime import Regime
 from sim_vehicles.avoider.safety import SafetyFilter
@@ -90,6 +92,7 @@ class DistillConfig:
     detour: bool = False  # the teacher keeps its detour, and the student is shown the detour's goal as the teacher is
     nearness: float = 0.0  # > 0: the student reads each other's nearness at this scale (s) too (network.PolicyNetwork)
     unsafe_weight: float = 0.0  # weight of the loss on the probability the student puts on actions its filter would not let stand
+    label_near: float = 0.0  # > 0: every decision with something within this gap is labelled too (s of flight; m in GA3C's regime)
 
 
 def make_teacher(kind: str, seed: int, policy: NumpyPolicy, sensing_range: float, detour: bool = False) -> SafetyFilter:
@@ -176,12 +179,20 @@ class Teachers:
         return learner, speed, heading
 
 
+def near_something(others: np.ndarray, counts: np.ndarray, gap: float) -> np.ndarray:
+    """(E, N): whether any of the `counts` others each learner senses (others (E, N, k, 7) of ``env.observe``) is
+    within `gap` (the observation's units: seconds of flight when speed-normalised)."""
+    sensed = np.arange(others.shape[2]) < counts[..., None]
+    return (sensed & (others[..., GAP] < gap)).any(axis=-1)
+
+
 def labelled_steps(env: MultiAgentEnv, teachers: Teachers, student: PolicyNetwork | None, steps: int,
-                   override_weight: float = 1.0) -> dict[str, np.ndarray]:
+                   override_weight: float = 1.0, label_near: float = 0.0) -> dict[str, np.ndarray]:
     """`steps` of the environment: the teacher's label (and its weight: `override_weight` where the teacher's
     filter overrode its policy, else 1) for every learner's decision; the student flies (the most likely
     action) unless it is None, then the teacher does. With the environment's course the student flies behind
-    it, as the ``drl`` avoider does, and only the decisions in conflict are labelled (the others are the course's)."""
+    it, as the ``drl`` avoider does, and only the decisions in conflict are labelled (the others are the course's).
+    With `label_near` > 0, so is every decision with something within that gap (``near_something``)."""
     normalised = bool(student.speed_normalised) if student is not None else env.regime.speed_normalised
     data = []
     for _ in range(steps):
@@ -191,7 +202,10 @@ def labelled_steps(env: MultiAgentEnv, teachers: Teachers, student: PolicyNetwor
         label = nearest_action(velocity.reshape(-1, 2), env.heading.reshape(-1), env.speed.reshape(-1),
                                heading.reshape(-1)).reshape(env.E, env.N)
         rest = 0.0 if env.course is not None else 0.1
-        keep = learner & (teachers.conflict | (env.rng.random(learner.shape) < rest))  # the encounters, and a tenth of the rest
+        keep = teachers.conflict | (env.rng.random(learner.shape) < rest)  # the encounters, and a tenth of the rest
+        if label_near > 0:
+            keep |= near_something(other, count, label_near)
+        keep &= learner
         weight = np.where(teachers.overridden, override_weight, 1.0)
         data.append({"host": host[keep], "others": other[keep], "counts": count[keep], "labels": label[keep], "weights": weight[keep],
                      "unsafe": teachers.unsafe[keep]})
@@ -241,7 +255,7 @@ def distill(out: Path, regime: Regime, cfg: DistillConfig, init: Path, progress=
         for agents in cfg.agents:
             env = MultiAgentEnv(cfg.envs, agents, rng, regime, course=ClearCourse(turn_round_static=False) if cfg.course else None)
             data.append(labelled_steps(env, Teachers(env, cfg.seed + round_, cfg.teacher, cfg.teacher_pad, cfg.detour, cfg.unsafe_weight > 0), None if round_ == 0 else net.eval(), cfg.steps,
-                                       cfg.override_weight))
+                                       cfg.override_weight, cfg.label_near))
         data = [_merge(data)]
         net.train()
         accuracy = warm_start(net, data[0], epochs=cfg.epochs, lr=cfg.lr, rng=rng, unsafe_weight=cfg.unsafe_weight)

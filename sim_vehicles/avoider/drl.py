@@ -47,7 +47,7 @@ from planner.scenario import Vehicles
 from sim_vehicles.avoider import weights
 from sim_vehicles.avoider.base import Command, Observation
 from sim_vehicles.avoider.course import ClearCourse
-from sim_vehicles.avoider.inference import ACTIONS, NumpyPolicy
+from sim_vehicles.avoider.inference import ACTIONS, NumpyPolicy, drawn
 from sim_vehicles.avoider.observation import build, in_seconds
 from sim_vehicles.avoider.observation import warm_up as observation_warm_up
 from sim_vehicles.avoider.safety import SafetyFilter
@@ -222,11 +222,7 @@ class DrlPolicy:
         """The policy's command: one action drawn from its softmax at the temperature."""
         self.drawn += 1
         logits = self.policy.logits(*self.observe(observation, target))
-        if self.temperature <= 0:
-            choice = int(np.argmax(logits))
-        else:
-            cumulative = np.cumsum(np.exp((logits - logits.max()) / self.temperature))
-            choice = min(int(np.searchsorted(cumulative, self.rng.random() * cumulative[-1], side="right")), len(logits) - 1)
+        choice = int(np.argmax(logits)) if self.temperature <= 0 else drawn(logits, self.temperature, self.rng.random())
         fraction, turn = ACTIONS[choice]
         speed = min(fraction * observation.max_speed, distance / observation.dt)
         return Command(speed, observation.heading + turn)

@@ -61,7 +61,7 @@ class NumpyPolicy:
         self.scale = np.append(OTHER_SCALE, np.float32(1.0)) if self.nearness > 0 else OTHER_SCALE
         # compiled now, not at the first conflict in flight: from a cold cache that takes seconds, in which a
         # fleet at 50x sends no heartbeat and its station counts every vehicle lost
-        self.logits(np.zeros(len(HOST_SCALE)), np.zeros((1, len(OTHER_SCALE))))
+        drawn(self.logits(np.zeros(len(HOST_SCALE)), np.zeros((1, len(OTHER_SCALE)))), 1.0, 0.5)
 
     def logits(self, host: np.ndarray, others: np.ndarray) -> np.ndarray:
         (w1, b1), (w2, b2) = self.layers
@@ -70,6 +70,21 @@ class NumpyPolicy:
             others = np.column_stack([others, nearness(others[:, GAP], self.nearness)])
         return _forward(np.ascontiguousarray(others) / self.scale,
                         np.asarray(host, dtype=np.float32) / HOST_SCALE, self.w_ih, self.b, self.w_hh, w1, b1, w2, b2, self.w_pi, self.b_pi)
+
+
+@numba.njit(cache=True)
+def drawn(logits: np.ndarray, temperature: float, uniform: float) -> int:
+    """The action a draw `uniform` in [0, 1) picks from the softmax of `logits` at `temperature` (> 0): the first
+    whose cumulative share exceeds it (compiled: a numpy expression per step cost more than the draw)."""
+    top = logits.max()
+    weights = np.exp((logits - top) / temperature)
+    threshold = uniform * weights.sum()
+    cumulative = 0.0
+    for k in range(len(weights) - 1):
+        cumulative += weights[k]
+        if cumulative > threshold:
+            return k
+    return len(weights) - 1
 
 
 @numba.njit(cache=True)

@@ -293,6 +293,18 @@ def _conflict_kernel(w, u, p, speed_sq, closing, c_reach, c_hard, inside, touchi
             out[k, m] = _entry_time((speed_sq[m] + w_sq) - 2.0 * (wx * u[m, 0] + wy * u[m, 1]), opening, c_reach[m])
 
 
+@numba.njit(cache=True)
+def _arrival_kernel(w, gx, gy, miss_sq):
+    """``SafetyFilter._arrivals`` for velocities w (K, 2) and the waypoint at (gx, gy) from the host: the time each
+    passes closest to it, where that is ahead and no farther from it than sqrt(miss_sq); else inf."""
+    out = np.empty(w.shape[0])
+    for k in range(w.shape[0]):
+        at = (w[k, 0] * gx + w[k, 1] * gy) / max(w[k, 0] * w[k, 0] + w[k, 1] * w[k, 1], 1e-12)
+        dx, dy = gx - w[k, 0] * at, gy - w[k, 1] * at
+        out[k] = at if at > 0 and dx * dx + dy * dy <= miss_sq else np.inf
+    return out
+
+
 def free_speeds(obs: Observation) -> np.ndarray:
     """(M,) the speed at which each neighbour may fly any way from now on: a mover's own; for a vehicle at rest
     beside a host at rest too, the host's top speed (the fleet's, as far as the host knows), since both may
@@ -330,6 +342,7 @@ def warm_up() -> None:
     obs = Observation(np.zeros(2), np.zeros(2), 0.5, 1.0, 0.0, np.ones(2), False, 0.05,
                       NeighbourList(np.array([[1.0, 0.0]]), np.array([[-1.0, 0.0]]), np.array([0.5]), ["vehicle"]))
     ConflictGeometry.of(obs, MARGIN).first_conflict(turned(HEADING_FIRST.checked_units, 0.0))
+    _arrival_kernel(np.ones((1, 2)), 1.0, 1.0, ARRIVAL_MISS**2)
 
 
 class SafetyFilter:
@@ -490,10 +503,7 @@ class SafetyFilter:
         if not obs.final_waypoint:
             return np.full(len(velocities), np.inf)
         gap = obs.waypoint - obs.position
-        speed_sq = np.maximum((velocities**2).sum(axis=1), 1e-12)
-        at = velocities @ gap / speed_sq  # when each passes closest to the waypoint
-        miss_sq = ((gap[None] - velocities * at[:, None]) ** 2).sum(axis=1)
-        return np.where((at > 0) & (miss_sq <= ARRIVAL_MISS**2), at, np.inf)
+        return _arrival_kernel(np.ascontiguousarray(velocities, dtype=float), float(gap[0]), float(gap[1]), ARRIVAL_MISS**2)
 
     @staticmethod
     def _arrival(obs: Observation, wanted: Command) -> float:
