@@ -86,8 +86,9 @@ class Observation:
             velocity = np.array([x.velocity for x in n], dtype=float).reshape(-1, 2)
             radius, kinds = np.array([x.radius for x in n], dtype=float), [x.kind for x in n]
         offset = position - self.position
+        (x, y), (vx, vy) = offset.T, velocity.T  # column products: a row sum per term cost more than the arithmetic
         return NeighbourArrays(position, velocity, radius, np.array([k == "static" for k in kinds], dtype=bool),
-                               offset, (offset * offset).sum(axis=1), (velocity * velocity).sum(axis=1), (offset * velocity).sum(axis=1))
+                               offset, x * x + y * y, vx * vx + vy * vy, x * vx + y * vy)
 
 
 @dataclass(frozen=True)
