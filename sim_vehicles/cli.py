@@ -260,6 +260,9 @@ def add_avoider_commands(p: argparse.ArgumentParser) -> None:
     distill_p.add_argument("--label-near", type=float, default=0.0, metavar="T",
                            help="also label every decision with something within T of the learner (seconds of flight; metres in "
                                 "the ga3c regime), not only those in conflict and a tenth of the rest (default 0)")
+    distill_p.add_argument("--near-label-weight", type=float, default=1.0, metavar="W",
+                           help="weight of the imitation of the labels --label-near adds (default 1; 0: they teach only which "
+                                "actions are unsafe, with --unsafe-weight)")
     distill_p.add_argument("--nearness", type=float, default=0.0, metavar="S",
                            help="the student also reads exp(-gap / S) of each other it senses, gaps in seconds of flight, its "
                                 "weights for it starting at zero (default 0: as --init reads them)")
@@ -379,6 +382,8 @@ def _distill(args: argparse.Namespace, argv: list[str]) -> int:
         raise ValueError(f"--unsafe-weight {args.unsafe_weight}: must be at least 0 and under 100")
     if not 0 <= args.label_near <= 10:
         raise ValueError(f"--label-near {args.label_near}: must be at least 0 (0: none) and at most 10")
+    if not 0 <= args.near_label_weight < 100:
+        raise ValueError(f"--near-label-weight {args.near_label_weight}: must be at least 0 and under 100")
     if not 0 <= args.nearness <= 5:
         raise ValueError(f"--nearness {args.nearness}: must be at least 0 s (0: none) and at most 5 s")
     if args.detour and args.course:
@@ -389,7 +394,8 @@ def _distill(args: argparse.Namespace, argv: list[str]) -> int:
     cfg = DistillConfig(rounds=args.rounds, steps=args.steps, envs=args.envs, seed=args.seed, threads=args.threads,
                         epochs=args.epochs, override_weight=args.override_weight, teacher=args.teacher, course=args.course,
                         teacher_pad=args.teacher_pad, detour=args.detour, nearness=args.nearness,
-                        unsafe_weight=args.unsafe_weight, label_near=args.label_near)
+                        unsafe_weight=args.unsafe_weight, label_near=args.label_near,
+                        near_label_weight=args.near_label_weight)
     checkpoint = distill(out, regime, cfg, init, progress=(lambda _: None) if args.quiet else print)
     print(f"checkpoint {checkpoint}; snapshots {out / 'snapshots'}; log {out / 'log.csv'}")
     return 0

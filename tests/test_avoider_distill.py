@@ -61,6 +61,17 @@ def test_decisions_near_something_are_labelled_when_asked():
     assert counts_of[1.0][1] > counts_of[0.0][1]  # and the extra ones are near something
 
 
+def test_labels_added_for_nearness_alone_carry_their_own_weight():
+    env = MultiAgentEnv(4, 4, np.random.default_rng(3), uav_regime())
+    teachers = Teachers(env, seed=1)
+    data = [labelled_steps(env, teachers, None, 1, label_near=1.0, near_label_weight=0.0) for _ in range(40)]
+    weights = np.concatenate([d["weights"] for d in data])
+    others, counts = np.concatenate([d["others"] for d in data]), np.concatenate([d["counts"] for d in data])
+    added = weights == 0
+    assert added.any() and (~added).any()  # some labels are there for nearness alone, the others keep theirs
+    assert near_something(others[added][None], counts[added][None], 1.0).all()
+
+
 def test_near_something_reads_only_the_others_sensed():
     others = np.zeros((1, 2, 3, 7))
     others[..., GAP] = 5.0

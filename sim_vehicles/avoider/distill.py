@@ -45,7 +45,8 @@ not let stand (``SafetyFilter.clear``, for the student's own radius), and adds W
 loss, p the probability the student puts on them as it is flown (``imitation.warm_start``): eleven answers
 per decision instead of one, where the imitation errors that collide are made. Most of those errors are made
 beside something the straight course clears (a slow UAV turning into the block it flies along), which the labels
-above seldom include; ``--label-near T`` labels every decision with something within T seconds of flight too.
+above seldom include; ``--label-near T`` labels every decision with something within T seconds of flight too,
+and ``--near-label-weight W`` weights the imitation of those labels (W = 0: they teach only which actions are unsafe).
 
 In the first round the teacher flies the learners (behaviour cloning); from then on the
 student flies them and the teacher only labels what it meets (DAgger, Ross, Gordon and Bagnell
@@ -93,6 +94,7 @@ class DistillConfig:
     nearness: float = 0.0  # > 0: the student reads each other's nearness at this scale (s) too (network.PolicyNetwork)
     unsafe_weight: float = 0.0  # weight of the loss on the probability the student puts on actions its filter would not let stand
     label_near: float = 0.0  # > 0: every decision with something within this gap is labelled too (s of flight; m in GA3C's regime)
+    near_label_weight: float = 1.0  # the weight of those labels' imitation term (0: they teach only the unsafe actions)
 
 
 def make_teacher(kind: str, seed: int, policy: NumpyPolicy, sensing_range: float, detour: bool = False) -> SafetyFilter:
@@ -187,12 +189,13 @@ def near_something(others: np.ndarray, counts: np.ndarray, gap: float) -> np.nda
 
 
 def labelled_steps(env: MultiAgentEnv, teachers: Teachers, student: PolicyNetwork | None, steps: int,
-                   override_weight: float = 1.0, label_near: float = 0.0) -> dict[str, np.ndarray]:
+                   override_weight: float = 1.0, label_near: float = 0.0, near_label_weight: float = 1.0) -> dict[str, np.ndarray]:
     """`steps` of the environment: the teacher's label (and its weight: `override_weight` where the teacher's
     filter overrode its policy, else 1) for every learner's decision; the student flies (the most likely
     action) unless it is None, then the teacher does. With the environment's course the student flies behind
     it, as the ``drl`` avoider does, and only the decisions in conflict are labelled (the others are the course's).
-    With `label_near` > 0, so is every decision with something within that gap (``near_something``)."""
+    With `label_near` > 0, so is every decision with something within that gap (``near_something``), its label
+    weighted `near_label_weight` where it is there for that alone."""
     normalised = bool(student.speed_normalised) if student is not None else env.regime.speed_normalised
     data = []
     for _ in range(steps):
@@ -203,10 +206,12 @@ def labelled_steps(env: MultiAgentEnv, teachers: Teachers, student: PolicyNetwor
                                heading.reshape(-1)).reshape(env.E, env.N)
         rest = 0.0 if env.course is not None else 0.1
         keep = teachers.conflict | (env.rng.random(learner.shape) < rest)  # the encounters, and a tenth of the rest
-        if label_near > 0:
-            keep |= near_something(other, count, label_near)
-        keep &= learner
         weight = np.where(teachers.overridden, override_weight, 1.0)
+        if label_near > 0:
+            near = near_something(other, count, label_near) & ~keep
+            weight = np.where(near, near_label_weight, weight)
+            keep |= near
+        keep &= learner
         data.append({"host": host[keep], "others": other[keep], "counts": count[keep], "labels": label[keep], "weights": weight[keep],
                      "unsafe": teachers.unsafe[keep]})
         if student is None:
@@ -255,7 +260,7 @@ def distill(out: Path, regime: Regime, cfg: DistillConfig, init: Path, progress=
         for agents in cfg.agents:
             env = MultiAgentEnv(cfg.envs, agents, rng, regime, course=ClearCourse(turn_round_static=False) if cfg.course else None)
             data.append(labelled_steps(env, Teachers(env, cfg.seed + round_, cfg.teacher, cfg.teacher_pad, cfg.detour, cfg.unsafe_weight > 0), None if round_ == 0 else net.eval(), cfg.steps,
-                                       cfg.override_weight, cfg.label_near))
+                                       cfg.override_weight, cfg.label_near, cfg.near_label_weight))
         data = [_merge(data)]
         net.train()
         accuracy = warm_start(net, data[0], epochs=cfg.epochs, lr=cfg.lr, rng=rng, unsafe_weight=cfg.unsafe_weight)

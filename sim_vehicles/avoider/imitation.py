@@ -107,7 +107,7 @@ def warm_start(net: PolicyNetwork, data: dict[str, np.ndarray], epochs: int = 4,
         for start in range(0, len(labels), batch):
             idx = order[start:start + batch]
             logits, _ = net(host[idx], others[idx], counts[idx])
-            loss = (loss_fn(logits, labels[idx]) * weights[idx]).sum() / weights[idx].sum()
+            loss = (loss_fn(logits, labels[idx]) * weights[idx]).sum() / weights[idx].sum().clamp(min=1e-6)  # a batch may weigh 0
             if unsafe is not None:
                 loss = loss + unsafe_weight * unsafe_loss(logits, unsafe[idx], temperature).mean()
             optim.zero_grad()
