@@ -7,12 +7,19 @@ Vehicles call it once per control step; it must not block.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Protocol, overload
 
 import numpy as np
+
+
+def norm(v: np.ndarray) -> float:
+    """The length of a 2-vector: math.hypot of its components (unpacked from the array, hypot(*v) cost three times
+    as much, and the avoiders take several lengths every control step)."""
+    return math.hypot(v[0], v[1])
 
 
 @dataclass(frozen=True)

@@ -41,7 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim_vehicles.avoider.base import Command, Observation
+from sim_vehicles.avoider.base import Command, Observation, norm
 from sim_vehicles.avoider.inference import ACTION_SPEEDS, ACTION_TURNS
 from sim_vehicles.avoider.safety import ConflictGeometry, first_rect_entry, turned
 
@@ -74,7 +74,7 @@ class ClearCourse:
 
     def speed_and_look(self, obs: Observation, to_target: float, turn_at_target: bool = False) -> tuple[float, float]:
         """The preferred speed (no farther than the waypoint in one step) and how far ahead (s) a course is checked."""
-        to_waypoint = math.hypot(*(obs.waypoint - obs.position))
+        to_waypoint = norm(obs.waypoint - obs.position)
         speed = min(obs.max_speed, to_waypoint / obs.dt)
         look = min(self.horizon, to_waypoint / max(speed, 1e-9)) if obs.final_waypoint else self.horizon
         if turn_at_target:

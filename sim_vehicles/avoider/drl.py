@@ -45,7 +45,7 @@ import numpy as np
 
 from planner.scenario import Vehicles
 from sim_vehicles.avoider import weights
-from sim_vehicles.avoider.base import Command, Observation
+from sim_vehicles.avoider.base import Command, Observation, norm
 from sim_vehicles.avoider.course import ClearCourse
 from sim_vehicles.avoider.inference import ACTIONS, NumpyPolicy, drawn
 from sim_vehicles.avoider.observation import build, in_seconds
@@ -69,13 +69,13 @@ def pursuit_target(position: np.ndarray, leg_start: np.ndarray | None, waypoint:
     with no leg, that far along the line to the waypoint."""
     if leg_start is not None:
         leg = waypoint - leg_start
-        length = float(np.hypot(*leg))
+        length = norm(leg)
         if length > 1e-9:  # scalar arithmetic, the same numbers as numpy's dot and clip (this runs every control step)
             dx, dy = float(position[0] - leg_start[0]), float(position[1] - leg_start[1])
             along = min(max((dx * float(leg[0]) + dy * float(leg[1])) / length, 0.0), length) + lookahead
             return waypoint if along >= length else leg_start + leg * (along / length)
     gap = waypoint - position
-    return position + gap * (lookahead / float(np.hypot(*gap)))
+    return position + gap * (lookahead / norm(gap))
 
 
 @dataclass
@@ -118,7 +118,7 @@ class Detour:
         round must keep clear of (``way_round.sensed_obstacles``, asked only when one is searched) and the
         vehicle's radius and preferred speed."""
         key = (float(waypoint[0]), float(waypoint[1]))
-        distance = float(np.hypot(*(waypoint - position)))
+        distance = norm(waypoint - position)
         if key != self.waypoint:
             self.waypoint, self.best, self.stalled, self.remaining, self.via = key, distance, 0.0, 0.0, None
             self.seen = np.zeros((0, 4))
@@ -127,13 +127,13 @@ class Detour:
             self.best, self.stalled = distance, 0.0
         else:
             self.stalled += elapsed
-        reached = self.via is not None and float(np.hypot(*(self.via - position))) <= REACHED
+        reached = self.via is not None and norm(self.via - position) <= REACHED
         if reached or (self.remaining <= 0 and self.stalled >= self.patience):
             # a corner reached leads to the next one, if the target is still out of sight
             self.remaining, self.stalled = (0.0 if reached else self.length), 0.0
             self.via = way_round(position, shown, obstacles(), radius, toward=waypoint)
             if self.via is not None:
-                self.remaining = max(self.length, 2 * float(np.hypot(*(self.via - position))) / max(speed, 1e-6))
+                self.remaining = max(self.length, 2 * norm(self.via - position) / max(speed, 1e-6))
             if reached:
                 self.best = distance
         if self.remaining <= 0:
@@ -193,7 +193,7 @@ class DrlPolicy:
         if self._held is not None and self._since < period - 1e-9:
             return self._held
         target = observation.waypoint
-        distance = math.hypot(*(target - observation.position))
+        distance = norm(target - observation.position)
         if distance > LOOKAHEAD:
             target = pursuit_target(observation.position, observation.leg_start, target)
         if self.detour is not None:

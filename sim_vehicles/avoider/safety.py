@@ -37,7 +37,7 @@ import numpy as np
 
 from planner.geometry import rectangle_distance
 
-from sim_vehicles.avoider.base import Avoider, Command, NeighbourList, Observation
+from sim_vehicles.avoider.base import Avoider, Command, NeighbourList, Observation, norm
 
 # How far ahead and how wide: 0.5 s and 0.1 m, chosen on cases of env.sample_case (10 agents: at
 # 1 s and 0.2 m the filter overrode the policy in 6% of decisions, extra time to goal p50/p75
@@ -511,4 +511,4 @@ class SafetyFilter:
         the filter looks no farther ahead than that."""
         if not obs.final_waypoint or wanted.speed <= 0:
             return math.inf
-        return math.hypot(*(obs.waypoint - obs.position)) / wanted.speed
+        return norm(obs.waypoint - obs.position) / wanted.speed
