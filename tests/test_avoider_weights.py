@@ -10,7 +10,8 @@ import torch
 
 from sim_vehicles.avoider.drl import ALONE_WEIGHTS, GA3C_ALONE_WEIGHTS, GA3C_WEIGHTS, WEIGHTS, load_policy
 from sim_vehicles.avoider.evaluate import evaluate, load_cases
-from sim_vehicles.avoider.network import PolicyNetwork, load_parameters, network_for, stored_setting
+from sim_vehicles.avoider.inference import stored_setting
+from sim_vehicles.avoider.network import PolicyNetwork, load_parameters, network_for
 from tests.helpers.paths import ROOT
 
 CASES = ROOT / "tests" / "data" / "two_agent_cases.json"  # 20 cases of our own generator (env.sample_case, seed 123)

@@ -70,8 +70,8 @@ from sim_vehicles.avoider.course import ActionCourse, ClearCourse
 from sim_vehicles.avoider.drl import load_policy, make_drl, weights_for
 from sim_vehicles.avoider.env import LEARNER, MultiAgentEnv
 from sim_vehicles.avoider.imitation import nearest_action, warm_start
-from sim_vehicles.avoider.inference import ACTION_SPEEDS, ACTION_TURNS, ACTIONS, GAP, NumpyPolicy
-from sim_vehicles.avoider.network import PolicyNetwork, load_checkpoint, load_parameters, stored_setting
+from sim_vehicles.avoider.inference import ACTION_SPEEDS, ACTION_TURNS, ACTIONS, GAP, NumpyPolicy, stored_setting
+from sim_vehicles.avoider.network import PolicyNetwork, load_checkpoint, load_parameters
 from sim_vehicles.avoider.regime import Regime
 from sim_vehicles.avoider.safety import SafetyFilter
 

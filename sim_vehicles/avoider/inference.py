@@ -30,6 +30,12 @@ PARAMETERS = ("lstm.weight_ih_l0", "lstm.weight_hh_l0", "lstm.bias_ih_l0", "lstm
               "body.2.weight", "body.2.bias", "policy.weight", "policy.bias", "value.weight", "value.bias")
 
 
+def stored_setting(state: dict, name: str) -> float:
+    """A setting (``SETTINGS``) as a weights file or checkpoint `state` stores it (arrays or torch tensors), or its
+    default for weights that predate it."""
+    return float(np.asarray(state.get(name, SETTINGS[name])).reshape(-1)[0])
+
+
 GAP = 6  # the others' column of the gap (centre distance minus both radii; seconds, speed-normalised)
 
 
@@ -53,7 +59,7 @@ class NumpyPolicy:
         self.b = (get("lstm.bias_ih_l0") + get("lstm.bias_hh_l0"))[order]
         self.layers = [(get("body.0.weight"), get("body.0.bias")), (get("body.2.weight"), get("body.2.bias"))]
         self.w_pi, self.b_pi = get("policy.weight"), get("policy.bias")
-        settings = {k: float(np.asarray(state.get(k, v)).reshape(-1)[0]) for k, v in SETTINGS.items()}
+        settings = {k: stored_setting(state, k) for k in SETTINGS}
         self.speed_normalised = settings["speed_normalised"] > 0.5  # it sees observation.in_seconds
         self.decision_period = settings["decision_period"]  # s: how often it was asked in training
         self.detour = settings["detour"] > 0.5  # taught with the detour's goals (``distill --detour``): drl-raw flies with it

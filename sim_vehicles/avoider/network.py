@@ -20,7 +20,7 @@ import functools
 import torch
 from torch import nn
 
-from sim_vehicles.avoider.inference import ACTIONS, GAP, HIDDEN, HOST_SCALE, OTHER_SCALE, SETTINGS, WIDTH
+from sim_vehicles.avoider.inference import ACTIONS, GAP, HIDDEN, HOST_SCALE, OTHER_SCALE, SETTINGS, WIDTH, stored_setting
 from sim_vehicles.avoider.observation import HOST_SIZE, OTHER_SIZE
 
 
@@ -59,11 +59,6 @@ def load_checkpoint(net: PolicyNetwork, state: dict) -> None:
     """A training checkpoint's network, its settings with it, into `net`; a setting newer than the checkpoint
     (``detour``, say) keeps `net`'s value, so runs begun before it resume."""
     net.load_state_dict({k: v for k, v in net.state_dict().items() if k in SETTINGS} | state)
-
-
-def stored_setting(state: dict, name: str) -> float:
-    """A setting (``inference.SETTINGS``) as `state` stores it, or its default for weights that predate it."""
-    return float(torch.as_tensor(state.get(name, SETTINGS[name])).reshape(-1)[0])
 
 
 def network_for(state: dict) -> PolicyNetwork:
