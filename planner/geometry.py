@@ -83,6 +83,36 @@ def boundary_points(point: np.ndarray, rects: np.ndarray, reach: float) -> np.nd
     return nearest[(gap > 0) & (gap <= reach)]
 
 
+def along_boundary(nearest: np.ndarray, rects: np.ndarray, along: np.ndarray | float) -> np.ndarray:
+    """The two points `along` metres either way round each rectangle's boundary from its point `nearest`
+    (on that boundary, as ``nearest_on_rectangles`` gives it from outside): (..., 2, 2), the anticlockwise one
+    first. `nearest` (..., 2) and `rects` (..., 4) broadcast together, and `along` against their leading axes."""
+    x0, y0, x1, y1 = (rects[..., k] for k in range(4))
+    w, h = x1 - x0, y1 - y0
+    perimeter = 2 * (w + h)
+    qx, qy = nearest[..., 0], nearest[..., 1]
+    # the boundary as one line from (x0, y0) anticlockwise: bottom, right, top, left
+    t = np.select([qy <= y0, qx >= x1, qy >= y1], [qx - x0, w + qy - y0, w + h + x1 - qx], 2 * w + h + y1 - qy)
+    walked = (t[..., None] + np.stack(np.broadcast_arrays(np.asarray(along, dtype=float), -np.asarray(along, dtype=float)), axis=-1)) % perimeter[..., None]
+    w, h, x0, y0, x1, y1 = (a[..., None] for a in (w, h, x0, y0, x1, y1))
+    x = np.select([walked < w, walked < w + h, walked < 2 * w + h], [x0 + walked, x1, x1 - (walked - w - h)], x0)
+    y = np.select([walked < w, walked < w + h, walked < 2 * w + h], [y0, y0 + walked - w, y1], y1 - (walked - 2 * w - h))
+    return np.stack([x, y], axis=-1)
+
+
+def wall_points(point: np.ndarray, rects: np.ndarray, along: float, reach: float) -> np.ndarray:
+    """Beyond the closest point of each rectangle (M, 4) that ``boundary_points`` gives, the points `along` metres
+    either way round its boundary from it, those within `reach` of `point` (K, 2): what shows a vehicle which way a
+    block's side runs, where its closest point alone looks the same beside a wall as beside a post."""
+    if not len(rects):
+        return np.zeros((0, 2))
+    nearest = nearest_on_rectangles(point, rects)
+    gap = np.hypot(nearest[:, 0] - point[0], nearest[:, 1] - point[1])
+    seen = (gap > 0) & (gap <= reach)
+    walked = along_boundary(nearest[seen], rects[seen], along).reshape(-1, 2)
+    return walked[np.hypot(walked[:, 0] - point[0], walked[:, 1] - point[1]) <= reach]
+
+
 def rectangle_distance(points: np.ndarray, rects: np.ndarray) -> np.ndarray:
     """Distance from each point (..., 2) to each rectangle (M, 4), 0 inside: shape (..., M)."""
     points = np.asarray(points, dtype=float)

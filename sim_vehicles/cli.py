@@ -263,6 +263,9 @@ def add_avoider_commands(p: argparse.ArgumentParser) -> None:
     distill_p.add_argument("--near-label-weight", type=float, default=1.0, metavar="W",
                            help="weight of the imitation of the labels --label-near adds (default 1; 0: they teach only which "
                                 "actions are unsafe, with --unsafe-weight)")
+    distill_p.add_argument("--wall-points", type=float, default=0.0, metavar="S",
+                           help="also show the student each block's sides: the points of its boundary S seconds of its flight "
+                                "either way round from its closest point (default 0: as --init was shown them)")
     distill_p.add_argument("--nearness", type=float, default=0.0, metavar="S",
                            help="the student also reads exp(-gap / S) of each other it senses, gaps in seconds of flight, its "
                                 "weights for it starting at zero (default 0: as --init reads them)")
@@ -384,6 +387,8 @@ def _distill(args: argparse.Namespace, argv: list[str]) -> int:
         raise ValueError(f"--label-near {args.label_near}: must be at least 0 (0: none) and at most 10")
     if not 0 <= args.near_label_weight < 100:
         raise ValueError(f"--near-label-weight {args.near_label_weight}: must be at least 0 and under 100")
+    if not 0 <= args.wall_points <= 5:
+        raise ValueError(f"--wall-points {args.wall_points}: must be at least 0 s (0: none) and at most 5 s")
     if not 0 <= args.nearness <= 5:
         raise ValueError(f"--nearness {args.nearness}: must be at least 0 s (0: none) and at most 5 s")
     if args.detour and args.course:
@@ -395,7 +400,7 @@ def _distill(args: argparse.Namespace, argv: list[str]) -> int:
                         epochs=args.epochs, override_weight=args.override_weight, teacher=args.teacher, course=args.course,
                         teacher_pad=args.teacher_pad, detour=args.detour, nearness=args.nearness,
                         unsafe_weight=args.unsafe_weight, label_near=args.label_near,
-                        near_label_weight=args.near_label_weight)
+                        near_label_weight=args.near_label_weight, wall_points=args.wall_points)
     checkpoint = distill(out, regime, cfg, init, progress=(lambda _: None) if args.quiet else print)
     print(f"checkpoint {checkpoint}; snapshots {out / 'snapshots'}; log {out / 'log.csv'}")
     return 0

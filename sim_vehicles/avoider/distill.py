@@ -48,6 +48,11 @@ beside something the straight course clears (a slow UAV turning into the block i
 above seldom include; ``--label-near T`` labels every decision with something within T seconds of flight too,
 and ``--near-label-weight W`` weights the imitation of those labels (W = 0: they teach only which actions are unsafe).
 
+Those slow UAVs see a block as its closest point alone, which looks the same beside a wall as beside a post: a turn
+that clears a post runs into a wall. ``--wall-points S`` shows the student each block's sides too, the points of its
+boundary S seconds of its flight either way round from the closest one (``observation.max_rows``); its weights say
+so (``PolicyNetwork.wall_points``), and a vehicle flying them sees the same.
+
 In the first round the teacher flies the learners (behaviour cloning); from then on the
 student flies them and the teacher only labels what it meets (DAgger, Ross, Gordon and Bagnell
 2011: the student is taught in the states its own mistakes lead to). Every round's labels are
@@ -95,6 +100,7 @@ class DistillConfig:
     unsafe_weight: float = 0.0  # weight of the loss on the probability the student puts on actions its filter would not let stand
     label_near: float = 0.0  # > 0: every decision with something within this gap is labelled too (s of flight; m in GA3C's regime)
     near_label_weight: float = 1.0  # the weight of those labels' imitation term (0: they teach only the unsafe actions)
+    wall_points: float = 0.0  # > 0: the student is shown the blocks' sides this many seconds of its flight round (observation)
 
 
 def make_teacher(kind: str, seed: int, policy: NumpyPolicy, sensing_range: float, detour: bool = False) -> SafetyFilter:
@@ -189,18 +195,20 @@ def near_something(others: np.ndarray, counts: np.ndarray, gap: float) -> np.nda
 
 
 def labelled_steps(env: MultiAgentEnv, teachers: Teachers, student: PolicyNetwork | None, steps: int,
-                   override_weight: float = 1.0, label_near: float = 0.0, near_label_weight: float = 1.0) -> dict[str, np.ndarray]:
+                   override_weight: float = 1.0, label_near: float = 0.0, near_label_weight: float = 1.0,
+                   wall_points: float = 0.0) -> dict[str, np.ndarray]:
     """`steps` of the environment: the teacher's label (and its weight: `override_weight` where the teacher's
     filter overrode its policy, else 1) for every learner's decision; the student flies (the most likely
     action) unless it is None, then the teacher does. With the environment's course the student flies behind
     it, as the ``drl`` avoider does, and only the decisions in conflict are labelled (the others are the course's).
     With `label_near` > 0, so is every decision with something within that gap (``near_something``), its label
-    weighted `near_label_weight` where it is there for that alone."""
+    weighted `near_label_weight` where it is there for that alone. The student is shown the blocks' sides `wall_points`
+    seconds round (``env.MultiAgentEnv.wall_points``) where that is > 0."""
     normalised = bool(student.speed_normalised) if student is not None else env.regime.speed_normalised
     data = []
     for _ in range(steps):
         learner, speed, heading = teachers.commands()  # first: with a detour it names the goal the student is shown
-        host, other, count = env.observe(normalised, teachers.shown if teachers.detour else None)
+        host, other, count = env.observe(normalised, teachers.shown if teachers.detour else None, wall_points)
         velocity = np.stack([speed * np.cos(heading), speed * np.sin(heading)], axis=-1)
         label = nearest_action(velocity.reshape(-1, 2), env.heading.reshape(-1), env.speed.reshape(-1),
                                heading.reshape(-1)).reshape(env.E, env.N)
@@ -244,8 +252,9 @@ def distill(out: Path, regime: Regime, cfg: DistillConfig, init: Path, progress=
     checkpoint, labels = out / "checkpoint.pt", out / "labels.npz"
     initial = torch.load(init, map_location="cpu", weights_only=True)
     nearness = cfg.nearness or stored_setting(initial, "nearness")  # kept from weights that read it
+    walls = cfg.wall_points or stored_setting(initial, "wall_points")  # and from weights shown the blocks' sides
     net = PolicyNetwork(speed_normalised=regime.speed_normalised, decision_period=regime.decision_period, detour=cfg.detour,
-                        nearness=nearness)
+                        nearness=nearness, wall_points=walls)
     load_parameters(net, initial)
     done, data = 0, []
     if checkpoint.exists():
@@ -260,7 +269,7 @@ def distill(out: Path, regime: Regime, cfg: DistillConfig, init: Path, progress=
         for agents in cfg.agents:
             env = MultiAgentEnv(cfg.envs, agents, rng, regime, course=ClearCourse(turn_round_static=False) if cfg.course else None)
             data.append(labelled_steps(env, Teachers(env, cfg.seed + round_, cfg.teacher, cfg.teacher_pad, cfg.detour, cfg.unsafe_weight > 0), None if round_ == 0 else net.eval(), cfg.steps,
-                                       cfg.override_weight, cfg.label_near, cfg.near_label_weight))
+                                       cfg.override_weight, cfg.label_near, cfg.near_label_weight, walls))
         data = [_merge(data)]
         net.train()
         accuracy = warm_start(net, data[0], epochs=cfg.epochs, lr=cfg.lr, rng=rng, unsafe_weight=cfg.unsafe_weight)

@@ -43,12 +43,13 @@ from pathlib import Path
 
 import numpy as np
 
+from planner.geometry import wall_points
 from planner.scenario import Vehicles
 from sim_vehicles.avoider import weights
 from sim_vehicles.avoider.base import Command, Observation, norm
 from sim_vehicles.avoider.course import ClearCourse
 from sim_vehicles.avoider.inference import ACTIONS, NumpyPolicy, drawn
-from sim_vehicles.avoider.observation import build, in_seconds
+from sim_vehicles.avoider.observation import build, in_seconds, max_rows
 from sim_vehicles.avoider.observation import warm_up as observation_warm_up
 from sim_vehicles.avoider.safety import SafetyFilter
 from sim_vehicles.avoider.way_round import REACHED, sensed_obstacles, way_round
@@ -212,10 +213,17 @@ class DrlPolicy:
         return command
 
     def observe(self, observation: Observation, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The policy's input: the host vector and the others within its sensing range (GA3C-CADRL's observation)."""
+        """The policy's input: the host vector and the others within its sensing range (GA3C-CADRL's observation),
+        with the blocks' sides for a network shown them."""
         n = observation.arrays
+        position, velocity, radius = n.position, n.velocity, n.radius
+        walls = self.policy.wall_points
+        if walls > 0 and len(observation.blocked_rects):
+            sides = wall_points(observation.position, observation.blocked_rects, walls * observation.max_speed, self.sensing_range)
+            position, velocity = np.vstack([position, sides]), np.vstack([velocity, np.zeros_like(sides)])
+            radius = np.concatenate([radius, np.zeros(len(sides))])
         host, others = build(observation.position, observation.heading, target, observation.max_speed,
-                             observation.radius, n.position, n.velocity, n.radius, self.sensing_range)
+                             observation.radius, position, velocity, radius, self.sensing_range, max_rows(walls > 0))
         return in_seconds(host, others, observation.max_speed) if self.policy.speed_normalised else (host, others)
 
     def _draw(self, observation: Observation, target: np.ndarray, distance: float) -> Command:

@@ -25,11 +25,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from planner.geometry import nearest_on_rectangles
+from planner.geometry import along_boundary, nearest_on_rectangles
 from sim_vehicles.avoider.base import Neighbour, Observation
 from sim_vehicles.avoider.course import ClearCourse
 from sim_vehicles.avoider.inference import ACTION_SPEEDS, ACTION_TURNS
-from sim_vehicles.avoider.observation import build_batch, in_seconds
+from sim_vehicles.avoider.observation import build_batch, in_seconds, max_rows
 from sim_vehicles.avoider.regime import GA3C, GOAL_TOLERANCE, LEARNER, NONCOOPERATIVE, STATIC, Regime, sample_case
 
 __all__ = ["LEARNER", "NONCOOPERATIVE", "STATIC", "MultiAgentEnv", "sample_case"]
@@ -78,12 +78,24 @@ class MultiAgentEnv:
         offset = points - self.position[:, :, None, :]
         return points, np.hypot(offset[..., 0], offset[..., 1])
 
-    def observe(self, speed_normalised: bool = False, goals: np.ndarray | None = None):
+    def wall_points(self, points: np.ndarray, gaps: np.ndarray, seconds: float) -> np.ndarray:
+        """(E, N, 2R, 2): the points `seconds` of each agent's flight either way round each rectangle's boundary from
+        its closest point (`points`, `gaps` of ``rect_points``), as a vehicle sees them (``planner.geometry.wall_points``;
+        NaN where that rectangle is not in sight)."""
+        along = (seconds * self.speed)[..., None]
+        sides = along_boundary(points, self.rects[:, None, :, :], along)  # (E, N, R, 2, 2)
+        seen = (gaps > 0) & (gaps <= self.sensing_range)
+        return np.where(seen[..., None, None], sides, np.nan).reshape(self.E, self.N, -1, 2)
+
+    def observe(self, speed_normalised: bool = False, goals: np.ndarray | None = None, wall_points: float = 0.0):
         """The learners' observations (host, others, counts); `speed_normalised`: ``in_seconds``; `goals` (E, N, 2):
-        the goals they are shown, if not their own (a detour's corner)."""
+        the goals they are shown, if not their own (a detour's corner); `wall_points` > 0: the blocks' sides too
+        (``wall_points``)."""
         visible = np.ones((self.E, self.N), dtype=bool)
+        points, gaps = self.rect_points()
+        static = np.concatenate([points, self.wall_points(points, gaps, wall_points)], axis=2) if wall_points > 0 else points
         host, others, counts = build_batch(self.position, self.heading, self.goal if goals is None else goals, np.where(self.active, self.speed, 0.0), self.radius,
-                                           self.velocity, visible, self.sensing_range, self.rect_points()[0])
+                                           self.velocity, visible, self.sensing_range, static, max_rows(wall_points > 0))
         if speed_normalised:
             host, others = in_seconds(host, others, self.speed)
         return host, others, counts

@@ -25,7 +25,7 @@ ACTION_TURNS = np.array([turn for _, turn in ACTIONS])
 HOST_SCALE = np.array([10.0, math.pi, 1.0, 1.0], dtype=np.float32)
 OTHER_SCALE = np.array([5.0, 5.0, 1.0, 1.0, 1.0, 1.0, 5.0], dtype=np.float32)
 # how the network was trained, stored with its weights (absent from the first weights: GA3C-CADRL's regime)
-SETTINGS = {"speed_normalised": 0.0, "decision_period": 0.1, "detour": 0.0, "nearness": 0.0}
+SETTINGS = {"speed_normalised": 0.0, "decision_period": 0.1, "detour": 0.0, "nearness": 0.0, "wall_points": 0.0}
 PARAMETERS = ("lstm.weight_ih_l0", "lstm.weight_hh_l0", "lstm.bias_ih_l0", "lstm.bias_hh_l0", "body.0.weight", "body.0.bias",
               "body.2.weight", "body.2.bias", "policy.weight", "policy.bias", "value.weight", "value.bias")
 
@@ -64,6 +64,7 @@ class NumpyPolicy:
         self.decision_period = settings["decision_period"]  # s: how often it was asked in training
         self.detour = settings["detour"] > 0.5  # taught with the detour's goals (``distill --detour``): drl-raw flies with it
         self.nearness = settings["nearness"]  # > 0: each other's row is read with its ``nearness`` (network.PolicyNetwork)
+        self.wall_points = settings["wall_points"]  # > 0: shown the blocks' sides this many seconds of flight round (observation)
         self.scale = np.append(OTHER_SCALE, np.float32(1.0)) if self.nearness > 0 else OTHER_SCALE
         # compiled now, not at the first conflict in flight: from a cold cache that takes seconds, in which a
         # fleet at 50x sends no heartbeat and its station counts every vehicle lost

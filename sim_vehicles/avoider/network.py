@@ -5,7 +5,8 @@ one is concatenated with the host vector and fed through two fully connected lay
 (ReLU) to a softmax over the discrete actions and a value head. Inputs are scaled by fixed
 constants. Vehicles fly the same network without torch (``inference.NumpyPolicy``). How it was
 trained (speed-normalised observations or not, its decision period, whether it was shown a detour's
-goals, its nearness scale) travels in its state as buffers.
+goals, its nearness scale, how far round the blocks' sides it was shown, ``observation.max_rows``) travels in
+its state as buffers.
 
 Beyond GA3C-CADRL, a network built with a ``nearness`` scale reads one more number per other:
 ``inference.nearness`` of its gap, exp(-gap / scale), which resolves the last fractions of a second
@@ -26,12 +27,14 @@ from sim_vehicles.avoider.observation import HOST_SIZE, OTHER_SIZE
 
 class PolicyNetwork(nn.Module):
     def __init__(self, actions: int = len(ACTIONS), speed_normalised: bool = False,
-                 decision_period: float = SETTINGS["decision_period"], detour: bool = False, nearness: float = 0.0) -> None:
+                 decision_period: float = SETTINGS["decision_period"], detour: bool = False, nearness: float = 0.0,
+                 wall_points: float = 0.0) -> None:
         super().__init__()
         self.register_buffer("speed_normalised", torch.tensor([float(speed_normalised)]))
         self.register_buffer("decision_period", torch.tensor([float(decision_period)]))
         self.register_buffer("detour", torch.tensor([float(detour)]))
         self.register_buffer("nearness", torch.tensor([float(nearness)]))
+        self.register_buffer("wall_points", torch.tensor([float(wall_points)]))
         self.lstm = nn.LSTM(OTHER_SIZE + (nearness > 0), HIDDEN, batch_first=True)
         self.body = nn.Sequential(nn.Linear(HIDDEN + HOST_SIZE, WIDTH), nn.ReLU(), nn.Linear(WIDTH, WIDTH), nn.ReLU())
         self.policy = nn.Linear(WIDTH, actions)
@@ -65,7 +68,7 @@ def network_for(state: dict) -> PolicyNetwork:
     """A network shaped and set as `state` (weights or a checkpoint's network) says, its parameters loaded."""
     setting = functools.partial(stored_setting, state)
     net = PolicyNetwork(speed_normalised=setting("speed_normalised") > 0.5, decision_period=setting("decision_period"),
-                        detour=setting("detour") > 0.5, nearness=setting("nearness"))
+                        detour=setting("detour") > 0.5, nearness=setting("nearness"), wall_points=setting("wall_points"))
     load_checkpoint(net, state)
     return net
 

@@ -7,6 +7,10 @@ and each other object within sensing range is
 with gap = centre distance minus both radii. The others are ordered farthest first, closest
 last (as GA3C-CADRL's released policy feeds its LSTM), at most ``MAX_OTHERS`` of them.
 
+Beyond GA3C-CADRL, a network may also be shown the sides of the blocks it senses: beside each block's closest
+point, the points of its boundary a fixed time of flight either way round it (``planner.geometry.wall_points``,
+``network.PolicyNetwork``'s ``wall_points``), as more zero-velocity objects, with room for ``WALL_ROWS`` more rows.
+
 Beyond GA3C-CADRL, ``in_seconds`` gives the same observation speed-normalised: every length
 and velocity divided by the host's preferred speed, so distances are seconds of flight and a
 5 m/s UAV's encounter looks like a 1 m/s agent's (the point-mass kinematics of eq. 2 are the
@@ -24,6 +28,12 @@ import numpy as np
 HOST_SIZE = 4
 OTHER_SIZE = 7
 MAX_OTHERS = 10
+WALL_ROWS = 6  # more rows for a network shown the blocks' sides (``max_rows``)
+
+
+def max_rows(walls: bool) -> int:
+    """The most others a network sees: ``MAX_OTHERS``, and ``WALL_ROWS`` more where it is shown the blocks' sides."""
+    return MAX_OTHERS + (WALL_ROWS if walls else 0)
 
 
 def wrap(angle: np.ndarray | float) -> np.ndarray | float:
@@ -33,9 +43,9 @@ def wrap(angle: np.ndarray | float) -> np.ndarray | float:
 
 def build(
     position: np.ndarray, heading: float, goal: np.ndarray, pref_speed: float, radius: float,
-    others_p: np.ndarray, others_v: np.ndarray, others_r: np.ndarray, sensing_range: float,
+    others_p: np.ndarray, others_v: np.ndarray, others_r: np.ndarray, sensing_range: float, max_others: int = MAX_OTHERS,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """One host's (host vector, others matrix (k, 7)), k <= MAX_OTHERS."""
+    """One host's (host vector, others matrix (k, 7)), k <= `max_others`."""
     to_goal = goal - position
     angle = math.atan2(to_goal[1], to_goal[0])
     c, s = math.cos(angle), math.sin(angle)
@@ -44,7 +54,7 @@ def build(
         return host, np.zeros((0, OTHER_SIZE))
     as_float = lambda a: np.ascontiguousarray(a, dtype=float)  # noqa: E731  (one compiled signature)
     rows = _others_rows(as_float(position), as_float(others_p), as_float(others_v), as_float(others_r), float(radius), c, s,
-                        float(sensing_range), MAX_OTHERS)
+                        float(sensing_range), max_others)
     return host, rows
 
 
@@ -103,8 +113,9 @@ def in_seconds(host: np.ndarray, others: np.ndarray, pref_speed: np.ndarray | fl
 def build_batch(
     position: np.ndarray, heading: np.ndarray, goal: np.ndarray, pref_speed: np.ndarray, radius: np.ndarray,
     velocity: np.ndarray, visible: np.ndarray, sensing_range: float, static_points: np.ndarray | None = None,
+    max_others: int = MAX_OTHERS,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Vectorised over (E, N) agents: host (E, N, 4), others (E, N, MAX_OTHERS, 7), counts (E, N).
+    """Vectorised over (E, N) agents: host (E, N, 4), others (E, N, max_others, 7), counts (E, N).
 
     `visible[e, i]` says whether agent i of environment e can be seen by the others at all.
     `static_points` (E, N, R, 2) are further zero-radius, zero-velocity objects each host sees
@@ -132,7 +143,7 @@ def build_batch(
         other_r = np.concatenate([other_r, np.zeros((E, N, R))], axis=2)
     combined = radius[:, :, None] + other_r
     order = np.argsort(np.where(seen, -dist, np.inf), axis=-1, kind="stable")  # seen farthest first, unseen last
-    counts = np.minimum(seen.sum(axis=-1), MAX_OTHERS)
+    counts = np.minimum(seen.sum(axis=-1), max_others)
     c, s = np.cos(angle)[..., None], np.sin(angle)[..., None]
     take = lambda a: np.take_along_axis(a, order, axis=-1)  # noqa: E731
     px, py = take(rel[..., 0]), take(rel[..., 1])
@@ -141,9 +152,9 @@ def build_batch(
     comb, d = take(combined), take(dist)
     rows = np.stack([c * px + s * py, -s * px + c * py, c * vx + s * vy, -s * vx + c * vy, r_o, comb, d - comb], axis=-1)
     total = seen.sum(axis=-1)
-    # keep the closest MAX_OTHERS of the seen ones, still farthest first: shift so the last seen lands at count-1
-    out = np.zeros((E, N, MAX_OTHERS, OTHER_SIZE))
-    for k in range(MAX_OTHERS):
+    # keep the closest max_others of the seen ones, still farthest first: shift so the last seen lands at count-1
+    out = np.zeros((E, N, max_others, OTHER_SIZE))
+    for k in range(max_others):
         src = np.clip(total - counts + k, 0, rows.shape[2] - 1)
         valid = k < counts
         picked = np.take_along_axis(rows, src[..., None, None].repeat(OTHER_SIZE, axis=-1), axis=2)[:, :, 0, :]
