@@ -145,6 +145,8 @@ def test_bad_distill_options_are_refused_with_a_message(tmp_path):
     assert pad.returncode != 0 and "--teacher-pad -0.5" in pad.stderr and "Traceback" not in pad.stderr
     near = distill("--label-near", "-1", "--out", str(tmp_path / "w"))
     assert near.returncode != 0 and "--label-near -1" in near.stderr and "Traceback" not in near.stderr
+    walls = distill("--wall-points", "-0.5", "--out", str(tmp_path / "v"))
+    assert walls.returncode != 0 and "--wall-points -0.5" in walls.stderr and "Traceback" not in walls.stderr
 
 
 def test_a_padded_teacher_keeps_clear_as_a_wider_vehicle_would():
@@ -262,3 +264,13 @@ def test_teachers_mark_unsafe_actions_only_when_asked():
             env.step(np.full((env.E, env.N), 2), (learner, speed, heading))
         marked[mark] = count
     assert marked[False] == 0 and marked[True] > 0
+
+
+def test_a_student_shown_the_blocks_sides_is_taught_and_flies_with_them(tmp_path):
+    out = tmp_path / "distill"
+    run = distill("--wall-points", "1", "--rounds", "1", "--steps", "8", "--envs", "2", "--out", str(out))
+    assert run.returncode == 0, run.stderr
+    taught = load_policy(out / "snapshots" / "round-01.pt")
+    assert taught.wall_points == 1.0  # flown with the view it was taught on
+    with np.load(out / "labels.npz") as labels:
+        assert labels["others"].shape[1] > 10  # the rows beyond GA3C-CADRL's ten: room for the sides

@@ -11,13 +11,15 @@ import numpy as np
 import pytest
 import torch
 
-from planner.geometry import rectangle_distance
+from planner.geometry import along_boundary, rectangle_distance, wall_points
+from sim_vehicles.avoider import weights
+from sim_vehicles.avoider.drl import DrlPolicy
 from sim_vehicles.avoider.env import LEARNER, STATIC, MultiAgentEnv, sample_case
 from sim_vehicles.avoider.regime import GA3C, uav_regime
 from sim_vehicles.avoider.evaluate import evaluate_file, load_cases, run_case
 from sim_vehicles.avoider.inference import ACTIONS, NumpyPolicy, drawn
-from sim_vehicles.avoider.network import PolicyNetwork
-from sim_vehicles.avoider.observation import MAX_OTHERS, build, build_batch
+from sim_vehicles.avoider.network import PolicyNetwork, network_for
+from sim_vehicles.avoider.observation import MAX_OTHERS, build, build_batch, max_rows
 from sim_vehicles.avoider.train import TrainConfig, advantages, train
 from tests.helpers.paths import ROOT
 
@@ -310,3 +312,51 @@ def test_a_detour_remembers_the_blocks_it_has_seen_until_the_waypoint_changes():
     assert len(detour.remember(np.vstack([block, other]))) == 2  # seen twice, kept once
     detour.target(np.zeros(2), np.array([0.0, 9.0]), np.array([0.0, 9.0]), 0.1)
     assert len(detour.remember(np.zeros((0, 4)))) == 0  # a new waypoint: forgotten
+
+
+def test_a_blocks_sides_are_walked_round_its_corners_from_the_closest_point():
+    rect = np.array([0.0, 0.0, 4.0, 2.0])
+    walked = along_boundary(np.array([1.0, 0.0]), rect, 1.5)  # on the bottom side, 1 m from the corner at the origin
+    assert np.allclose(walked, [[2.5, 0.0], [0.0, 0.5]])  # anticlockwise along the bottom; clockwise round the corner, up the left
+    assert np.allclose(along_boundary(np.array([4.0, 1.0]), rect, 1.5), [[3.5, 2.0], [3.5, 0.0]])  # round both right corners
+    both = along_boundary(np.array([[1.0, 0.0], [2.0, 2.0]]), np.stack([rect, rect]), np.array([1.5, 0.5]))
+    assert np.allclose(both, [[[2.5, 0.0], [0.0, 0.5]], [[1.5, 2.0], [2.5, 2.0]]])  # the top side is walked right to left
+
+
+def test_wall_points_keep_to_the_sensing_range_and_to_blocks_in_sight():
+    rects = np.array([[0.0, 0.0, 4.0, 2.0], [20.0, 0.0, 22.0, 2.0]])  # the second is out of range
+    host = np.array([2.0, -1.0])
+    assert np.allclose(sorted(wall_points(host, rects, 1.0, 8.0).tolist()), [[1.0, 0.0], [3.0, 0.0]])
+    assert len(wall_points(host, rects, 3.0, 2.5)) == 0  # (5, 0) and (-1, 0) are beyond 2.5 m
+    assert len(wall_points(np.array([1.0, 1.0]), rects, 1.0, 8.0)) == 0  # from inside a block, no side is seen
+
+
+def test_a_policy_shown_the_blocks_sides_sees_in_flight_what_it_was_trained_on():
+    """The training environment's batch view (``env.observe`` with wall points) is the view ``DrlPolicy.observe`` builds
+    from a vehicle's observation of the same moment: the same rows, blocks' sides included."""
+    state = weights.load(ROOT / "sim_vehicles/avoider/weights/policy-uav-alone.npz") | {"wall_points": np.array([1.0], np.float32)}
+    policy = DrlPolicy(NumpyPolicy(state))
+    env = MultiAgentEnv(8, 4, np.random.default_rng(3), uav_regime())
+    sides = compared = 0
+    for _ in range(20):
+        host, others, counts = env.observe(True, None, 1.0)
+        rect_points = env.rect_points()
+        for e, i in np.ndindex(env.E, env.N):
+            observation = env._observation(e, i, rect_points)
+            h, o = policy.observe(observation, env.goal[e, i])
+            assert np.allclose(h, host[e, i]) and len(o) == counts[e, i]
+            assert np.allclose(np.sort(o, axis=0), np.sort(others[e, i, :counts[e, i]], axis=0))
+            sides += len(o) - len(observation.neighbours)
+            compared += 1
+        env.step(np.full((env.E, env.N), 2))
+    assert sides > 0 and compared == 20 * env.E * env.N  # blocks were in sight, and their sides in the view
+    plain = env.observe(True)[1]
+    assert plain.shape[2] == MAX_OTHERS and others.shape[2] == max_rows(True) > MAX_OTHERS
+
+
+def test_the_wall_points_setting_travels_with_the_weights(tmp_path):
+    net = PolicyNetwork(speed_normalised=True, decision_period=0.05, wall_points=0.5)
+    torch.save(net.state_dict(), tmp_path / "w.pt")
+    assert NumpyPolicy(weights.load(tmp_path / "w.pt")).wall_points == 0.5
+    assert float(network_for(torch.load(tmp_path / "w.pt", weights_only=True)).wall_points) == 0.5
+    assert NumpyPolicy(weights.load(ROOT / "sim_vehicles/avoider/weights/policy-uav.npz")).wall_points == 0  # older weights: none
