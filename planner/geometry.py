@@ -87,17 +87,45 @@ def along_boundary(nearest: np.ndarray, rects: np.ndarray, along: np.ndarray | f
     """The two points `along` metres either way round each rectangle's boundary from its point `nearest`
     (on that boundary, as ``nearest_on_rectangles`` gives it from outside): (..., 2, 2), the anticlockwise one
     first. `nearest` (..., 2) and `rects` (..., 4) broadcast together, and `along` against their leading axes."""
-    x0, y0, x1, y1 = (rects[..., k] for k in range(4))
+    nearest, rects = np.asarray(nearest, dtype=float), np.asarray(rects, dtype=float)
+    lead = np.broadcast_shapes(nearest.shape[:-1], rects.shape[:-1], np.shape(along))
+    flat = lambda a, width: np.ascontiguousarray(np.broadcast_to(a, lead + (width,)).reshape(-1, width))  # noqa: E731
+    walked = _along_boundary(flat(nearest, 2), flat(rects, 4), flat(np.asarray(along, dtype=float)[..., None], 1)[:, 0])
+    return walked.reshape(lead + (2, 2))
+
+
+@numba.njit(cache=True)
+def _along_boundary(nearest, rects, along):
+    """``along_boundary`` over rows, compiled."""
+    out = np.empty((nearest.shape[0], 2, 2))
+    for m in range(nearest.shape[0]):
+        out[m, 0, 0], out[m, 0, 1] = _walked(rects[m], nearest[m, 0], nearest[m, 1], along[m])
+        out[m, 1, 0], out[m, 1, 1] = _walked(rects[m], nearest[m, 0], nearest[m, 1], -along[m])
+    return out
+
+
+@numba.njit(cache=True)
+def _walked(rect, qx, qy, along):
+    """The point `along` metres anticlockwise (clockwise where negative) round `rect`'s boundary from (qx, qy) on
+    it: the boundary taken as one line from (x_min, y_min) anticlockwise, bottom, right, top, left."""
+    x0, y0, x1, y1 = rect[0], rect[1], rect[2], rect[3]
     w, h = x1 - x0, y1 - y0
-    perimeter = 2 * (w + h)
-    qx, qy = nearest[..., 0], nearest[..., 1]
-    # the boundary as one line from (x0, y0) anticlockwise: bottom, right, top, left
-    t = np.select([qy <= y0, qx >= x1, qy >= y1], [qx - x0, w + qy - y0, w + h + x1 - qx], 2 * w + h + y1 - qy)
-    walked = (t[..., None] + np.stack(np.broadcast_arrays(np.asarray(along, dtype=float), -np.asarray(along, dtype=float)), axis=-1)) % perimeter[..., None]
-    w, h, x0, y0, x1, y1 = (a[..., None] for a in (w, h, x0, y0, x1, y1))
-    x = np.select([walked < w, walked < w + h, walked < 2 * w + h], [x0 + walked, x1, x1 - (walked - w - h)], x0)
-    y = np.select([walked < w, walked < w + h, walked < 2 * w + h], [y0, y0 + walked - w, y1], y1 - (walked - 2 * w - h))
-    return np.stack([x, y], axis=-1)
+    if qy <= y0:
+        t = qx - x0
+    elif qx >= x1:
+        t = w + qy - y0
+    elif qy >= y1:
+        t = w + h + x1 - qx
+    else:
+        t = 2 * w + h + y1 - qy
+    u = (t + along) % (2 * (w + h))
+    if u < w:
+        return x0 + u, y0
+    if u < w + h:
+        return x1, y0 + u - w
+    if u < 2 * w + h:
+        return x1 - (u - w - h), y1
+    return x0, y1 - (u - 2 * w - h)
 
 
 def wall_points(point: np.ndarray, rects: np.ndarray, along: float, reach: float) -> np.ndarray:
@@ -106,11 +134,26 @@ def wall_points(point: np.ndarray, rects: np.ndarray, along: float, reach: float
     block's side runs, where its closest point alone looks the same beside a wall as beside a post."""
     if not len(rects):
         return np.zeros((0, 2))
-    nearest = nearest_on_rectangles(point, rects)
-    gap = np.hypot(nearest[:, 0] - point[0], nearest[:, 1] - point[1])
-    seen = (gap > 0) & (gap <= reach)
-    walked = along_boundary(nearest[seen], rects[seen], along).reshape(-1, 2)
-    return walked[np.hypot(walked[:, 0] - point[0], walked[:, 1] - point[1]) <= reach]
+    return _wall_points(float(point[0]), float(point[1]), np.ascontiguousarray(rects, dtype=float).reshape(-1, 4), float(along), float(reach))
+
+
+@numba.njit(cache=True)
+def _wall_points(x, y, rects, along, reach):
+    """``wall_points``, compiled (a vehicle shown the blocks' sides looks at them every decision): each rectangle's
+    closest point as ``nearest_on_rectangles`` and ``boundary_points`` take it, then ``_walked`` both ways."""
+    out = np.empty((2 * rects.shape[0], 2))
+    count = 0
+    for m in range(rects.shape[0]):
+        qx, qy = min(max(x, rects[m, 0]), rects[m, 2]), min(max(y, rects[m, 1]), rects[m, 3])
+        gap = np.hypot(qx - x, qy - y)
+        if not (gap > 0 and gap <= reach):
+            continue
+        for way in (along, -along):
+            px, py = _walked(rects[m], qx, qy, way)
+            if np.hypot(px - x, py - y) <= reach:
+                out[count, 0], out[count, 1] = px, py
+                count += 1
+    return out[:count]
 
 
 def rectangle_distance(points: np.ndarray, rects: np.ndarray) -> np.ndarray:

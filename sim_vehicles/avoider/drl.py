@@ -23,9 +23,9 @@ commits that made it in the ``.json`` beside it. The vehicles fly the UAV regime
 decisions in conflict: the geometric teacher's, then the action teacher's, ``distill --course
 --teacher geometric|actions``), and
 ``weights/policy-uav-alone`` for ``drl-raw``, taught what the whole ``drl`` avoider does
-(``distill``, last with the detour's goals in its input, ``distill --detour``, and kept off the actions
-the avoider's filter would not let stand, ``--unsafe-weight``) to fly every decision itself, and flown
-without the detour; both see speed-normalised observations and decide
+(``distill``, last with the detour's goals in its input, ``distill --detour``, kept off the actions
+the avoider's filter would not let stand, ``--unsafe-weight``, and shown each block's sides, ``--wall-points``)
+to fly every decision itself, and flown without the detour; both see speed-normalised observations and decide
 every control step. The temperature was chosen for the PPO-trained weights; the distilled ones
 keep it (drawn at 0, an earlier snapshot of the ``drl`` network collided in one of 150 4-agent
 validation cases). GA3C-CADRL's regime (0.5-1.5 m/s agents at 10 Hz, the shared test cases)
@@ -187,6 +187,8 @@ class DrlPolicy:
         self.last = "policy"  # who made the last decision: "policy" or "course"
         self.shown: np.ndarray | None = None
         observation_warm_up()  # compiled now, as the forward pass
+        if self.policy.wall_points > 0:  # and the walk round a block's sides
+            wall_points(np.zeros(2), np.array([[1.0, 1.0, 2.0, 2.0]]), 1.0, sensing_range)
 
     def decide(self, observation: Observation) -> Command:
         self._since += observation.dt
