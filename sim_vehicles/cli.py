@@ -245,6 +245,9 @@ def add_avoider_commands(p: argparse.ArgumentParser) -> None:
                            help="the network to start from (default: the regime's shipped bare policy); ignored when resuming")
     distill_p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     distill_p.add_argument("--epochs", type=int, default=3, help="passes over every label so far in each round (default 3)")
+    distill_p.add_argument("--lr", type=float, default=3e-4, help="Adam's learning rate for each round's fit (default 3e-4)")
+    distill_p.add_argument("--student-first", action="store_true",
+                           help="the student flies from the first round, for an --init that already flies well (default: the teacher flies the first)")
     distill_p.add_argument("--override-weight", type=float, default=1.0, metavar="W",
                            help="weight of the labels where the teacher's safety filter overrode its policy (default 1)")
     distill_p.add_argument("--teacher-pad", type=float, default=0.0, metavar="M",
@@ -377,6 +380,8 @@ def _distill(args: argparse.Namespace, argv: list[str]) -> int:
         raise ValueError(f"--init {init}: no such weights file")
     if min(args.rounds, args.steps, args.envs, args.threads, args.epochs) < 1:
         raise ValueError("--rounds, --steps, --envs, --threads and --epochs must be at least 1")
+    if not 0 < args.lr < 1:
+        raise ValueError(f"--lr {args.lr}: must be above 0 and below 1")
     if not args.override_weight > 0:
         raise ValueError(f"--override-weight {args.override_weight}: must be positive")
     if not 0 <= args.teacher_pad < 10:
@@ -400,7 +405,8 @@ def _distill(args: argparse.Namespace, argv: list[str]) -> int:
                         epochs=args.epochs, override_weight=args.override_weight, teacher=args.teacher, course=args.course,
                         teacher_pad=args.teacher_pad, detour=args.detour, nearness=args.nearness,
                         unsafe_weight=args.unsafe_weight, label_near=args.label_near,
-                        near_label_weight=args.near_label_weight, wall_points=args.wall_points)
+                        near_label_weight=args.near_label_weight, wall_points=args.wall_points,
+                        lr=args.lr, student_first=args.student_first)
     checkpoint = distill(out, regime, cfg, init, progress=(lambda _: None) if args.quiet else print)
     print(f"checkpoint {checkpoint}; snapshots {out / 'snapshots'}; log {out / 'log.csv'}")
     return 0

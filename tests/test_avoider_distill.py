@@ -147,6 +147,26 @@ def test_bad_distill_options_are_refused_with_a_message(tmp_path):
     assert near.returncode != 0 and "--label-near -1" in near.stderr and "Traceback" not in near.stderr
     walls = distill("--wall-points", "-0.5", "--out", str(tmp_path / "v"))
     assert walls.returncode != 0 and "--wall-points -0.5" in walls.stderr and "Traceback" not in walls.stderr
+    lr = distill("--lr", "0", "--out", str(tmp_path / "u"))
+    assert lr.returncode != 0 and "--lr 0" in lr.stderr and "Traceback" not in lr.stderr
+
+
+@pytest.mark.parametrize("student_first", [False, True])
+def test_the_first_round_is_flown_by_the_teacher_unless_the_student_flies_first(tmp_path, monkeypatch, student_first):
+    from sim_vehicles.avoider import distill as module
+    from sim_vehicles.avoider.drl import ALONE_WEIGHTS
+
+    flown_by = []
+    real = module.labelled_steps
+
+    def recording(env, teachers, student, *args, **kwargs):
+        flown_by.append("teacher" if student is None else "student")
+        return real(env, teachers, student, *args, **kwargs)
+
+    monkeypatch.setattr(module, "labelled_steps", recording)
+    cfg = module.DistillConfig(rounds=2, steps=4, envs=1, agents=(2,), student_first=student_first, lr=1e-4)
+    module.distill(tmp_path / "d", uav_regime(), cfg, ALONE_WEIGHTS.with_suffix(".pt"), progress=lambda _: None)
+    assert flown_by == ["student", "student"] if student_first else ["teacher", "student"]
 
 
 def test_a_padded_teacher_keeps_clear_as_a_wider_vehicle_would():

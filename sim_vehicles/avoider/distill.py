@@ -55,7 +55,9 @@ so (``PolicyNetwork.wall_points``), and a vehicle flying them sees the same.
 
 In the first round the teacher flies the learners (behaviour cloning); from then on the
 student flies them and the teacher only labels what it meets (DAgger, Ross, Gordon and Bagnell
-2011: the student is taught in the states its own mistakes lead to). Every round's labels are
+2011: the student is taught in the states its own mistakes lead to). An ``--init`` that already flies
+well is taught in its own states from the first round (``--student-first``): the teacher's states of a
+first round, fitted alone, pulled it back towards behaviour cloning before the later rounds could mend it. Every round's labels are
 kept and the network refitted on all of them; a checkpoint, a snapshot and a log line follow
 each round, so a stopped run loses at most one round and resumes where it stopped.
 """
@@ -101,6 +103,7 @@ class DistillConfig:
     label_near: float = 0.0  # > 0: every decision with something within this gap is labelled too (s of flight; m in GA3C's regime)
     near_label_weight: float = 1.0  # the weight of those labels' imitation term (0: they teach only the unsafe actions)
     wall_points: float = 0.0  # > 0: the student is shown the blocks' sides this many seconds of its flight round (observation)
+    student_first: bool = False  # the student flies from the first round (DAgger from the start: for an --init that flies well)
 
 
 def make_teacher(kind: str, seed: int, policy: NumpyPolicy, sensing_range: float, detour: bool = False) -> SafetyFilter:
@@ -268,7 +271,7 @@ def distill(out: Path, regime: Regime, cfg: DistillConfig, init: Path, progress=
         rng = np.random.default_rng([cfg.seed, round_])
         for agents in cfg.agents:
             env = MultiAgentEnv(cfg.envs, agents, rng, regime, course=ClearCourse(turn_round_static=False) if cfg.course else None)
-            data.append(labelled_steps(env, Teachers(env, cfg.seed + round_, cfg.teacher, cfg.teacher_pad, cfg.detour, cfg.unsafe_weight > 0), None if round_ == 0 else net.eval(), cfg.steps,
+            data.append(labelled_steps(env, Teachers(env, cfg.seed + round_, cfg.teacher, cfg.teacher_pad, cfg.detour, cfg.unsafe_weight > 0), None if round_ == 0 and not cfg.student_first else net.eval(), cfg.steps,
                                        cfg.override_weight, cfg.label_near, cfg.near_label_weight, walls))
         data = [_merge(data)]
         net.train()
