@@ -246,6 +246,10 @@ def add_avoider_commands(p: argparse.ArgumentParser) -> None:
     distill_p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     distill_p.add_argument("--epochs", type=int, default=3, help="passes over every label so far in each round (default 3)")
     distill_p.add_argument("--lr", type=float, default=3e-4, help="Adam's learning rate for each round's fit (default 3e-4)")
+    distill_p.add_argument("--safe-labels", action="store_true",
+                           help="with --unsafe-weight: a label the teacher's filter would not let stand is the nearest action it would")
+    distill_p.add_argument("--mistake-weight", type=float, default=1.0, metavar="W",
+                           help="with --unsafe-weight: weight of the labels where the student flew an action the filter would not let stand (default 1)")
     distill_p.add_argument("--student-first", action="store_true",
                            help="the student flies from the first round, for an --init that already flies well (default: the teacher flies the first)")
     distill_p.add_argument("--override-weight", type=float, default=1.0, metavar="W",
@@ -380,6 +384,10 @@ def _distill(args: argparse.Namespace, argv: list[str]) -> int:
         raise ValueError(f"--init {init}: no such weights file")
     if min(args.rounds, args.steps, args.envs, args.threads, args.epochs) < 1:
         raise ValueError("--rounds, --steps, --envs, --threads and --epochs must be at least 1")
+    if not 0 < args.mistake_weight < 100:
+        raise ValueError(f"--mistake-weight {args.mistake_weight}: must be above 0 and under 100")
+    if (args.safe_labels or args.mistake_weight != 1.0) and not args.unsafe_weight:
+        raise ValueError("--safe-labels and --mistake-weight read the teacher's unsafe marks: give --unsafe-weight too")
     if not 0 < args.lr < 1:
         raise ValueError(f"--lr {args.lr}: must be above 0 and below 1")
     if not args.override_weight > 0:
@@ -406,7 +414,8 @@ def _distill(args: argparse.Namespace, argv: list[str]) -> int:
                         teacher_pad=args.teacher_pad, detour=args.detour, nearness=args.nearness,
                         unsafe_weight=args.unsafe_weight, label_near=args.label_near,
                         near_label_weight=args.near_label_weight, wall_points=args.wall_points,
-                        lr=args.lr, student_first=args.student_first)
+                        lr=args.lr, student_first=args.student_first, safe_labels=args.safe_labels,
+                        mistake_weight=args.mistake_weight)
     checkpoint = distill(out, regime, cfg, init, progress=(lambda _: None) if args.quiet else print)
     print(f"checkpoint {checkpoint}; snapshots {out / 'snapshots'}; log {out / 'log.csv'}")
     return 0

@@ -294,3 +294,39 @@ def test_a_student_shown_the_blocks_sides_is_taught_and_flies_with_them(tmp_path
     assert taught.wall_points == 1.0  # flown with the view it was taught on
     with np.load(out / "labels.npz") as labels:
         assert labels["others"].shape[1] > 10  # the rows beyond GA3C-CADRL's ten: room for the sides
+
+
+def test_a_label_the_filter_would_not_let_stand_becomes_the_nearest_one_it_would():
+    """``--safe-labels``: a 6 degree turn rounds to straight on, and to the 15 degree turn where straight on is unsafe."""
+    heading, pref = np.zeros(1), np.array([1.0])
+    nudge = np.array([[math.cos(math.radians(6)), math.sin(math.radians(6))]])
+    straight, left = ACTIONS.index((1.0, 0.0)), ACTIONS.index((1.0, math.pi / 12))
+    assert nearest_action(nudge, heading, pref) == straight
+    allowed = np.ones((1, len(ACTIONS)), dtype=bool)
+    allowed[0, straight] = False
+    assert nearest_action(nudge, heading, pref, allowed=allowed) == left
+    assert nearest_action(nudge, heading, pref, allowed=np.zeros_like(allowed)) == straight  # none allowed: as without
+
+
+def test_safe_labels_and_mistake_weights_follow_the_unsafe_marks():
+    """With the unsafe marks, no label is an action the filter would not let stand where one it would exists, and the
+    labels where the student flew such an action carry the mistake weight (an untrained student makes many)."""
+    env = MultiAgentEnv(6, 6, np.random.default_rng(5), uav_regime())
+    teachers = Teachers(env, seed=2, mark_unsafe=True)
+    student = PolicyNetwork(speed_normalised=True, decision_period=0.05).eval()
+    data = labelled_steps(env, teachers, student, 60, safe_labels=True, mistake_weight=7.0)
+    rows = np.arange(len(data["labels"]))
+    some_safe = ~data["unsafe"].all(axis=1)
+    assert data["unsafe"].any() and not data["unsafe"][rows, data["labels"]][some_safe].any()
+    with torch.no_grad():
+        logits, _ = student(torch.as_tensor(data["host"], dtype=torch.float32), torch.as_tensor(data["others"], dtype=torch.float32),
+                            torch.as_tensor(data["counts"]))
+    mistaken = data["unsafe"][rows, logits.argmax(dim=1).numpy()]
+    assert mistaken.any() and np.array_equal(data["weights"] == 7.0, mistaken)
+
+
+def test_safe_labels_need_the_unsafe_marks(tmp_path):
+    run = distill("--safe-labels", "--out", str(tmp_path / "s"))
+    assert run.returncode != 0 and "--unsafe-weight" in run.stderr and "Traceback" not in run.stderr
+    weight = distill("--unsafe-weight", "2", "--mistake-weight", "0", "--out", str(tmp_path / "m"))
+    assert weight.returncode != 0 and "--mistake-weight 0" in weight.stderr and "Traceback" not in weight.stderr

@@ -53,6 +53,14 @@ that clears a post runs into a wall. ``--wall-points S`` shows the student each 
 boundary S seconds of its flight either way round from the closest one (``observation.max_rows``); its weights say
 so (``PolicyNetwork.wall_points``), and a vehicle flying them sees the same.
 
+A teacher's command is rounded to the nearest of the network's actions, and a small turn rounds to flying straight
+on: beside a block its course grazes, the drl avoider eases off by 6 degrees, the label said straight on, the unsafe
+marks said straight on would touch the block, and a 1 m/s student flew straight into it (validation case 88 of
+``cases --regime uav --agents 2 --count 500 --seed 9902``). ``--safe-labels`` labels the nearest action the filter would
+let stand instead. ``--mistake-weight W`` weights W times the labels where the student itself, as it flew, took an action
+the filter would not let stand: the states its own dangerous errors are made in (a 5 m/s student flew on at a wall its
+teacher turned from, taking the teacher's turn one time in seven).
+
 In the first round the teacher flies the learners (behaviour cloning); from then on the
 student flies them and the teacher only labels what it meets (DAgger, Ross, Gordon and Bagnell
 2011: the student is taught in the states its own mistakes lead to). An ``--init`` that already flies
@@ -103,6 +111,8 @@ class DistillConfig:
     label_near: float = 0.0  # > 0: every decision with something within this gap is labelled too (s of flight; m in GA3C's regime)
     near_label_weight: float = 1.0  # the weight of those labels' imitation term (0: they teach only the unsafe actions)
     wall_points: float = 0.0  # > 0: the student is shown the blocks' sides this many seconds of its flight round (observation)
+    safe_labels: bool = False  # a label the teacher's filter would not let stand is the nearest action it would (with unsafe_weight)
+    mistake_weight: float = 1.0  # weight of a label where the student, as it flew, took an action the filter would not let stand
     student_first: bool = False  # the student flies from the first round (DAgger from the start: for an --init that flies well)
 
 
@@ -199,25 +209,32 @@ def near_something(others: np.ndarray, counts: np.ndarray, gap: float) -> np.nda
 
 def labelled_steps(env: MultiAgentEnv, teachers: Teachers, student: PolicyNetwork | None, steps: int,
                    override_weight: float = 1.0, label_near: float = 0.0, near_label_weight: float = 1.0,
-                   wall_points: float = 0.0) -> dict[str, np.ndarray]:
+                   wall_points: float = 0.0, safe_labels: bool = False, mistake_weight: float = 1.0) -> dict[str, np.ndarray]:
     """`steps` of the environment: the teacher's label (and its weight: `override_weight` where the teacher's
     filter overrode its policy, else 1) for every learner's decision; the student flies (the most likely
     action) unless it is None, then the teacher does. With the environment's course the student flies behind
     it, as the ``drl`` avoider does, and only the decisions in conflict are labelled (the others are the course's).
     With `label_near` > 0, so is every decision with something within that gap (``near_something``), its label
     weighted `near_label_weight` where it is there for that alone. The student is shown the blocks' sides `wall_points`
-    seconds round (``env.MultiAgentEnv.wall_points``) where that is > 0."""
+    seconds round (``env.MultiAgentEnv.wall_points``) where that is > 0. With the teacher's unsafe marks, `safe_labels`
+    makes each label the nearest action the filter would let stand (where one would), and `mistake_weight` weights
+    the labels where the student's own action, as it flew, was one it would not."""
     normalised = bool(student.speed_normalised) if student is not None else env.regime.speed_normalised
     data = []
     for _ in range(steps):
         learner, speed, heading = teachers.commands()  # first: with a detour it names the goal the student is shown
         host, other, count = env.observe(normalised, teachers.shown if teachers.detour else None, wall_points)
         velocity = np.stack([speed * np.cos(heading), speed * np.sin(heading)], axis=-1)
+        allowed = ~teachers.unsafe.reshape(-1, len(ACTIONS)) if safe_labels and teachers.mark_unsafe else None
         label = nearest_action(velocity.reshape(-1, 2), env.heading.reshape(-1), env.speed.reshape(-1),
-                               heading.reshape(-1)).reshape(env.E, env.N)
+                               heading.reshape(-1), allowed).reshape(env.E, env.N)
+        flown = None if student is None else _most_likely(student, host, other, count)
         rest = 0.0 if env.course is not None else 0.1
         keep = teachers.conflict | (env.rng.random(learner.shape) < rest)  # the encounters, and a tenth of the rest
         weight = np.where(teachers.overridden, override_weight, 1.0)
+        if flown is not None and mistake_weight != 1.0:
+            mistaken = np.take_along_axis(teachers.unsafe, flown[..., None], axis=-1)[..., 0]
+            weight = np.where(mistaken, np.maximum(weight, mistake_weight), weight)
         if label_near > 0:
             near = near_something(other, count, label_near) & ~keep
             weight = np.where(near, near_label_weight, weight)
@@ -228,12 +245,17 @@ def labelled_steps(env: MultiAgentEnv, teachers: Teachers, student: PolicyNetwor
         if student is None:
             env.step(label, (learner, speed, heading))
             continue
-        with torch.no_grad():
-            logits, _ = student(torch.as_tensor(host.reshape(-1, 4), dtype=torch.float32),
-                                torch.as_tensor(other.reshape(-1, *other.shape[2:]), dtype=torch.float32),
-                                torch.as_tensor(count.reshape(-1)))
-        env.step(logits.argmax(dim=1).numpy().reshape(env.E, env.N), env.course_commands())  # steers nothing without a course
+        env.step(flown, env.course_commands())  # steers nothing without a course
     return _merge(data)
+
+
+def _most_likely(student: PolicyNetwork, host: np.ndarray, other: np.ndarray, count: np.ndarray) -> np.ndarray:
+    """(E, N): the student's most likely action for every agent's view (``env.observe``), as it is flown in training."""
+    with torch.no_grad():
+        logits, _ = student(torch.as_tensor(host.reshape(-1, 4), dtype=torch.float32),
+                            torch.as_tensor(other.reshape(-1, *other.shape[2:]), dtype=torch.float32),
+                            torch.as_tensor(count.reshape(-1)))
+    return logits.argmax(dim=1).numpy().reshape(host.shape[:2])
 
 
 def _merge(data: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
@@ -272,7 +294,8 @@ def distill(out: Path, regime: Regime, cfg: DistillConfig, init: Path, progress=
         for agents in cfg.agents:
             env = MultiAgentEnv(cfg.envs, agents, rng, regime, course=ClearCourse(turn_round_static=False) if cfg.course else None)
             data.append(labelled_steps(env, Teachers(env, cfg.seed + round_, cfg.teacher, cfg.teacher_pad, cfg.detour, cfg.unsafe_weight > 0), None if round_ == 0 and not cfg.student_first else net.eval(), cfg.steps,
-                                       cfg.override_weight, cfg.label_near, cfg.near_label_weight, walls))
+                                       cfg.override_weight, cfg.label_near, cfg.near_label_weight, walls, cfg.safe_labels,
+                                       cfg.mistake_weight))
         data = [_merge(data)]
         net.train()
         accuracy = warm_start(net, data[0], epochs=cfg.epochs, lr=cfg.lr, rng=rng, unsafe_weight=cfg.unsafe_weight)

@@ -27,18 +27,22 @@ def _orca(env: MultiAgentEnv, e: int):
     return sim
 
 
-def nearest_action(velocity: np.ndarray, heading: np.ndarray, pref: np.ndarray, wanted: np.ndarray | None = None) -> np.ndarray:
+def nearest_action(velocity: np.ndarray, heading: np.ndarray, pref: np.ndarray, wanted: np.ndarray | None = None,
+                   allowed: np.ndarray | None = None) -> np.ndarray:
     """(M,) indices of the actions closest to the (M, 2) target velocities. The three actions that stop have
     the same velocity; of them the one whose turn comes closest to `wanted` (the commanded heading; by default
     the target velocity's direction, or straight on for a zero one), so a vehicle that stops to turn left
-    turns left."""
+    turns left. With `allowed` (M, A), the closest of the allowed actions, where a row allows any."""
     h = heading[:, None] + ACTION_TURNS[None, :]
     candidates = np.stack([ACTION_SPEEDS[None] * pref[:, None] * np.cos(h), ACTION_SPEEDS[None] * pref[:, None] * np.sin(h)], axis=-1)
     gap = np.hypot(*(candidates - velocity[:, None, :]).transpose(2, 0, 1))
     if wanted is None:
         wanted = np.where(np.hypot(velocity[:, 0], velocity[:, 1]) > 1e-9, np.arctan2(velocity[:, 1], velocity[:, 0]), heading)
     off = np.abs((h - wanted[:, None] + np.pi) % (2 * np.pi) - np.pi)
-    return np.argmin(gap + 1e-6 * off, axis=1)  # the turn only breaks ties: gaps differ by far more than a micro-radian
+    cost = gap + 1e-6 * off  # the turn only breaks ties: gaps differ by far more than a micro-radian
+    if allowed is not None:
+        cost = np.where(allowed | ~allowed.any(axis=1, keepdims=True), cost, np.inf)
+    return np.argmin(cost, axis=1)
 
 
 def demonstrations(envs: int, agents: int, steps: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
