@@ -297,6 +297,8 @@ def add_avoider_commands(p: argparse.ArgumentParser) -> None:
                         help="the learned policy's weights for drl and drl-raw: a weights file or a training checkpoint.pt "
                              "(default: the shipped ones)")
     eval_p.add_argument("--jobs", type=int, default=1, help="processes to share the cases (default 1)")
+    eval_p.add_argument("--draw-seed", type=int, default=0, metavar="S",
+                        help="seed the agents' random draws differently: another draw of the same policies on the same cases (default 0)")
     eval_p.add_argument("--regime", default="uav", choices=("uav", "ga3c"),
                         help="whose shipped weights drl and drl-raw fly without --weights: the UAV regime's (the vehicles', default) "
                              "or GA3C-CADRL's (for its test cases)")
@@ -432,10 +434,13 @@ def _flown_as(args: argparse.Namespace) -> tuple[float, float]:
 def _evaluate(args: argparse.Namespace, argv: list[str]) -> int:
     from sim_vehicles.avoider.evaluate import evaluate_file, format_metrics
 
+    if args.draw_seed < 0:
+        raise ValueError(f"--draw-seed {args.draw_seed}: must be at least 0")
     period, sensing_range = _flown_as(args)
     dt = args.dt if args.dt is not None else period
     metrics = evaluate_file(args.cases, args.policy, dt, args.limit, args.baselines, weights=args.weights,
-                            sensing_range=sensing_range, progress=not args.quiet, jobs=max(args.jobs, 1), regime=args.regime)
+                            sensing_range=sensing_range, progress=not args.quiet, jobs=max(args.jobs, 1), regime=args.regime,
+                            draw_seed=args.draw_seed)
     print(__import__("json").dumps(metrics) if args.json else format_metrics(metrics))
     return 0
 

@@ -54,6 +54,24 @@ def test_avoider_eval_flies_the_sensing_range_of_a_scenario(tmp_path, write_scen
     assert json.loads(result.stdout)["sensing_range"] == 20.0 and result.stderr == ""
 
 
+def test_avoider_eval_draws_again_with_another_draw_seed(tmp_path):
+    """``--draw-seed``: the same cases flown with other random draws of the policy; 0 is the default's."""
+    from sim_vehicles.avoider.evaluate import run_case
+    import numpy as np
+
+    case = np.array([[0.0, 0.0, 12.0, 0.0, 1.0, 0.5], [12.0, 0.0, 0.0, 0.0, 1.0, 0.5]])
+    default = run_case(case, "drl-raw", 0.05)
+    zero, other = (run_case(case, "drl-raw", 0.05, draw_seed=seed) for seed in (0, 1))
+    assert default["extra"] == zero["extra"] and other["extra"] != zero["extra"]
+    cases = tmp_path / "cases.json"
+    cases.write_text(json.dumps({"cases": [case.tolist()]}))
+    flown = run("-m", "sim_vehicles", "avoider", "eval", "--cases", str(cases), "--policy", "drl-raw", "--baselines", "",
+                "--draw-seed", "1", "--json", "--quiet")
+    assert flown.returncode == 0 and json.loads(flown.stdout)["draw_seed"] == 1, flown.stderr
+    bad = run("-m", "sim_vehicles", "avoider", "eval", "--cases", str(cases), "--draw-seed", "-1")
+    assert bad.returncode != 0 and "--draw-seed -1" in bad.stderr and "Traceback" not in bad.stderr
+
+
 def test_the_report_is_strict_json(tmp_path):
     from gcs.report import write_report
 

@@ -94,18 +94,23 @@ def load_network(name: str, weights: str | Path | None = None, regime: str = "ua
     return load_policy(Path(weights) if weights else weights_for(course=name == "drl", regime=regime))
 
 
-def _avoiders(name: str, n: int, network: "NumpyPolicy | None", sensing_range: float) -> list:
-    """One avoider per agent, seeded by its index, as a vehicle of that sensing range builds it."""
+DRAW_SEED_STRIDE = 1000  # agent i of draw seed S is seeded S * DRAW_SEED_STRIDE + i (a case has fewer agents)
+
+
+def _avoiders(name: str, n: int, network: "NumpyPolicy | None", sensing_range: float, draw_seed: int = 0) -> list:
+    """One avoider per agent, seeded by its index (and `draw_seed`: another draw of the same policies), as a vehicle
+    of that sensing range builds it."""
     if name in ("drl", "drl-raw") and network is None:
         network = load_network(name)
-    return [make_avoider(name, AvoiderSettings(sensing_range, seed=i), network) for i in range(n)]
+    return [make_avoider(name, AvoiderSettings(sensing_range, seed=draw_seed * DRAW_SEED_STRIDE + i), network) for i in range(n)]
 
 
 def run_case(case: Case | np.ndarray, policy: str, dt: float, network: "NumpyPolicy | None" = None,
-             sensing_range: float = SENSING_RANGE) -> dict:
+             sensing_range: float = SENSING_RANGE, draw_seed: int = 0) -> dict:
     """Simulate one case (a ``Case`` or case-file rows); returns its outcome, each agent's arrival time and
     the decision time. `network` is the learned policy's network for drl and drl-raw (default: their
-    shipped weights); each agent senses the others, and the rectangles' closest points, within `sensing_range`."""
+    shipped weights); each agent senses the others, and the rectangles' closest points, within `sensing_range`;
+    `draw_seed` seeds the agents' random draws (the learned policy's softmax) differently."""
     case = as_case(case)
     n = len(case.start)
     position, goal, speed, radius, rects = case.start.copy(), case.goal.copy(), case.speed, case.radius, case.rects
@@ -117,7 +122,7 @@ def run_case(case: Case | np.ndarray, policy: str, dt: float, network: "NumpyPol
     arrived = np.where(case.kind == STATIC, 0.0, np.nan)
     decision, decisions = 0.0, 0
     orca = _orca_sim(case, dt, sensing_range) if policy == "orca" else None
-    avoiders = None if orca is not None else _avoiders(policy, n, network, sensing_range)
+    avoiders = None if orca is not None else _avoiders(policy, n, network, sensing_range, draw_seed)
     t = 0.0
     outcome = "stuck"
     filters = [a for i, a in enumerate(avoiders or []) if hasattr(a, "override_rate") and learner[i]]
@@ -215,12 +220,12 @@ def _orca_step(sim, position: np.ndarray, goal: np.ndarray, speed: np.ndarray, d
 
 
 def evaluate(cases: list[Case | np.ndarray], policy: str, dt: float, network: "NumpyPolicy | None" = None,
-             sensing_range: float = SENSING_RANGE, progress: bool = False, jobs: int = 1) -> dict:
+             sensing_range: float = SENSING_RANGE, progress: bool = False, jobs: int = 1, draw_seed: int = 0) -> dict:
     """`policy` on every case; `jobs` processes share the cases (each case is simulated on its own, so the
-    results are the same)."""
+    results are the same); `draw_seed` as ``run_case``."""
     from tqdm import tqdm
 
-    one = functools.partial(run_case, policy=policy, dt=dt, network=network, sensing_range=sensing_range)
+    one = functools.partial(run_case, policy=policy, dt=dt, network=network, sensing_range=sensing_range, draw_seed=draw_seed)
     with ProcessPoolExecutor(jobs) if jobs > 1 else contextlib.nullcontext() as pool:
         simulated = pool.map(one, cases, chunksize=4) if pool is not None else map(one, cases)
         results = list(tqdm(simulated, total=len(cases), desc=f"{policy:>8}", unit="case", disable=not progress))
@@ -257,16 +262,16 @@ def extra_time_percentiles(runs: list[dict]) -> dict[str, dict[str, float | None
 
 def evaluate_file(path: str | Path, policy: str, dt: float, limit: int | None = None, baselines: tuple[str, ...] = ("orca", "straight"),
                   per_case: bool = False, weights: str | Path | None = None, sensing_range: float = SENSING_RANGE,
-                  progress: bool = False, jobs: int = 1, regime: str = "uav") -> dict:
+                  progress: bool = False, jobs: int = 1, regime: str = "uav", draw_seed: int = 0) -> dict:
     """Evaluate `policy` and the baselines on a case file; `per_case` keeps every case's outcome and
     extra times; `weights` are the learned policy's for drl and drl-raw (default: the shipped ones of each);
-    `progress` shows a bar per policy on stderr."""
+    `progress` shows a bar per policy on stderr; `draw_seed` as ``run_case``."""
     cases = load_cases(path)[:limit]
     names = [policy] + [b for b in baselines if b != policy]
     if "orca" in names:
         _require_pyrvo()
     networks = {name: load_network(name, weights, regime) for name in names if name in ("drl", "drl-raw")}
-    runs = [evaluate(cases, name, dt, networks.get(name), sensing_range, progress, jobs) for name in names]
+    runs = [evaluate(cases, name, dt, networks.get(name), sensing_range, progress, jobs, draw_seed) for name in names]
     extra = extra_time_percentiles(runs)
     summary = []
     for r in runs:
@@ -276,7 +281,7 @@ def evaluate_file(path: str | Path, policy: str, dt: float, limit: int | None = 
                                     for c in r["results"]]
         summary.append(keep)
     return {"file": str(path), "dt": dt, "sensing_range": sensing_range, "weights": str(weights) if weights else f"shipped ({regime})",
-            "policies": summary}
+            "draw_seed": draw_seed, "policies": summary}
 
 
 def _require_pyrvo() -> None:
