@@ -166,7 +166,7 @@ def test_the_first_round_is_flown_by_the_teacher_unless_the_student_flies_first(
     monkeypatch.setattr(module, "labelled_steps", recording)
     cfg = module.DistillConfig(rounds=2, steps=4, envs=1, agents=(2,), student_first=student_first, lr=1e-4)
     module.distill(tmp_path / "d", uav_regime(), cfg, ALONE_WEIGHTS.with_suffix(".pt"), progress=lambda _: None)
-    assert flown_by == ["student", "student"] if student_first else ["teacher", "student"]
+    assert flown_by == (["student", "student"] if student_first else ["teacher", "student"])
 
 
 def test_a_padded_teacher_keeps_clear_as_a_wider_vehicle_would():
