@@ -249,7 +249,7 @@ def add_avoider_commands(p: argparse.ArgumentParser) -> None:
     distill_p.add_argument("--safe-labels", action="store_true",
                            help="with --unsafe-weight: a label the teacher's filter would not let stand is the nearest action it would")
     distill_p.add_argument("--mistake-weight", type=float, default=1.0, metavar="W",
-                           help="with --unsafe-weight: weight of the labels where the student flew an action the filter would not let stand (default 1)")
+                           help="with --unsafe-weight: the labels where the student flew an action the filter would not let stand weigh at least W (default 1)")
     distill_p.add_argument("--student-first", action="store_true",
                            help="the student flies from the first round, for an --init that already flies well (default: the teacher flies the first)")
     distill_p.add_argument("--override-weight", type=float, default=1.0, metavar="W",
@@ -386,8 +386,8 @@ def _distill(args: argparse.Namespace, argv: list[str]) -> int:
         raise ValueError(f"--init {init}: no such weights file")
     if min(args.rounds, args.steps, args.envs, args.threads, args.epochs) < 1:
         raise ValueError("--rounds, --steps, --envs, --threads and --epochs must be at least 1")
-    if not 0 < args.mistake_weight < 100:
-        raise ValueError(f"--mistake-weight {args.mistake_weight}: must be above 0 and under 100")
+    if not 1 <= args.mistake_weight < 100:
+        raise ValueError(f"--mistake-weight {args.mistake_weight}: must be at least 1 (such a label weighs at least W) and under 100")
     if (args.safe_labels or args.mistake_weight != 1.0) and not args.unsafe_weight:
         raise ValueError("--safe-labels and --mistake-weight read the teacher's unsafe marks: give --unsafe-weight too")
     if not 0 < args.lr < 1:

@@ -330,3 +330,5 @@ def test_safe_labels_need_the_unsafe_marks(tmp_path):
     assert run.returncode != 0 and "--unsafe-weight" in run.stderr and "Traceback" not in run.stderr
     weight = distill("--unsafe-weight", "2", "--mistake-weight", "0", "--out", str(tmp_path / "m"))
     assert weight.returncode != 0 and "--mistake-weight 0" in weight.stderr and "Traceback" not in weight.stderr
+    lighter = distill("--unsafe-weight", "2", "--mistake-weight", "0.5", "--out", str(tmp_path / "l"))  # would weigh nothing less
+    assert lighter.returncode != 0 and "--mistake-weight 0.5" in lighter.stderr and "Traceback" not in lighter.stderr

@@ -57,8 +57,8 @@ A teacher's command is rounded to the nearest of the network's actions, and a sm
 on: beside a block its course grazes, the drl avoider eases off by 6 degrees, the label said straight on, the unsafe
 marks said straight on would touch the block, and a 1 m/s student flew straight into it (validation case 88 of
 ``cases --regime uav --agents 2 --count 500 --seed 9902``). ``--safe-labels`` labels the nearest action the filter would
-let stand instead. ``--mistake-weight W`` weights W times the labels where the student itself, as it flew, took an action
-the filter would not let stand: the states its own dangerous errors are made in (a 5 m/s student flew on at a wall its
+let stand instead. ``--mistake-weight W`` weights at least W the labels where the student itself, as it flew, took an action
+the filter would not let stand (an override's weight, if higher, stays): the states its own dangerous errors are made in (a 5 m/s student flew on at a wall its
 teacher turned from, taking the teacher's turn one time in seven).
 
 In the first round the teacher flies the learners (behaviour cloning); from then on the
@@ -112,7 +112,7 @@ class DistillConfig:
     near_label_weight: float = 1.0  # the weight of those labels' imitation term (0: they teach only the unsafe actions)
     wall_points: float = 0.0  # > 0: the student is shown the blocks' sides this many seconds of its flight round (observation)
     safe_labels: bool = False  # a label the teacher's filter would not let stand is the nearest action it would (with unsafe_weight)
-    mistake_weight: float = 1.0  # weight of a label where the student, as it flew, took an action the filter would not let stand
+    mistake_weight: float = 1.0  # least weight of a label where the student, as it flew, took an action the filter would not let stand
     student_first: bool = False  # the student flies from the first round (DAgger from the start: for an --init that flies well)
 
 
@@ -217,8 +217,8 @@ def labelled_steps(env: MultiAgentEnv, teachers: Teachers, student: PolicyNetwor
     With `label_near` > 0, so is every decision with something within that gap (``near_something``), its label
     weighted `near_label_weight` where it is there for that alone. The student is shown the blocks' sides `wall_points`
     seconds round (``env.MultiAgentEnv.wall_points``) where that is > 0. With the teacher's unsafe marks, `safe_labels`
-    makes each label the nearest action the filter would let stand (where one would), and `mistake_weight` weights
-    the labels where the student's own action, as it flew, was one it would not."""
+    makes each label the nearest action the filter would let stand (where one would), and the labels where the student's
+    own action, as it flew, was one it would not weigh at least `mistake_weight`."""
     normalised = bool(student.speed_normalised) if student is not None else env.regime.speed_normalised
     data = []
     for _ in range(steps):
@@ -293,9 +293,11 @@ def distill(out: Path, regime: Regime, cfg: DistillConfig, init: Path, progress=
         rng = np.random.default_rng([cfg.seed, round_])
         for agents in cfg.agents:
             env = MultiAgentEnv(cfg.envs, agents, rng, regime, course=ClearCourse(turn_round_static=False) if cfg.course else None)
-            data.append(labelled_steps(env, Teachers(env, cfg.seed + round_, cfg.teacher, cfg.teacher_pad, cfg.detour, cfg.unsafe_weight > 0), None if round_ == 0 and not cfg.student_first else net.eval(), cfg.steps,
-                                       cfg.override_weight, cfg.label_near, cfg.near_label_weight, walls, cfg.safe_labels,
-                                       cfg.mistake_weight))
+            teachers = Teachers(env, cfg.seed + round_, cfg.teacher, cfg.teacher_pad, cfg.detour, cfg.unsafe_weight > 0)
+            student = None if round_ == 0 and not cfg.student_first else net.eval()
+            data.append(labelled_steps(env, teachers, student, cfg.steps, override_weight=cfg.override_weight,
+                                       label_near=cfg.label_near, near_label_weight=cfg.near_label_weight, wall_points=walls,
+                                       safe_labels=cfg.safe_labels, mistake_weight=cfg.mistake_weight))
         data = [_merge(data)]
         net.train()
         accuracy = warm_start(net, data[0], epochs=cfg.epochs, lr=cfg.lr, rng=rng, unsafe_weight=cfg.unsafe_weight)
