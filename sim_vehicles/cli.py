@@ -276,6 +276,10 @@ def add_avoider_commands(p: argparse.ArgumentParser) -> None:
     distill_p.add_argument("--nearness", type=float, default=0.0, metavar="S",
                            help="the student also reads exp(-gap / S) of each other it senses, gaps in seconds of flight, its "
                                 "weights for it starting at zero (default 0: as --init reads them)")
+    distill_p.add_argument("--hidden", type=int, default=0, metavar="H",
+                           help="grow the network's LSTM to H units, deciding as --init did until trained (default 0: as --init)")
+    distill_p.add_argument("--width", type=int, default=0, metavar="W",
+                           help="grow its two fully connected layers to W units each, the same way (default 0: as --init)")
     distill_p.add_argument("--course", action="store_true",
                            help="the student flies behind the drl avoider's course and learns only the decisions in conflict "
                                 "(the network of drl; --init defaults to its shipped weights)")
@@ -406,6 +410,8 @@ def _distill(args: argparse.Namespace, argv: list[str]) -> int:
         raise ValueError(f"--wall-points {args.wall_points}: must be at least 0 s (0: none) and at most 5 s")
     if not 0 <= args.nearness <= 5:
         raise ValueError(f"--nearness {args.nearness}: must be at least 0 s (0: none) and at most 5 s")
+    if not (0 <= args.hidden <= 512 and 0 <= args.width <= 2048):
+        raise ValueError(f"--hidden {args.hidden} / --width {args.width}: must be at most 512 / 2048 (0: as --init)")
     if args.detour and args.course:
         raise ValueError("--detour and --course: the network behind the course is taught without the detour (the course steers to the goal)")
     out = Path(args.out)
@@ -417,7 +423,7 @@ def _distill(args: argparse.Namespace, argv: list[str]) -> int:
                         unsafe_weight=args.unsafe_weight, label_near=args.label_near,
                         near_label_weight=args.near_label_weight, wall_points=args.wall_points,
                         lr=args.lr, student_first=args.student_first, safe_labels=args.safe_labels,
-                        mistake_weight=args.mistake_weight)
+                        mistake_weight=args.mistake_weight, hidden=args.hidden, width=args.width)
     checkpoint = distill(out, regime, cfg, init, progress=(lambda _: None) if args.quiet else print)
     print(f"checkpoint {checkpoint}; snapshots {out / 'snapshots'}; log {out / 'log.csv'}")
     return 0

@@ -10,8 +10,8 @@ import torch
 
 from sim_vehicles.avoider.drl import ALONE_WEIGHTS, GA3C_ALONE_WEIGHTS, GA3C_WEIGHTS, WEIGHTS, load_policy
 from sim_vehicles.avoider.evaluate import evaluate, load_cases
-from sim_vehicles.avoider.inference import stored_setting
-from sim_vehicles.avoider.network import PolicyNetwork, load_parameters, network_for
+from sim_vehicles.avoider.inference import NumpyPolicy, stored_setting
+from sim_vehicles.avoider.network import PolicyNetwork, grown, load_parameters, network_for, sizes
 from tests.helpers.paths import ROOT
 
 CASES = ROOT / "tests" / "data" / "two_agent_cases.json"  # 20 cases of our own generator (env.sample_case, seed 123)
@@ -115,3 +115,32 @@ def test_the_onboard_pass_is_compiled_when_the_policy_is_loaded():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert int(out.stdout.split()[-1]) >= 1
+
+
+def test_a_grown_network_decides_exactly_as_the_one_it_grew_from_on_board_and_in_torch():
+    state = torch.load(ALONE_WEIGHTS.with_suffix(".pt"), weights_only=True)
+    small = network_for(state)
+    big = network_for(grown(state, hidden=96, width=320))
+    assert sizes(big.state_dict()) == (96, 320) != sizes(state)
+    torch.manual_seed(3)
+    host, others, counts = torch.randn(64, 4), 4 * torch.randn(64, 9, 7), torch.randint(0, 10, (64,))
+    (small_logits, small_value), (big_logits, big_value) = small(host, others, counts), big(host, others, counts)
+    assert torch.allclose(small_logits, big_logits, atol=1e-4) and torch.allclose(small_value, big_value, atol=1e-4)
+    onboard = NumpyPolicy({k: v.numpy() for k, v in big.state_dict().items()})
+    n = int(counts[0])
+    assert np.allclose(onboard.logits(host[0].numpy(), others[0, :n].numpy()), big_logits[0].detach().numpy(), atol=1e-4)
+
+
+def test_the_new_units_of_a_grown_network_learn():
+    state = torch.load(ALONE_WEIGHTS.with_suffix(".pt"), weights_only=True)
+    big = network_for(grown(state, hidden=96, width=320))
+    logits, _ = big(torch.randn(8, 4), torch.randn(8, 3, 7), torch.full((8,), 3))
+    torch.nn.functional.cross_entropy(logits, torch.zeros(8, dtype=torch.long)).backward()
+    assert big.policy.weight.grad[:, 256:].abs().sum() > 0  # the heads' new columns get a gradient: they start at zero, not stay there
+    assert big.body[0].weight.grad[:256, 64:96].abs().sum() > 0  # and so do the columns the old features read the new LSTM units by
+
+
+def test_a_network_is_only_grown_never_cut():
+    state = torch.load(ALONE_WEIGHTS.with_suffix(".pt"), weights_only=True)
+    with pytest.raises(ValueError, match="only larger"):
+        grown(state, hidden=32, width=256)

@@ -86,7 +86,7 @@ from sim_vehicles.avoider.drl import load_policy, make_drl, weights_for
 from sim_vehicles.avoider.env import LEARNER, MultiAgentEnv
 from sim_vehicles.avoider.imitation import nearest_action, warm_start
 from sim_vehicles.avoider.inference import ACTION_SPEEDS, ACTION_TURNS, ACTIONS, GAP, NumpyPolicy, stored_setting
-from sim_vehicles.avoider.network import PolicyNetwork, load_checkpoint, load_parameters
+from sim_vehicles.avoider.network import PolicyNetwork, load_checkpoint, load_parameters, sizes
 from sim_vehicles.avoider.regime import Regime
 from sim_vehicles.avoider.safety import SafetyFilter
 
@@ -114,6 +114,8 @@ class DistillConfig:
     safe_labels: bool = False  # a label the teacher's filter would not let stand is the nearest action it would (with unsafe_weight)
     mistake_weight: float = 1.0  # least weight of a label where the student, as it flew, took an action the filter would not let stand
     student_first: bool = False  # the student flies from the first round (DAgger from the start: for an --init that flies well)
+    hidden: int = 0  # > 0: the student's LSTM grown to this many units (network.grown); 0: as the --init's
+    width: int = 0  # > 0: its fully connected layers grown to this width; 0: as the --init's
 
 
 def make_teacher(kind: str, seed: int, policy: NumpyPolicy, sensing_range: float, detour: bool = False) -> SafetyFilter:
@@ -278,8 +280,11 @@ def distill(out: Path, regime: Regime, cfg: DistillConfig, init: Path, progress=
     initial = torch.load(init, map_location="cpu", weights_only=True)
     nearness = cfg.nearness or stored_setting(initial, "nearness")  # kept from weights that read it
     walls = cfg.wall_points or stored_setting(initial, "wall_points")  # and from weights shown the blocks' sides
+    hidden, width = sizes(initial)
+    if cfg.hidden < 0 or cfg.width < 0 or 0 < cfg.hidden < hidden or 0 < cfg.width < width:
+        raise ValueError(f"--hidden {cfg.hidden} / --width {cfg.width}: the network can only grow from --init's {hidden} / {width}")
     net = PolicyNetwork(speed_normalised=regime.speed_normalised, decision_period=regime.decision_period, detour=cfg.detour,
-                        nearness=nearness, wall_points=walls)
+                        nearness=nearness, wall_points=walls, hidden=cfg.hidden or hidden, width=cfg.width or width)
     load_parameters(net, initial)
     done, data = 0, []
     if checkpoint.exists():

@@ -53,7 +53,7 @@ class NumpyPolicy:
         get = lambda k: np.asarray(state[k], dtype=np.float32)  # noqa: E731  (torch trains in float32 too)
         # PyTorch's gate order is input, forget, cell, output; reordered to input, forget, output,
         # cell so that one sigmoid covers the first three quarters
-        H = HIDDEN
+        H = get("lstm.weight_hh_l0").shape[1]  # HIDDEN, or a grown network's (network.grown)
         order = np.r_[0:2 * H, 3 * H:4 * H, 2 * H:3 * H]
         self.w_ih, self.w_hh = get("lstm.weight_ih_l0")[order], get("lstm.weight_hh_l0")[order]
         self.b = (get("lstm.bias_ih_l0") + get("lstm.bias_hh_l0"))[order]

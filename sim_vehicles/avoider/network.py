@@ -28,17 +28,18 @@ from sim_vehicles.avoider.observation import HOST_SIZE, OTHER_SIZE
 class PolicyNetwork(nn.Module):
     def __init__(self, actions: int = len(ACTIONS), speed_normalised: bool = False,
                  decision_period: float = SETTINGS["decision_period"], detour: bool = False, nearness: float = 0.0,
-                 wall_points: float = 0.0) -> None:
+                 wall_points: float = 0.0, hidden: int = HIDDEN, width: int = WIDTH) -> None:
         super().__init__()
+        self.hidden, self.width = hidden, width
         self.register_buffer("speed_normalised", torch.tensor([float(speed_normalised)]))
         self.register_buffer("decision_period", torch.tensor([float(decision_period)]))
         self.register_buffer("detour", torch.tensor([float(detour)]))
         self.register_buffer("nearness", torch.tensor([float(nearness)]))
         self.register_buffer("wall_points", torch.tensor([float(wall_points)]))
-        self.lstm = nn.LSTM(OTHER_SIZE + (nearness > 0), HIDDEN, batch_first=True)
-        self.body = nn.Sequential(nn.Linear(HIDDEN + HOST_SIZE, WIDTH), nn.ReLU(), nn.Linear(WIDTH, WIDTH), nn.ReLU())
-        self.policy = nn.Linear(WIDTH, actions)
-        self.value = nn.Linear(WIDTH, 1)
+        self.lstm = nn.LSTM(OTHER_SIZE + (nearness > 0), hidden, batch_first=True)
+        self.body = nn.Sequential(nn.Linear(hidden + HOST_SIZE, width), nn.ReLU(), nn.Linear(width, width), nn.ReLU())
+        self.policy = nn.Linear(width, actions)
+        self.value = nn.Linear(width, 1)
 
     def forward(self, host: torch.Tensor, others: torch.Tensor, counts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """host (B, 4), others (B, K, 7) right-padded, counts (B,) -> (logits (B, A), value (B,))."""
@@ -48,7 +49,7 @@ class PolicyNetwork(nn.Module):
         if near is not None:  # inference.nearness: an input of its own, unscaled
             others = torch.cat([others, near], dim=-1)
         batch = host.shape[0]
-        summary = torch.zeros(batch, HIDDEN)
+        summary = torch.zeros(batch, self.hidden)
         if others.shape[1] > 0 and bool((counts > 0).any()):
             outputs, _ = self.lstm(others)
             index = (counts.clamp(min=1) - 1).long()
@@ -67,10 +68,56 @@ def load_checkpoint(net: PolicyNetwork, state: dict) -> None:
 def network_for(state: dict) -> PolicyNetwork:
     """A network shaped and set as `state` (weights or a checkpoint's network) says, its parameters loaded."""
     setting = functools.partial(stored_setting, state)
+    hidden, width = sizes(state)
     net = PolicyNetwork(speed_normalised=setting("speed_normalised") > 0.5, decision_period=setting("decision_period"),
-                        detour=setting("detour") > 0.5, nearness=setting("nearness"), wall_points=setting("wall_points"))
+                        detour=setting("detour") > 0.5, nearness=setting("nearness"), wall_points=setting("wall_points"),
+                        hidden=hidden, width=width)
     load_checkpoint(net, state)
     return net
+
+
+def sizes(state: dict) -> tuple[int, int]:
+    """(LSTM hidden size, fully connected width) of the network whose parameters `state` holds."""
+    return int(state["lstm.weight_hh_l0"].shape[1]), int(state["body.0.weight"].shape[0])
+
+
+def grown(state: dict, hidden: int, width: int, seed: int = 0) -> dict:
+    """`state`'s parameters in a network with a larger LSTM (`hidden`) and wider layers (`width`) that decides exactly
+    as it did (function-preserving widening, as Net2Net: Chen, Goodfellow and Shlens 2016). The new units start at
+    PyTorch's own initial values, but nothing they compute reaches the old units or the outputs yet: the columns that
+    read them are zero. Training then finds a use for them."""
+    old_hidden, old_width = sizes(state)
+    if hidden < old_hidden or width < old_width:
+        raise ValueError(f"cannot grow a network of LSTM {old_hidden} and width {old_width} to {hidden} and {width}: only larger")
+    torch.manual_seed(seed)
+    fresh = PolicyNetwork(actions=state["policy.weight"].shape[0], nearness=1.0 if state["lstm.weight_ih_l0"].shape[1] > OTHER_SIZE else 0.0,
+                          hidden=hidden, width=width).state_dict()
+    out = {k: v for k, v in state.items() if k not in fresh or k in SETTINGS}
+    H, h, W = hidden, old_hidden, old_width
+    for name in ("lstm.weight_ih_l0", "lstm.weight_hh_l0", "lstm.bias_ih_l0", "lstm.bias_hh_l0"):
+        new = fresh[name].clone()
+        for b in range(4):  # PyTorch's four gates, each a block of rows: the old units' rows first in each
+            rows = slice(b * H, b * H + h)
+            if name == "lstm.weight_hh_l0":
+                new[rows] = 0.0  # the old units do not read the new ones
+                new[rows, :h] = state[name][b * h:(b + 1) * h]
+            else:
+                new[rows] = state[name][b * h:(b + 1) * h]
+        out[name] = new
+    body0 = fresh["body.0.weight"].clone()
+    body0[:W] = 0.0
+    body0[:W, :h], body0[:W, H:] = state["body.0.weight"][:, :h], state["body.0.weight"][:, h:]  # the host's columns move
+    out["body.0.weight"] = body0
+    out["body.0.bias"] = torch.cat([state["body.0.bias"], fresh["body.0.bias"][W:]])
+    body2 = fresh["body.2.weight"].clone()
+    body2[:W, :W], body2[:W, W:] = state["body.2.weight"], 0.0
+    out["body.2.weight"] = body2
+    out["body.2.bias"] = torch.cat([state["body.2.bias"], fresh["body.2.bias"][W:]])
+    for head in ("policy", "value"):
+        weight = torch.zeros_like(fresh[f"{head}.weight"])
+        weight[:, :W] = state[f"{head}.weight"]
+        out[f"{head}.weight"], out[f"{head}.bias"] = weight, state[f"{head}.bias"].clone()
+    return out
 
 
 def load_parameters(net: PolicyNetwork, state: dict) -> None:
@@ -78,6 +125,8 @@ def load_parameters(net: PolicyNetwork, state: dict) -> None:
     start a run of another). Weights that do not read the nearness input start a network that does with
     that input's weights zero: the same decisions until it learns to use it."""
     learned = {k: v for k, v in state.items() if k not in SETTINGS}
+    if "lstm.weight_hh_l0" in learned and "body.0.weight" in learned and sizes(learned) != (net.hidden, net.width):
+        learned = grown(learned, net.hidden, net.width)  # a larger network, deciding as the smaller did
     key, width = "lstm.weight_ih_l0", net.lstm.input_size
     if key in learned and learned[key].shape[1] != width:
         if learned[key].shape[1] != OTHER_SIZE or width != OTHER_SIZE + 1:
