@@ -332,3 +332,16 @@ def test_safe_labels_need_the_unsafe_marks(tmp_path):
     assert weight.returncode != 0 and "--mistake-weight 0" in weight.stderr and "Traceback" not in weight.stderr
     lighter = distill("--unsafe-weight", "2", "--mistake-weight", "0.5", "--out", str(tmp_path / "l"))  # would weigh nothing less
     assert lighter.returncode != 0 and "--mistake-weight 0.5" in lighter.stderr and "Traceback" not in lighter.stderr
+
+
+def test_a_grown_student_is_taught_resumed_and_flown_at_its_size(tmp_path):
+    out = tmp_path / "distill"
+    run = distill("--hidden", "80", "--width", "288", "--rounds", "1", "--steps", "8", "--envs", "2", "--out", str(out))
+    assert run.returncode == 0, run.stderr
+    again = distill("--rounds", "2", "--steps", "8", "--envs", "2", "--out", str(out))  # resumes at its grown size
+    assert again.returncode == 0, again.stderr
+    taught = load_policy(out / "snapshots" / "round-02.pt")
+    assert taught.w_hh.shape == (4 * 80, 80) and taught.layers[1][0].shape == (288, 288)
+    assert taught.logits(np.array([10.0, 0.1, 1.0, 0.12]), np.zeros((2, 7))).shape == (len(ACTIONS),)
+    smaller = distill("--hidden", "32", "--rounds", "1", "--out", str(tmp_path / "s"))
+    assert smaller.returncode != 0 and "can only grow" in smaller.stderr and "Traceback" not in smaller.stderr

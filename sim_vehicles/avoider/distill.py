@@ -283,12 +283,13 @@ def distill(out: Path, regime: Regime, cfg: DistillConfig, init: Path, progress=
     hidden, width = sizes(initial)
     if cfg.hidden < 0 or cfg.width < 0 or 0 < cfg.hidden < hidden or 0 < cfg.width < width:
         raise ValueError(f"--hidden {cfg.hidden} / --width {cfg.width}: the network can only grow from --init's {hidden} / {width}")
+    state = torch.load(checkpoint, weights_only=True) if checkpoint.exists() else None  # tensors and plain data only, never code
+    hidden, width = sizes(state["net"]) if state else (cfg.hidden or hidden, cfg.width or width)  # a run resumes at its size
     net = PolicyNetwork(speed_normalised=regime.speed_normalised, decision_period=regime.decision_period, detour=cfg.detour,
-                        nearness=nearness, wall_points=walls, hidden=cfg.hidden or hidden, width=cfg.width or width)
+                        nearness=nearness, wall_points=walls, hidden=hidden, width=width)
     load_parameters(net, initial)
     done, data = 0, []
-    if checkpoint.exists():
-        state = torch.load(checkpoint, weights_only=True)  # tensors and plain data only, never code
+    if state:
         load_checkpoint(net, state["net"])
         done = state["round"]
         with np.load(labels) as stored:
