@@ -1,6 +1,6 @@
 """The policy network's forward pass in plain numpy: what a vehicle runs on board (paper III.C, Figure 2).
 
-The network (``network.PolicyNetwork``, trained with torch) is an LSTM (hidden 64) over the
+The network (``network.PolicyNetwork``, trained with torch) is an LSTM (hidden 64, or as grown) over the
 others' vectors, farthest first; its state after the closest one, with the host vector, goes
 through two fully connected layers of 256 (ReLU) to a softmax over GA3C-CADRL's 11 actions.
 Inputs are scaled by fixed constants. ``NumpyPolicy`` computes the same action logits without

@@ -1,6 +1,6 @@
 """The policy network of the paper's Figure 2 (GA3C-CADRL) in torch, for training.
 
-The LSTM (hidden 64) reads the others' vectors farthest first; its state after the closest
+The LSTM (hidden 64; larger in a network ``grown`` from another) reads the others' vectors farthest first; its state after the closest
 one is concatenated with the host vector and fed through two fully connected layers of 256
 (ReLU) to a softmax over the discrete actions and a value head. Inputs are scaled by fixed
 constants. Vehicles fly the same network without torch (``inference.NumpyPolicy``). How it was
