@@ -411,7 +411,7 @@ def _distill(args: argparse.Namespace, argv: list[str]) -> int:
     if not 0 <= args.nearness <= 5:
         raise ValueError(f"--nearness {args.nearness}: must be at least 0 s (0: none) and at most 5 s")
     if not (0 <= args.hidden <= 512 and 0 <= args.width <= 2048):
-        raise ValueError(f"--hidden {args.hidden} / --width {args.width}: must be at most 512 / 2048 (0: as --init)")
+        raise ValueError(f"--hidden {args.hidden} / --width {args.width}: must be 0 (as --init) to 512 / 0 to 2048")
     if args.detour and args.course:
         raise ValueError("--detour and --course: the network behind the course is taught without the detour (the course steers to the goal)")
     out = Path(args.out)

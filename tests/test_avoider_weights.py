@@ -144,3 +144,12 @@ def test_a_network_is_only_grown_never_cut():
     state = torch.load(ALONE_WEIGHTS.with_suffix(".pt"), weights_only=True)
     with pytest.raises(ValueError, match="only larger"):
         grown(state, hidden=32, width=256)
+
+
+def test_growing_a_network_leaves_the_callers_random_stream_as_it_was():
+    state = torch.load(ALONE_WEIGHTS.with_suffix(".pt"), weights_only=True)
+    torch.manual_seed(11)
+    expected = torch.rand(3)
+    torch.manual_seed(11)
+    grown(state, hidden=72, width=256)
+    assert torch.equal(torch.rand(3), expected)

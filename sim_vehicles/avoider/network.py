@@ -89,9 +89,10 @@ def grown(state: dict, hidden: int, width: int, seed: int = 0) -> dict:
     old_hidden, old_width = sizes(state)
     if hidden < old_hidden or width < old_width:
         raise ValueError(f"cannot grow a network of LSTM {old_hidden} and width {old_width} to {hidden} and {width}: only larger")
-    torch.manual_seed(seed)
-    fresh = PolicyNetwork(actions=state["policy.weight"].shape[0], nearness=1.0 if state["lstm.weight_ih_l0"].shape[1] > OTHER_SIZE else 0.0,
-                          hidden=hidden, width=width).state_dict()
+    with torch.random.fork_rng():  # the new units' draws leave the caller's random stream as it was
+        torch.manual_seed(seed)
+        fresh = PolicyNetwork(actions=state["policy.weight"].shape[0], nearness=1.0 if state["lstm.weight_ih_l0"].shape[1] > OTHER_SIZE else 0.0,
+                              hidden=hidden, width=width).state_dict()
     out = {k: v for k, v in state.items() if k not in fresh or k in SETTINGS}
     H, h, W = hidden, old_hidden, old_width
     for name in ("lstm.weight_ih_l0", "lstm.weight_hh_l0", "lstm.bias_ih_l0", "lstm.bias_hh_l0"):
