@@ -245,6 +245,9 @@ def add_avoider_commands(p: argparse.ArgumentParser) -> None:
                            help="the network to start from (default: the regime's shipped bare policy); ignored when resuming")
     distill_p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     distill_p.add_argument("--epochs", type=int, default=3, help="passes over every label so far in each round (default 3)")
+    distill_p.add_argument("--fit-labels", type=int, default=0, metavar="N",
+                           help="each round fits on N labels drawn from every round's so far, not on all of them: a label is "
+                                "seen about as often in round 20 as in round 2 (default 0: all)")
     distill_p.add_argument("--lr", type=float, default=3e-4, help="Adam's learning rate for each round's fit (default 3e-4)")
     distill_p.add_argument("--safe-labels", action="store_true",
                            help="with --unsafe-weight: a label the teacher's filter would not let stand is the nearest action it would")
@@ -394,6 +397,8 @@ def _distill(args: argparse.Namespace, argv: list[str]) -> int:
         raise ValueError(f"--mistake-weight {args.mistake_weight}: must be at least 1 (such a label weighs at least W) and under 100")
     if (args.safe_labels or args.mistake_weight != 1.0) and not args.unsafe_weight:
         raise ValueError("--safe-labels and --mistake-weight read the teacher's unsafe marks: give --unsafe-weight too")
+    if args.fit_labels < 0:
+        raise ValueError(f"--fit-labels {args.fit_labels}: must be at least 0 (0: every label)")
     if not 0 < args.lr < 1:
         raise ValueError(f"--lr {args.lr}: must be above 0 and below 1")
     if not args.override_weight > 0:
@@ -423,7 +428,8 @@ def _distill(args: argparse.Namespace, argv: list[str]) -> int:
                         unsafe_weight=args.unsafe_weight, label_near=args.label_near,
                         near_label_weight=args.near_label_weight, wall_points=args.wall_points,
                         lr=args.lr, student_first=args.student_first, safe_labels=args.safe_labels,
-                        mistake_weight=args.mistake_weight, hidden=args.hidden, width=args.width)
+                        mistake_weight=args.mistake_weight, hidden=args.hidden, width=args.width,
+                        fit_labels=args.fit_labels)
     checkpoint = distill(out, regime, cfg, init, progress=(lambda _: None) if args.quiet else print)
     print(f"checkpoint {checkpoint}; snapshots {out / 'snapshots'}; log {out / 'log.csv'}")
     return 0

@@ -15,7 +15,7 @@ import torch
 from sim_vehicles.avoider.course import ClearCourse
 from sim_vehicles.avoider import weights
 from sim_vehicles.avoider.base import Neighbour, Observation
-from sim_vehicles.avoider.distill import Teachers, action_velocities, labelled_steps, near_something, widened
+from sim_vehicles.avoider.distill import Teachers, action_velocities, labelled_steps, near_something, sampled, widened
 from sim_vehicles.avoider.drl import LOOKAHEAD, load_policy
 from sim_vehicles.avoider.env import LEARNER, MultiAgentEnv
 from sim_vehicles.avoider.factory import make_avoider
@@ -147,6 +147,8 @@ def test_bad_distill_options_are_refused_with_a_message(tmp_path):
     assert near.returncode != 0 and "--label-near -1" in near.stderr and "Traceback" not in near.stderr
     walls = distill("--wall-points", "-0.5", "--out", str(tmp_path / "v"))
     assert walls.returncode != 0 and "--wall-points -0.5" in walls.stderr and "Traceback" not in walls.stderr
+    fit = distill("--fit-labels", "-5", "--out", str(tmp_path / "t"))
+    assert fit.returncode != 0 and "--fit-labels -5" in fit.stderr and "Traceback" not in fit.stderr
     lr = distill("--lr", "0", "--out", str(tmp_path / "u"))
     assert lr.returncode != 0 and "--lr 0" in lr.stderr and "Traceback" not in lr.stderr
 
@@ -345,3 +347,34 @@ def test_a_grown_student_is_taught_resumed_and_flown_at_its_size(tmp_path):
     assert taught.logits(np.array([10.0, 0.1, 1.0, 0.12]), np.zeros((2, 7))).shape == (len(ACTIONS),)
     smaller = distill("--hidden", "32", "--rounds", "1", "--out", str(tmp_path / "s"))
     assert smaller.returncode != 0 and "can only grow" in smaller.stderr and "Traceback" not in smaller.stderr
+
+
+def test_a_sample_of_the_labels_keeps_each_decision_whole_and_in_order():
+    data = {"labels": np.arange(10), "host": np.arange(40).reshape(10, 4), "unsafe": np.arange(10)[:, None] % 2 == np.arange(11)}
+    drawn = sampled(data, 4, np.random.default_rng(3))
+    assert len(drawn["labels"]) == 4 and len(set(drawn["labels"].tolist())) == 4  # without replacement
+    assert np.all(np.diff(drawn["labels"]) > 0)
+    assert np.array_equal(drawn["host"][:, 0], 4 * drawn["labels"])  # each row of every column belongs to its label
+    assert np.array_equal(drawn["unsafe"], data["unsafe"][drawn["labels"]])
+    assert sampled(data, 0, np.random.default_rng(3)) is data and sampled(data, 10, np.random.default_rng(3)) is data
+
+
+@pytest.mark.parametrize("fit_labels", [0, 12])
+def test_each_round_fits_on_as_many_labels_as_asked(tmp_path, monkeypatch, fit_labels):
+    from sim_vehicles.avoider import distill as module
+    from sim_vehicles.avoider.drl import ALONE_WEIGHTS
+
+    fitted = []
+    real = module.warm_start
+
+    def recording(net, data, *args, **kwargs):
+        fitted.append(len(data["labels"]))
+        return real(net, data, *args, **kwargs)
+
+    monkeypatch.setattr(module, "warm_start", recording)
+    cfg = module.DistillConfig(rounds=3, steps=12, envs=2, agents=(3,), student_first=True, lr=1e-4, fit_labels=fit_labels)
+    out = tmp_path / "d"
+    module.distill(out, uav_regime(), cfg, ALONE_WEIGHTS.with_suffix(".pt"), progress=lambda _: None)
+    totals = [int(r[1]) for r in csv.reader(open(out / "log.csv"))]
+    assert totals[0] < totals[1] < totals[2] and totals[0] > 12  # every round's labels are still kept
+    assert fitted == (totals if fit_labels == 0 else [12, 12, 12])

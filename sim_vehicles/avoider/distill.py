@@ -67,7 +67,11 @@ student flies them and the teacher only labels what it meets (DAgger, Ross, Gord
 well is taught in its own states from the first round (``--student-first``): the teacher's states of a
 first round, fitted alone, pulled it back towards behaviour cloning before the later rounds could mend it. Every round's labels are
 kept and the network refitted on all of them; a checkpoint, a snapshot and a log line follow
-each round, so a stopped run loses at most one round and resumes where it stopped.
+each round, so a stopped run loses at most one round and resumes where it stopped. Refitted on all of them, round k passes over
+the first round's labels for the k-th time, and a network fitted again and again to the labels it has fits them ever closer and flies
+worse (fitted on one run's labels and scored on another's, it did best after one or two passes); ``--fit-labels N`` fits each round on
+N labels drawn from all rounds' instead, so a label is seen about as often in a late round as in an early one (DAgger's aggregate
+kept, its passes bounded).
 """
 
 from __future__ import annotations
@@ -116,6 +120,7 @@ class DistillConfig:
     student_first: bool = False  # the student flies from the first round (DAgger from the start: for an --init that flies well)
     hidden: int = 0  # > 0: the student's LSTM grown to this many units (network.grown); 0: as the --init's
     width: int = 0  # > 0: its fully connected layers grown to this width; 0: as the --init's
+    fit_labels: int = 0  # > 0: each round fits on this many labels drawn from all rounds' so far (0: on all of them)
 
 
 def make_teacher(kind: str, seed: int, policy: NumpyPolicy, sensing_range: float, detour: bool = False) -> SafetyFilter:
@@ -260,6 +265,16 @@ def _most_likely(student: PolicyNetwork, host: np.ndarray, other: np.ndarray, co
     return logits.argmax(dim=1).numpy().reshape(host.shape[:2])
 
 
+def sampled(data: dict[str, np.ndarray], count: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """`count` of the labelled decisions, drawn without replacement and kept in order; all of them where `count` is 0
+    or not below their number."""
+    total = len(data["labels"])
+    if not 0 < count < total:
+        return data
+    keep = np.sort(rng.choice(total, count, replace=False))
+    return {name: column[keep] for name, column in data.items()}
+
+
 def _merge(data: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     """Labelled decisions of several batches as one, the others' rows padded to the widest batch's."""
     width = max(d["others"].shape[1] for d in data)
@@ -306,7 +321,8 @@ def distill(out: Path, regime: Regime, cfg: DistillConfig, init: Path, progress=
                                        safe_labels=cfg.safe_labels, mistake_weight=cfg.mistake_weight))
         data = [_merge(data)]
         net.train()
-        accuracy = warm_start(net, data[0], epochs=cfg.epochs, lr=cfg.lr, rng=rng, unsafe_weight=cfg.unsafe_weight)
+        accuracy = warm_start(net, sampled(data[0], cfg.fit_labels, rng), epochs=cfg.epochs, lr=cfg.lr, rng=rng,
+                              unsafe_weight=cfg.unsafe_weight)
         np.savez(labels, **data[0])
         torch.save({"net": net.state_dict(), "round": round_ + 1}, checkpoint)
         torch.save(net.state_dict(), out / "snapshots" / f"round-{round_ + 1:02d}.pt")
