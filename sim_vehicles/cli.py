@@ -329,6 +329,11 @@ def add_avoider_commands(p: argparse.ArgumentParser) -> None:
     select_p.add_argument("--scenario", default=None, metavar="FILE",
                           help="fly as this scenario's vehicles: its sensing_range and control rate (default 8 m, 20 Hz)")
     select_p.add_argument("--json", action="store_true")
+    soup_p = sub.add_parser("soup", help="average the weights of networks of one size and settings (a model soup)",
+                            description="Write the mean of the snapshots' parameters (e.g. the late rounds of distill runs from one "
+                                        "network) as a weights file, and the .npz the vehicles fly beside it.")
+    soup_p.add_argument("snapshots", nargs="+", help="weights files, e.g. DIR/snapshots/round-*.pt")
+    soup_p.add_argument("--out", required=True, help="the .pt file to write")
     p.set_defaults(func=run_avoider)
 
 
@@ -349,7 +354,8 @@ def _regime(args: argparse.Namespace):
 
 
 def run_avoider(args: argparse.Namespace) -> int:
-    handler = {"train": _train, "distill": _distill, "eval": _evaluate, "cases": _write_cases, "select": _select}[args.action]
+    handler = {"train": _train, "distill": _distill, "eval": _evaluate, "cases": _write_cases, "select": _select,
+               "soup": _soup}[args.action]
     try:
         return handler(args, args.argv[1:])
     except (OSError, ValueError) as exc:
@@ -361,6 +367,16 @@ def _provenance(argv: list[str]) -> dict:
 
     commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip() or "unknown"
     return {"command": "sim-vehicles avoider " + " ".join(argv), "commit": commit}
+
+
+def _soup(args: argparse.Namespace, argv: list[str]) -> int:
+    from pathlib import Path
+
+    from sim_vehicles.avoider.soup import write_soup
+
+    flown = write_soup([Path(p) for p in args.snapshots], Path(args.out))
+    print(f"the mean of {len(args.snapshots)} networks: {args.out} (the vehicles fly {flown})")
+    return 0
 
 
 def _train(args: argparse.Namespace, argv: list[str]) -> int:
