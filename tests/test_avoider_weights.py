@@ -27,7 +27,8 @@ def test_weights_load_into_the_network_and_say_how_they_were_made(weights):
     load_parameters(PolicyNetwork(nearness=stored_setting(state, "nearness")), state)  # every tensor, every shape right
     net = network_for(state)
     provenance = json.loads(weights.with_suffix(".json").read_text())
-    assert provenance["command"].startswith(("sim-vehicles avoider train", "sim-vehicles avoider distill")) and len(provenance["commit"]) == 40
+    assert provenance["command"].startswith(("sim-vehicles avoider train", "sim-vehicles avoider distill", "sim-vehicles avoider soup"))
+    assert len(provenance["commit"]) == 40
     assert provenance["command"] == provenance["stages"][-1]["command"]
     assert weights.stat().st_size < 5_000_000
     policy = load_policy(weights)
@@ -51,7 +52,8 @@ def test_drl_flies_the_weights_trained_behind_the_course_and_drl_raw_those_train
     for uav, ga3c in ((WEIGHTS, GA3C_WEIGHTS), (ALONE_WEIGHTS, GA3C_ALONE_WEIGHTS)):  # each UAV pair's history: its GA3C twin's, then its own
         history, before = (json.loads(w.with_suffix(".json").read_text())["stages"] for w in (uav, ga3c))
         assert history[: len(before)] == before and len(history) > len(before)
-        assert all("--regime uav" in stage["command"] for stage in history[len(before):])
+        # a soup stage averages distill runs: they carry the regime
+        assert all("--regime uav" in " ".join([stage["command"], *stage.get("distill_commands", [])]) for stage in history[len(before):])
         assert load_policy(uav).speed_normalised and not load_policy(ga3c).speed_normalised
 
 

@@ -25,7 +25,7 @@ decisions in conflict: the geometric teacher's, then the action teacher's, ``dis
 ``weights/policy-uav-alone`` for ``drl-raw``, taught what the whole ``drl`` avoider does
 (``distill``, last with the detour's goals in its input, ``distill --detour``, kept off the actions
 the avoider's filter would not let stand, ``--unsafe-weight``, and shown each block's sides, ``--wall-points``)
-to fly every decision itself, and flown with the detour it was taught with (stage 11; stages 8-10 flew without it); both see speed-normalised observations and decide
+to fly every decision itself, and flown with the detour it was taught with (stages 11 and 12; stages 8-10 flew without it; stage 12 is the mean of ten DAgger snapshots, ``soup``); both see speed-normalised observations and decide
 every control step. The temperature was chosen for the PPO-trained weights; the distilled ones
 keep it (drawn at 0, an earlier snapshot of the ``drl`` network collided in one of 150 4-agent
 validation cases). GA3C-CADRL's regime (0.5-1.5 m/s agents at 10 Hz, the shared test cases)
