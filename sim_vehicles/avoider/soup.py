@@ -37,11 +37,6 @@ def soup(states: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
 
 def write_soup(paths: list[Path], out: Path) -> Path:
     """Average the weights files at `paths` into the torch file `out` and its numpy copy beside it; returns the copy."""
-    import torch
-
     if out.suffix != ".pt":
         raise ValueError(f"--out {out}: must be a .pt file (the .npz the vehicles fly is written beside it)")
-    mean = soup([weights.load(path) for path in paths])
-    out.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({name: torch.from_numpy(array) for name, array in mean.items()}, out)
-    return weights.save_numpy(mean, out)
+    return weights.save(soup([weights.load(path) for path in paths]), out)

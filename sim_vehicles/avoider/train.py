@@ -162,10 +162,7 @@ def update(net: PolicyNetwork, optim: torch.optim.Optimizer, batch: dict, adv: n
 
 
 def save_weights(net: PolicyNetwork, path: Path, provenance: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    state = {k: v.detach().clone() for k, v in net.state_dict().items()}
-    torch.save(state, path)
-    weights.save_numpy({k: v.numpy() for k, v in state.items()}, path)  # what the vehicles fly, without torch
+    weights.save({k: v.detach().numpy().copy() for k, v in net.state_dict().items()}, path)  # and the .npz the vehicles fly
     path.with_suffix(".json").write_text(json.dumps(provenance, indent=2))
 
 

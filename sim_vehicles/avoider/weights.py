@@ -58,6 +58,16 @@ def load(path: str | Path) -> dict[str, np.ndarray]:
         raise ValueError(f"{path}: not a numpy weights file ({exc.__class__.__name__})") from None
 
 
+def save(state: dict[str, np.ndarray], path: str | Path) -> Path:
+    """Write `state` as the torch weights file `path` and the numpy copy the vehicles fly beside it; returns the copy."""
+    import torch
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.save({name: torch.from_numpy(np.asarray(array)) for name, array in state.items()}, path)
+    return save_numpy(state, path)
+
+
 def save_numpy(state: dict[str, np.ndarray], path: str | Path) -> Path:
     """Write the arrays the vehicles fly (.npz) for a torch weights file at `path`."""
     out = numpy_file(Path(path))
