@@ -38,6 +38,7 @@ from utm_protocol.ports import SYSTEMS_PER_NETWORK, network_of, system_id_of, ua
 MAX_TEXTS = 200  # STATUSTEXTs kept per vehicle
 MAX_WIND_MPS = 200.0  # a WIND_COV above this is no measurement
 MAX_SOURCES = 512  # senders with a parser of their own (the oldest forgotten first)
+LINK_SWITCH_S = 5.0  # wall s a vehicle's link must be silent before its frames from another link id may move its address
 TIMEOUT = 1.0  # seconds per try (mavlink.io suggests 1.5 s for missions; loopback links are faster)
 RETRIES = 6
 # one socket hears every vehicle of its network: the default buffer (208 KiB, about 150 small datagrams)
@@ -54,6 +55,8 @@ class LinkError(Exception):
 class VehicleState:
     system_id: int
     address: tuple[str, int] | None = None
+    address_link: int | None = None  # with signing: the vehicle's link id whose frames set `address` (``_learn_address``)
+    address_heard: float = 0.0  # wall time of the last frame of that link
     last_heartbeat: float = 0.0
     custom_mode: int = 0
     armed: bool = False
@@ -107,6 +110,8 @@ class MavlinkClient:
         self.secret = secret  # MAVLink 2 signing: what is sent is signed, and only signed vehicle traffic is believed
         if secret is not None:
             signing.sign(self.encoder, secret)
+        # one replay state per network (a system id names one vehicle there), shared by every sender's parser
+        self.guards = [signing.ReplayGuard() for _ in range(networks)]
         self.unsigned_dropped = 0
         self.commanded_mode: dict[int, int] = {}  # the custom mode this station last asked each vehicle for
         self.receive_failures = 0  # datagrams whose handling raised (a bug: counted, and the receiver goes on)
@@ -166,7 +171,7 @@ class MavlinkClient:
             parser = parsers[address] = mavlink.MAVLink(None)
             parser.robust_parsing = True
             if self.secret is not None:
-                signing.sign(parser, self.secret)
+                signing.sign(parser, self.secret, guard=self.guards[network])
             if len(parsers) > MAX_SOURCES:
                 parsers.popitem(last=False)
         else:
@@ -194,8 +199,8 @@ class MavlinkClient:
                 if kind != "HEARTBEAT" or msg.get_srcComponent() != 1:
                     return  # a vehicle is known from its autopilot's heartbeat
                 state = self.vehicles[sysid] = VehicleState(sysid)
-            state.address = address
             now = time.time()
+            self._learn_address(state, msg, address, now)
             if kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
                 state.last_heartbeat = now
                 asked = self.commanded_mode.get(sysid)
@@ -230,6 +235,18 @@ class MavlinkClient:
             w.inbox.put(msg)
         for listener in self._listeners:
             listener(sysid, msg)
+
+    def _learn_address(self, state: VehicleState, msg: Any, address: tuple[str, int], now: float) -> None:
+        """Where the station sends to this vehicle. Unsigned: its last sender. Signed (and so fresh on its
+        stream): the sender of the link id it was first heard on; another link's frames move it only once
+        that link has been silent ``LINK_SWITCH_S``, so a vehicle's signed heartbeat heard on its API port
+        and relayed to the station does not draw the station's traffic to the relay."""
+        if self.secret is None:
+            state.address = address
+            return
+        link_id = getattr(msg, "_link_id", None)
+        if state.address_link is None or link_id == state.address_link or now - state.address_heard > LINK_SWITCH_S:
+            state.address, state.address_link, state.address_heard = address, link_id, now
 
     def _heartbeat_loop(self) -> None:
         beat = self.encoder.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE)

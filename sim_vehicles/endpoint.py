@@ -75,7 +75,8 @@ class Endpoint:
         self.vehicle = vehicle
         self.clock = clock
         self.system_id = system_id_of(vehicle.id)  # on its network: UAV 251 is system 1 of network 1 (``utm_protocol.ports``)
-        self.links = [UdpLink(name, ports.host, local, remote, self.system_id, secret=secret, link_id=k, bind=ports.bind)
+        self.guard = signing.ReplayGuard()  # one replay state for the vehicle, shared by its links
+        self.links = [UdpLink(name, ports.host, local, remote, self.system_id, secret=secret, link_id=k, bind=ports.bind, guard=self.guard)
                       for k, (name, local, remote) in enumerate(ports.for_instance(instance, network_of(vehicle.id)))]
         self.signed = secret is not None
         self.unsigned_refused = 0  # commands, missions and parameter writes refused for want of a good signature

@@ -33,7 +33,8 @@ MAX_DATAGRAM = 1200  # bytes of MAVLink packets in one datagram: under the MTU o
 
 class UdpLink:
     def __init__(self, name: str, host: str, local_port: int, remote_port: int, system_id: int, component_id: int = 1,
-                 secret: bytes | None = None, link_id: int = 0, bind: str = "127.0.0.1") -> None:
+                 secret: bytes | None = None, link_id: int = 0, bind: str = "127.0.0.1",
+                 guard: signing.ReplayGuard | None = None) -> None:
         self.name = name
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # no SO_REUSEADDR: nobody else may bind the port
         self.sock.bind((bind, local_port))
@@ -41,9 +42,10 @@ class UdpLink:
         self.remote = (host, remote_port)
         self.mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self.mav.robust_parsing = True
-        self.signed = secret is not None  # MAVLink 2 signing with the fleet key: sends signed, learns peers only from signed packets
-        if secret is not None:
-            signing.sign(self.mav, secret, link_id)
+        # MAVLink 2 signing with the fleet key: sends signed, learns peers only from fresh signed packets; `guard` is
+        # the vehicle's one replay state, shared with its other links (a frame heard on one is a replay on all)
+        self.signed = secret is not None
+        self.guard = signing.sign(self.mav, secret, link_id, guard) if secret is not None else None
         self.bad_packets = 0
         self.sent = 0  # MAVLink packets
         self.datagrams = 0
@@ -78,7 +80,7 @@ class UdpLink:
             if good:
                 self.heard_at = time.time()
             if any(getattr(msg, "_signed", False) for msg in good) if self.signed else good:
-                self.remote = address  # answers go to the last sender of a packet that parses (and is signed, with a key)
+                self.remote = address  # answers go to the last sender of a packet that parses (with a key: signed and fresh)
             out += good
 
     def send(self, msg: Any) -> None:

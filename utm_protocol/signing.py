@@ -5,16 +5,29 @@ The key file holds a passphrase; the 32-byte secret is its SHA-256, which is how
 signs with the fleet's key. With a key, a vehicle accepts commands, missions and parameter writes
 only when they are signed with it; what only reads (``read_only``) stays open, so that MAVSDK,
 which cannot sign, can still attach and watch. Every message a keyed side sends is signed.
+
+A signature is verified before any timestamp state changes (``verify``): pymavlink's own check
+records a stream's timestamp first, so one frame with a garbage signature and a timestamp of
+2^48 - 1 made every later genuine frame of that stream a "replay". The newest timestamp of each
+stream (link id, system, component) is kept once for a whole side (``ReplayGuard``): a vehicle's
+links and a station's senders share it, so a frame captured on one link is a replay on every
+other, as the signing spec intends. Outgoing timestamps follow the wall clock (10 us since
+2015), never behind the last one sent.
 """
 
 from __future__ import annotations
 
 import hashlib
+import hmac
 import os
 import secrets
+import struct
+import threading
 import time
 from pathlib import Path
 from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink
 
 MAVLINK_EPOCH = 1420070400  # 2015-01-01 00:00:00 UTC: signing timestamps count 10 us from it
 # messages anyone may send a keyed vehicle, signed or not: they change nothing it flies
@@ -23,6 +36,8 @@ READ_ONLY_MESSAGES = frozenset({
     "PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "FILE_TRANSFER_PROTOCOL", "SYSTEM_TIME", "TIMESYNC",
 })
 READ_ONLY_COMMANDS = frozenset({512, 511, 510, 520})  # REQUEST_MESSAGE, SET/GET_MESSAGE_INTERVAL, REQUEST_AUTOPILOT_CAPABILITIES
+NEW_STREAM_WINDOW = 60 * 100_000  # a stream never heard before may start at most a minute in the past (mavlink.io)
+_TIMESTAMP = struct.Struct("<IH")
 
 
 def default_key_path() -> Path:
@@ -66,15 +81,69 @@ def timestamp_now() -> int:
     return int((time.time() - MAVLINK_EPOCH) * 100_000)
 
 
-def sign(mav: Any, secret: bytes, link_id: int = 0) -> None:
-    """Make a pymavlink MAVLink object sign what it sends and check what it parses. Unsigned and
+class ReplayGuard:
+    """The newest signing timestamp of every stream (link id, system, component) one side has
+    verified, shared by all of that side's parsers (threads included)."""
+
+    def __init__(self) -> None:
+        self._newest: dict[tuple[int, int, int], int] = {}
+        self._lock = threading.Lock()
+        self.replays = 0  # frames with a good signature and a timestamp not newer than their stream's
+
+    def admit(self, stream: tuple[int, int, int], timestamp: int) -> bool:
+        """Whether a verified frame of `stream` stamped `timestamp` is fresh; if so, it becomes the stream's newest."""
+        with self._lock:
+            last = self._newest.get(stream)
+            fresh = timestamp > last if last is not None else timestamp + NEW_STREAM_WINDOW >= timestamp_now()
+            if fresh:
+                self._newest[stream] = timestamp
+            else:
+                self.replays += 1
+            return fresh
+
+
+class _WallClockSigning(mavlink.MAVLinkSigning):
+    """pymavlink's signing state, whose outgoing timestamp never falls behind the wall clock (pymavlink
+    counts up from where it was set, so a side that sent little stamped its frames in the past)."""
+
+    @property
+    def timestamp(self) -> int:
+        return max(self._timestamp, timestamp_now())
+
+    @timestamp.setter
+    def timestamp(self, value: int) -> None:
+        self._timestamp = value
+
+
+def verify(mav: Any, guard: ReplayGuard, msgbuf: bytearray, src_system: int, src_component: int) -> bool:
+    """MAVLink 2 signature check (mavlink.io "Message signing"), the signature first: only a frame
+    signed with the key can move its stream's timestamp. Then the timestamp must be newer than the
+    stream's newest (or, for a new stream, at most a minute old)."""
+    signature = hashlib.sha256(mav.signing.secret_key + bytes(msgbuf[:-6])).digest()[:6]
+    if not hmac.compare_digest(signature, bytes(msgbuf[-6:])):
+        return False
+    low, high = _TIMESTAMP.unpack(bytes(msgbuf[-12:-6]))
+    timestamp = low + (high << 32)
+    if not guard.admit((msgbuf[-13], src_system, src_component), timestamp):
+        return False
+    mav.signing.timestamp = max(mav.signing.timestamp, timestamp)
+    return True
+
+
+def sign(mav: Any, secret: bytes, link_id: int = 0, guard: ReplayGuard | None = None) -> ReplayGuard:
+    """Make a pymavlink MAVLink object sign what it sends and check what it parses with ``verify``
+    against `guard` (the side's shared one; a new one if None), which it returns. Unsigned and
     wrongly signed messages still parse (with ``_signed`` false) so that the receiver can apply
     its policy (``read_only``) and count them."""
+    guard = guard if guard is not None else ReplayGuard()
+    mav.signing = _WallClockSigning()
     mav.signing.secret_key = secret
     mav.signing.link_id = link_id
     mav.signing.sign_outgoing = True
     mav.signing.allow_unsigned_callback = lambda _mav, _msg_id: True
     mav.signing.timestamp = timestamp_now()
+    mav.check_signature = lambda msgbuf, src_system, src_component: verify(mav, guard, msgbuf, src_system, src_component)
+    return guard
 
 
 def read_only(msg: Any) -> bool:

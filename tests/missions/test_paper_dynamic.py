@@ -13,14 +13,27 @@ from pathlib import Path
 
 import pytest
 
+from tests.helpers.attacks import poison_station, poison_vehicles
+
 pytestmark = pytest.mark.fleet
 
 DYNAMIC = Path(__file__).resolve().parents[2] / "scenarios" / "paper-dynamic.toml"
 
 
 def test_with_replanning_every_uav_arrives_clear_of_strong_wind(sitl_fleet, tmp_path):
+    """With, in flight, the attack that once left the station unable to replan or hold: timestamps
+    poisoned on every stream between the station and the vehicles, by someone without the key."""
     flight = sitl_fleet(DYNAMIC, speedup=50, db=str(tmp_path / "history.sqlite"))
-    report = flight.fly()
+    poisoned = []
+
+    def poison(monitor):
+        if len(poisoned) < 3 and monitor.flight_time() > 20.0 * (len(poisoned) + 1):
+            poisoned.append(monitor.flight_time())
+            poison_vehicles([flight.fleet.ports.gcs_local_base + i for i in range(3)])
+            poison_station(flight.fleet.gcs_port, [1, 2, 3])
+
+    report = flight.fly(on_tick=poison)
+    assert len(poisoned) == 3
     assert report["all_reached"], (report["uavs"], report["replanning"], [e for e in report["events"] if "no UAV affected" not in e["text"]])
     for uav in report["uavs"]:
         assert not uav["entered_strong_wind"] and uav["separation_violations"] == 0
