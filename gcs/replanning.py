@@ -13,8 +13,9 @@ flown (the mission so far, then the new rest) are stored in the database for tha
 Where no path exists (boxed in, or the goal under strong wind) the UAV holds: PX4's AUTO.LOITER
 where it is, or at the nearest point of C_free (MAV_CMD_DO_REPOSITION) when where it is will be
 under strong wind; a later forecast that opens a way resumes it. A forecast on another grid, with
-a sequence number that does not follow, or taking effect in the past is rejected with its
-reason; one with regions the wind model (eq. 1) cannot produce from the last trusted forecast is
+a sequence number that does not follow or jumps further than the time since the last one allows
+(the fleet announces one forecast per update period), or taking effect in the past or more than two
+periods ahead is rejected with its reason; one with regions the wind model (eq. 1) cannot produce from the last trusted forecast is
 flagged and planned on with the stronger of the old and the announced speed there; an upload the vehicle refuses or does not answer is retried once, then reported, and the
 UAV keeps its old mission, held if that one is unsafe. No forecast for three update periods is
 reported as a lost forecast.
@@ -24,6 +25,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -45,6 +47,7 @@ from planner.wind import implausible_regions
 from utm_protocol.messages import Forecast
 
 PAST_TOLERANCE_S = 1.0  # a forecast may arrive this late (simulated s) and still be planned on
+SEQ_SLACK = 3  # forecasts beyond one per update period that a sequence number may jump (a late announcement, a lost one)
 
 
 class ForecastGate:
@@ -54,6 +57,7 @@ class ForecastGate:
 
     def __init__(self, scenario: Scenario, last_seq: int = -1, field: np.ndarray | None = None) -> None:
         self.scenario, self.last_seq = scenario, last_seq
+        self.last_at = 0.0  # simulated time the latest forecast was accepted (the fleet's clock starts at 0)
         self.trusted = (last_seq, None if field is None else np.asarray(field, dtype=float))  # (seq, speeds)
 
     def implausible(self, forecast: Forecast) -> np.ndarray:
@@ -76,7 +80,14 @@ class ForecastGate:
             return f"forecast {forecast.seq}: its sequence number does not follow {self.last_seq}"
         if forecast.t_effective < now - PAST_TOLERANCE_S:
             return f"forecast {forecast.seq}: takes effect at t = {forecast.t_effective:.1f} s, in the past (now {now:.1f} s)"
-        self.last_seq = forecast.seq
+        period = w.update_period_s
+        if period > 0 and forecast.t_effective > now + 2 * period + PAST_TOLERANCE_S:
+            return f"forecast {forecast.seq}: takes effect at t = {forecast.t_effective:.1f} s, more than two update periods ahead (now {now:.1f} s)"
+        possible = SEQ_SLACK + (math.ceil(max(now - self.last_at, 0.0) / period) if period > 0 else 0)
+        if forecast.seq - self.last_seq > possible:
+            return (f"forecast {forecast.seq}: its sequence number jumps from {self.last_seq}, where at most {possible} "
+                    f"forecasts can have been announced since")
+        self.last_seq, self.last_at = forecast.seq, now
         return None
 
 

@@ -270,10 +270,13 @@ def reachable_statuses(params: WindParams, grid: RegionGrid, status: np.ndarray,
     table = grid.neighbour_table() if params.self_weight < 1 else grid.neighbour_table()[:, :1]
     present = table >= 0
     top = params.statuses - 1
-    for _ in range(max(int(steps), 0)):
+    for _ in range(max(int(steps), 0)):  # a forged sequence number asks for 2^31 steps: the hull stops growing long before
         spread_low = np.where(present, low[np.where(present, table, 0)], top).min(axis=1)
         spread_high = np.where(present, high[np.where(present, table, 0)], 0).max(axis=1)
-        low, high = np.maximum(spread_low - 1, 0), np.minimum(spread_high + 1, top)
+        grown_low, grown_high = np.maximum(spread_low - 1, 0), np.minimum(spread_high + 1, top)
+        if np.array_equal(grown_low, low) and np.array_equal(grown_high, high):
+            break  # saturated (at most statuses + the grid's diameter steps): every further step gives the same
+        low, high = grown_low, grown_high
     return low, high
 
 

@@ -18,7 +18,7 @@ from gcs.transfers import TransferResult
 from planner.database import open_store
 from planner.scenario import ScenarioError, load_scenario
 from planner.service import PlanningService
-from planner.wind import WindTimeline, scenarios
+from planner.wind import WindTimeline, reachable_statuses, scenarios
 from tests.helpers.paths import MINIMAL, SCENARIOS
 from utm_protocol.messages import Forecast
 
@@ -62,6 +62,23 @@ def test_the_gate_refuses_another_grid_a_backwards_sequence_and_the_past():
     assert "does not follow 3" in gate.refusal(forecast_of(scenario, wind, 2, 120.0), now=100.0)
     assert "in the past" in gate.refusal(forecast_of(scenario, wind, 4, 50.0), now=100.0)
     assert gate.refusal(forecast_of(scenario, wind, 4, 120.0), now=100.0) is None and gate.last_seq == 4
+
+
+def test_a_forged_sequence_number_is_refused_and_costs_nothing():
+    """The forecast bomb: sequence 2^31 - 1 once meant 2^31 steps of the wind model in the station's loop."""
+    scenario = load_scenario(DYNAMIC)
+    gate = ForecastGate(scenario, last_seq=3)
+    wind = scenario.current_wind()
+    bomb = forecast_of(scenario, wind, 2**31 - 1, 120.0)
+    assert "jumps from 3" in gate.refusal(bomb, now=100.0) and gate.last_seq == 3  # the genuine next one still follows
+    assert "two update periods ahead" in gate.refusal(forecast_of(scenario, wind, 4, 1e6), now=100.0)
+    assert gate.refusal(forecast_of(scenario, wind, 5, 120.0), now=100.0) is None  # one was lost: a small jump is fine
+    status = scenario.wind.snap(wind)
+    bombed = reachable_statuses(scenario.wind, scenario.regions, status, 2**31 - 1)  # the hull saturates: it stops there
+    saturated = reachable_statuses(scenario.wind, scenario.regions, status, 500)
+    assert all(np.array_equal(a, b) for a, b in zip(bombed, saturated))
+    trusting = ForecastGate(scenario, 0, wind)  # the plausibility check itself, asked for 2^31 steps
+    assert not len(trusting.implausible(bomb))
 
 
 def test_the_gate_flags_what_the_wind_model_cannot_produce_and_only_that():
