@@ -102,6 +102,28 @@ def test_state_decode_rejects_what_is_not_a_state_object(payload):
         decode_state(payload)
 
 
+@pytest.mark.parametrize("payload, says", [
+    (b'{"v":1,"x":' + b"[" * 30_000 + b"]" * 30_000 + b"}", "nested deeper"),  # msgspec raised RecursionError here
+    (b'{"v":1,"x":' + b"{" * 50 + b"}" * 50 + b"}", "nested deeper"),
+    (json.dumps({**GOOD_STATE, "tracked": [["vehicle", k] for k in range(10**6)]}).encode(), "over the 65536"),
+    (b"{" + b" " * 10_000_000 + b"}", "over the 65536"),
+])
+def test_a_state_payload_is_bounded_before_it_is_parsed(payload, says):
+    started = time.perf_counter()
+    with pytest.raises(MessageError, match=says):
+        decode_state(payload)
+    assert time.perf_counter() - started < 0.5  # a 10^6-pair list once cost 955 ms a decode
+
+
+def test_mission_and_forecast_payloads_are_bounded_too():
+    with pytest.raises(MessageError, match="nested deeper"):
+        decode_mission(b'{"v":1,"id":1,"waypoints":' + b"[" * 5000 + b"]" * 5000 + b"}")
+    with pytest.raises(MessageError, match="over the"):
+        decode_forecast(b"{" + b" " * 5_000_000 + b"}")
+    with pytest.raises(MessageError, match="regions, over"):
+        decode_forecast(json.dumps({"v": 1, "rows": 1000, "cols": 1000, "speeds": []}).encode())
+
+
 def test_missing_field_is_named():
     data = dict(GOOD_STATE)
     del data["vel"]

@@ -115,6 +115,9 @@ class Bus:
             except MessageError as exc:
                 self._reject(what, str(exc))
                 return
+            except Exception as exc:  # a decoder's bug: counted, never raised into zenoh's thread
+                self._reject(what, f"undecodable ({exc.__class__.__name__})")
+                return
             try:
                 callback(message)
             except Exception as exc:  # a consumer's bug must not kill zenoh's thread

@@ -16,6 +16,8 @@ Whatever comes from the network is untrusted. A decoder accepts a payload only w
 JSON object of the known version whose fields all have the right type and shape and every number
 is finite (NaN and Infinity literals included); anything else raises ``MessageError`` naming the
 field, which the bus counts and drops. Unknown extra fields are ignored (room to grow within v1).
+No payload is expensive: its size is checked against its kind's bound, and its nesting depth,
+before anything parses it.
 """
 
 from __future__ import annotations
@@ -33,7 +35,11 @@ SCHEMA_VERSION = 1
 MAX_ID = 2**31 - 1
 MAX_TRACKED = 1024
 MAX_WAYPOINTS = 10_000
-MAX_REGIONS = 1_000_000
+MAX_REGIONS = 100_000  # a forecast's rows x cols (a scenario's grid is bounded alike)
+MAX_DEPTH = 8  # JSON nesting: the deepest payload of the contract is 3 ([[kind, id], ...] in an object)
+MAX_STATE_BYTES = 64 * 1024  # MAX_TRACKED pairs fit in about 30 KiB
+MAX_MISSION_BYTES = 1024 * 1024
+MAX_FORECAST_BYTES = 4 * 1024 * 1024  # MAX_REGIONS speeds of up to 6 decimals
 
 
 class VehicleStatus(str, Enum):
@@ -109,7 +115,28 @@ def _reject_constant(name: str) -> float:
     raise MessageError(f"non-finite number {name}")
 
 
-def _object(payload: bytes) -> dict:
+def _depth(payload: bytes) -> int:
+    """The deepest nesting of brackets and braces in `payload` (those inside strings counted too: the
+    contract's strings are short words, so this only ever overstates)."""
+    codes = np.frombuffer(payload, dtype=np.uint8)
+    steps = np.isin(codes, (91, 123)).astype(np.int32) - np.isin(codes, (93, 125))
+    return int(np.cumsum(steps).max(initial=0))
+
+
+def _bounded(payload: bytes, limit: int) -> bytes:
+    """`payload` as bytes, or MessageError when it is larger than `limit` or nested deeper than ``MAX_DEPTH``."""
+    if not isinstance(payload, (bytes, bytearray, memoryview)):
+        raise MessageError(f"payload must be bytes, got {type(payload).__name__}")
+    if len(payload) > limit:
+        raise MessageError(f"payload of {len(payload)} bytes is over the {limit} this message may have")
+    payload = bytes(payload)
+    if _depth(payload) > MAX_DEPTH:
+        raise MessageError(f"payload nested deeper than {MAX_DEPTH} levels")
+    return payload
+
+
+def _object(payload: bytes, limit: int) -> dict:
+    payload = _bounded(payload, limit)
     try:
         data = json.loads(payload, parse_constant=_reject_constant)
     except MessageError:
@@ -196,7 +223,7 @@ def encode_state(s: State) -> bytes:
 def _decode_state_checked(payload: bytes) -> State:
     """The state in `payload`, every field checked in Python: the definition of a valid state, and the
     reason named when it is not."""
-    d = _object(payload)
+    d = _object(payload, MAX_STATE_BYTES)
     kind = _choice(_field(d, "kind"), "kind", ("vehicle", "obstacle"))
     tracked_raw = d.get("tracked", [])
     if not isinstance(tracked_raw, list) or len(tracked_raw) > MAX_TRACKED:
@@ -238,9 +265,11 @@ def decode_state(payload: bytes) -> State:
     """The state in `payload`, or MessageError naming what is wrong. Every fleet process decodes every
     state at the control rate, so the compiled decoder goes first; what it does not accept goes through
     ``_decode_state_checked``, which accepts it or says why not (it accepts everything the fast one does)."""
+    if len(payload) > MAX_STATE_BYTES:
+        raise MessageError(f"payload of {len(payload)} bytes is over the {MAX_STATE_BYTES} a state may have")
     try:
         w = _STATE_DECODER.decode(payload)
-    except (msgspec.DecodeError, msgspec.ValidationError):
+    except (msgspec.DecodeError, msgspec.ValidationError, RecursionError, TypeError):  # deep nesting in a field it skips
         return _decode_state_checked(payload)
     numbers = (w.t, *w.p, *w.vel)
     if w.v != SCHEMA_VERSION or w.status not in STATUSES[w.kind] or not all(map(math.isfinite, numbers)):
@@ -255,7 +284,7 @@ def encode_mission(m: Mission) -> bytes:
 
 
 def decode_mission(payload: bytes) -> Mission:
-    d = _object(payload)
+    d = _object(payload, MAX_MISSION_BYTES)
     raw = _field(d, "waypoints")
     if not isinstance(raw, list) or len(raw) > MAX_WAYPOINTS:
         raise MessageError(f"field 'waypoints' must be a list of at most {MAX_WAYPOINTS} [x, y] points")
@@ -273,9 +302,11 @@ def encode_forecast(f: Forecast) -> bytes:
 
 
 def decode_forecast(payload: bytes) -> Forecast:
-    d = _object(payload)
+    d = _object(payload, MAX_FORECAST_BYTES)
     rows = _integer(_field(d, "rows"), "rows", 1, MAX_REGIONS)
     cols = _integer(_field(d, "cols"), "cols", 1, MAX_REGIONS)
+    if rows * cols > MAX_REGIONS:
+        raise MessageError(f"fields 'rows' x 'cols' = {rows * cols} regions, over {MAX_REGIONS}")
     raw = _field(d, "speeds")
     if not isinstance(raw, list) or len(raw) != rows * cols:
         raise MessageError(f"field 'speeds' must be a list of rows x cols = {rows * cols} numbers")
