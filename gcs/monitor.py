@@ -4,7 +4,7 @@ Positions come from the UTM state bus (zenoh, every control step in simulated ti
 separations and deviations are measured at the vehicles' own rate; mission progress, crash
 reports and liveness come over MAVLink. A vehicle whose heartbeat has been silent for
 ``lost_after`` seconds of the vehicles' clock (``utm_protocol.liveness``) is marked lost, found
-again when its heartbeat returns, and the others carry on.
+again when its heartbeat returns, and the others carry on; lost is not finished.
 
 Separation is the gap between two discs: centre distance minus both radii (negative: they
 overlap). Clearance to static obstacles and to regions of wind above zeta is the gap between the
@@ -32,6 +32,9 @@ from utm_protocol.liveness import silence_limit
 from utm_protocol.messages import State, implausible
 
 MAX_AHEAD_S = 2.0  # simulated seconds a state may lead the vehicles' clock as the station reckons it (plus one wall second)
+TRACK_WINDOW_S = 5.0  # a state is checked against the UAV's track when the last one believed is at most this old (simulated s)
+TRACK_SLACK = 1.5  # x the fastest a UAV can go (its top speed plus the strongest wind), plus ARRIVAL_SLACK_M
+ARRIVAL_SLACK_M = 1.0  # beyond the acceptance radius: how far from its goal a state may say "done"
 
 BUS_CRASH = "crashed (reported on the bus)"  # until the vehicle's own STATUSTEXT says why
 
@@ -278,6 +281,10 @@ class Monitor:
             if implausible(s, now if now is not None else s.t, MAX_AHEAD_S + self.speedup) is not None:
                 self.disbelieved += 1  # e.g. a forged state stamped far in the future, which would end the flight
                 return
+            if (why := self._impossible(s, previous)) is not None:
+                self.disbelieved += 1  # e.g. forged "done" states, which once ended a flight as "all reached"
+                self._report_forged(s, why)
+                return
             self._clock = (max(s.t, self._clock[0]) if self._clock else s.t, time.time())
             self._latest[key] = s
             self._row(s)
@@ -310,6 +317,31 @@ class Monitor:
             record.status = s.status
             self._log_activity(record)
             self._separations(s)
+
+    def _impossible(self, s: State, previous: State | None) -> str | None:
+        """Why a state of one of this flight's UAVs cannot be true, or None: "done" away from its goal, or a
+        move from its last believed state faster than any UAV flies in the strongest wind."""
+        record = self.uavs.get(s.id) if s.kind == "vehicle" else None
+        if record is None:
+            return None
+        if s.status == "done" and record.finished is None and len(record.planned):
+            off = float(np.hypot(*(np.asarray(s.position) - record.planned[-1])))
+            if off > self.scenario.vehicles.acceptance_radius + ARRIVAL_SLACK_M:
+                return f"claims done {off:.1f} m from its goal"
+        if previous is not None and s.t - previous.t <= TRACK_WINDOW_S:
+            moved = float(np.hypot(*(np.asarray(s.position) - previous.position)))
+            fastest = self.scenario.uav(s.id).max_speed + self.scenario.wind.w_max
+            if moved > TRACK_SLACK * fastest * (s.t - previous.t) + ARRIVAL_SLACK_M:
+                return f"moved {moved:.1f} m in {s.t - previous.t:.2f} s"
+        return None
+
+    def _report_forged(self, s: State, why: str) -> None:
+        """An event for the first impossible state of each kind from a UAV (they are counted in ``disbelieved``)."""
+        record = self.uavs[s.id]
+        key = ("impossible state", why.split()[0])
+        if key not in record.foreign:
+            record.foreign.add(key)
+            self.note(f"UAV {s.id}: a state at t = {s.t:.1f} s {why}: not believed (forged or impossible)")
 
     def _clearances(self, record: UavRecord, s: State) -> None:
         x, y = float(s.position[0]), float(s.position[1])
@@ -431,7 +463,14 @@ class Monitor:
                 self._log_activity(record)
 
     def finished(self) -> bool:
-        return all(r.outcome != "unfinished" for r in self.uavs.values())
+        """Every UAV arrived or crashed. A lost one is not finished: it may come back (a fleet paused, a link
+        that stalls), so it stays lost until its heartbeat returns or the time limit ends the flight."""
+        return all(r.outcome in ("completed", "crashed") for r in self.uavs.values())
+
+    def all_silent(self) -> bool:
+        """Every UAV still in the air lost at once: the fleet (or the link to it) is stalled, not the vehicles gone."""
+        waiting = [r for r in self.uavs.values() if r.outcome not in ("completed", "crashed")]
+        return bool(waiting) and all(r.lost for r in waiting)
 
     def live_line(self, shown: int = 12) -> str:
         """The live view's line: each UAV of a few, or counts of what many are doing."""

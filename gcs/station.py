@@ -73,6 +73,7 @@ def id_list(ids: list[int], shown: int = 12) -> str:
 
 
 STALL_S = 20.0  # wall seconds without the vehicles' clock moving after which a flight is given up
+SILENT_FLEET_S = 120.0  # ... at least, while every UAV is silent at once (a paused fleet): its clock is waited for
 PARALLEL_LINKS = 32  # vehicles set up at once (threads waiting on their answers); missions go up through gcs.transfers
 UNREAD_STREAMS = (  # telemetry a UTM station does not read: positions come from the zenoh bus, progress from MISSION_CURRENT
     mavlink.MAVLINK_MSG_ID_SYS_STATUS, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE,
@@ -426,8 +427,8 @@ class GroundStation:
         while True:
             if monitor.flight_time() > progress:
                 progress_at, progress = time.time(), monitor.flight_time()
-            elif time.time() - progress_at > STALL_S:
-                self.say(f"the vehicles' clock stalled at {progress:.0f} s of flight for {STALL_S:.0f} s: unfinished UAVs stay so")
+            elif time.time() - progress_at > (stall := self._stall_limit(time_limit - progress)):
+                self.say(f"the vehicles' clock stalled at {progress:.0f} s of flight for {stall:.0f} s: unfinished UAVs stay so")
                 return
             monitor.check_links()
             self._check_wind_reports()
@@ -444,6 +445,14 @@ class GroundStation:
                 next_line = time.time() + 1.0
                 self.say(monitor.live_line())
             time.sleep(0.05)
+
+    def _stall_limit(self, flight_left: float) -> float:
+        """Wall seconds of a stalled clock after which the flight is given up: ``STALL_S``; while every UAV is
+        silent at once (the fleet paused or its link stalled), as long as the rest of the flight would take,
+        and at least ``SILENT_FLEET_S``, since its clock goes on where it stopped when it comes back."""
+        if not self.monitor.all_silent():
+            return STALL_S
+        return max(SILENT_FLEET_S, flight_left / self.options.speedup)
 
     def _check_wind_reports(self) -> None:
         """The vehicles' wind measurements (WIND_COV) against the forecasts planned on."""

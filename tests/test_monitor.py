@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 import types
 
 import numpy as np
@@ -22,7 +23,7 @@ def test_a_loss_of_separation_is_an_event_once_per_encounter():
     monitor = Monitor(scenario, {u.id: np.array([u.start, u.goal], float) for u in scenario.uavs}, client, scenario.current_wind())
     gaps = [5.0, 0.8, 0.7, 0.9, 3.0, 1.0]  # centre distances; the discs (0.6 m each) overlap below 1.2 m
     for k, distance in enumerate(gaps):
-        t = 10.0 + 0.05 * k
+        t = 10.0 + 1.0 * k  # a second apart: moves a UAV can make
         monitor.on_state(State("vehicle", 1, t, np.array([100.0, 100.0]), np.zeros(2), 0.6, "flying"))
         monitor.on_state(State("vehicle", 2, t, np.array([100.0 + distance, 100.0]), np.zeros(2), 0.6, "flying"))
     alerts = [e["text"] for e in monitor.events if e["text"].startswith("separation lost")]
@@ -59,7 +60,7 @@ def test_the_separations_in_one_numpy_pass_equal_every_pair_of_the_instant():
     rng = np.random.default_rng(5)
     ticks = []
     for k in range(40):
-        t = 1.0 + 0.05 * k
+        t = 1.0 + 1.0 * k  # a second apart: random moves a UAV can make
         states = [State("vehicle", u, t, rng.uniform(0, 4, 2), np.zeros(2), 0.6, "flying") for u in uavs]
         states += [State("vehicle", 99, t, rng.uniform(0, 4, 2), np.zeros(2), 0.5, "flying"),  # another flight's UAV: counted as a neighbour
                    State("obstacle", 1, t, rng.uniform(0, 4, 2), np.zeros(2), 1.0, "moving"),
@@ -79,7 +80,7 @@ def test_every_encounter_among_many_objects_is_one_alert_when_it_begins():
     rng = np.random.default_rng(9)
     overlapping, expected = set(), []
     for k in range(60):
-        t = 1.0 + 0.05 * k
+        t = 1.0 + 1.0 * k  # a second apart: random moves a UAV can make
         states = [State("vehicle", u, t, rng.uniform(0, 6, 2), np.zeros(2), 0.6, "flying") for u in uavs + [41, 42]]  # 41, 42: another flight's
         states += [State("obstacle", o, t, rng.uniform(0, 6, 2), np.zeros(2), 0.8, "moving") for o in (1, 2)]
         heard = []
@@ -98,3 +99,47 @@ def test_every_encounter_among_many_objects_is_one_alert_when_it_begins():
             heard.append(s)
     alerts = [e["text"].split(": ")[1].split(" overlap")[0] for e in monitor.events if e["text"].startswith("separation lost")]
     assert len(expected) > 20 and sorted(alerts) == sorted(expected)  # within one state, in row order
+
+
+def _flying_monitor(goal_of=lambda u: u.goal) -> tuple[Monitor, object]:
+    scenario = load_scenario(SCENARIO)
+    client = types.SimpleNamespace(vehicles={u.id: VehicleState(u.id, last_heartbeat=time.time()) for u in scenario.uavs})
+    monitor = Monitor(scenario, {u.id: np.array([u.start, goal_of(u)], float) for u in scenario.uavs}, client, scenario.current_wind())
+    for u in scenario.uavs:
+        monitor.on_state(State("vehicle", u.id, 10.0, np.asarray(u.start, float), np.zeros(2), 0.6, "flying"))
+    return monitor, scenario
+
+
+def test_a_state_that_says_done_away_from_the_goal_is_not_believed():
+    """Nine forged "done" states once ended a 1,364 m flight as "all reached" after 58 m."""
+    monitor, scenario = _flying_monitor()
+    for u in scenario.uavs:
+        monitor.on_state(State("vehicle", u.id, 10.5, np.asarray(u.start, float) + 0.5, np.zeros(2), 0.6, "done"))
+    assert not monitor.finished() and all(r.finished is None for r in monitor.uavs.values())
+    assert monitor.disbelieved == 3
+    texts = [e["text"] for e in monitor.events]
+    assert sum("claims done" in t and "not believed" in t for t in texts) == 3, texts
+    near, _ = _flying_monitor(goal_of=lambda u: np.asarray(u.start, float) + (3.0, 0.0))  # a genuine arrival still counts
+    uav = scenario.uavs[0]
+    near.on_state(State("vehicle", uav.id, 10.5, np.asarray(uav.start, float) + (2.4, 0.0), np.zeros(2), 0.6, "done"))
+    assert near.uavs[uav.id].finished == 10.5 and near.disbelieved == 0
+
+
+def test_a_state_that_jumps_further_than_a_uav_can_fly_is_not_believed():
+    monitor, scenario = _flying_monitor()
+    uav = scenario.uavs[0]
+    goal = np.asarray(uav.goal, float)
+    monitor.on_state(State("vehicle", uav.id, 10.6, goal, np.zeros(2), 0.6, "done"))  # at the goal, 1 km away in 0.6 s
+    assert monitor.uavs[uav.id].finished is None and monitor.position(uav.id).tolist() == list(uav.start)
+    assert any("moved" in e["text"] and "not believed" in e["text"] for e in monitor.events)
+    monitor.on_state(State("vehicle", uav.id, 10.7, np.asarray(uav.start, float) + 0.2, np.zeros(2), 0.6, "flying"))
+    assert monitor.position(uav.id).tolist() != list(uav.start)  # its true track goes on
+
+
+def test_lost_is_not_finished():
+    monitor, scenario = _flying_monitor()
+    for state in monitor.client.vehicles.values():
+        state.last_heartbeat -= 60.0  # every vehicle silent at once: a paused fleet
+    monitor.check_links()
+    assert all(r.outcome == "lost" for r in monitor.uavs.values())
+    assert not monitor.finished() and monitor.all_silent()
