@@ -14,6 +14,13 @@ UAV's start, goal, plan (dashed), superseded plans (dotted) and flown trail (dot
 its position and heading (the marker's shape says its status), the dynamic obstacles, and for
 a selected UAV (tap it, or choose it) its sensing range and the objects it tracks. A slider steps
 through the wind snapshots of the flight; the events list grows as they happen.
+
+The map serves the station's own process, so no page load may cost it much: at most ``MAX_PAGES``
+pages are open at once and ``PAGE_BUILDS`` allows a burst of new ones then a few a minute (a page
+beyond either gets a one-line refusal, cheap to build); a page never opened is dropped within
+seconds. Every answer carries ``X-Frame-Options: DENY`` and a content security policy (no other
+site may frame the map), and a request whose ``Host`` is not the map's own address is refused
+(DNS rebinding).
 """
 
 from __future__ import annotations
@@ -23,6 +30,7 @@ import html
 import logging
 import math
 import threading
+import time
 
 import numpy as np
 
@@ -35,6 +43,12 @@ TRAIL_SPACING_M = 1.5  # a flown trail gets a point once the UAV has moved this 
 EVENTS_SHOWN = 14
 DEFAULT_PORT = 5006  # Bokeh's own default
 MARKERS = dict(zip(STATUSES, ("circle", "triangle", "diamond", "circle_dot", "x", "circle_x")))
+MAX_PAGES = 8  # pages open at once
+PAGE_BUILDS = (8.0, 10.0 / 60.0)  # new pages: a burst of 8, then 10 a minute
+UNUSED_PAGE_MS = 3000  # a page whose browser never connects is dropped after this
+# what the page itself needs: BokehJS from this server, its inline script and styles, its WebSocket back
+POLICY = ("default-src 'self'; script-src 'self' 'unsafe-inline' 'unsafe-eval'; style-src 'self' 'unsafe-inline'; "
+          "img-src 'self' data: blob:; connect-src 'self' ws: wss:; frame-ancestors 'none'")
 
 
 class MapError(CliError):
@@ -237,12 +251,64 @@ def _seconds(value) -> str:
     return f"[{value:7.1f} s]" if isinstance(value, (int, float)) else "[   -    ]"
 
 
+class PageGate:
+    """How many pages are open, and whether one more may be built now (a token bucket of ``PAGE_BUILDS``)."""
+
+    def __init__(self, pages: int = MAX_PAGES, builds: tuple[float, float] = PAGE_BUILDS) -> None:
+        self.limit, (self.burst, self.rate) = pages, builds
+        self.open, self.refused = 0, 0
+        self._tokens, self._at = self.burst, time.monotonic()
+        self._lock = threading.Lock()
+
+    def admit(self) -> bool:
+        with self._lock:
+            now = time.monotonic()
+            self._tokens, self._at = min(self.burst, self._tokens + (now - self._at) * self.rate), now
+            if self.open >= self.limit or self._tokens < 1.0:
+                self.refused += 1
+                return False
+            self._tokens -= 1.0
+            self.open += 1
+            return True
+
+    def closed(self) -> None:
+        with self._lock:
+            self.open = max(self.open - 1, 0)
+
+
+def guard_transform(hosts: set[str]):
+    """A Tornado output transform for every answer of the map's server: the framing and content policy
+    headers, and 403 for a request to a host name that is not the map's (a rebound DNS name)."""
+    from tornado.web import OutputTransform
+
+    class Guard(OutputTransform):
+        def __init__(self, request) -> None:
+            self.foreign = request.host.lower() not in hosts
+
+        def transform_first_chunk(self, status_code, headers, chunk, finishing):
+            headers["X-Frame-Options"] = "DENY"
+            headers["Content-Security-Policy"] = POLICY
+            if not self.foreign:
+                return status_code, headers, chunk
+            body = b"this map answers only to its own address\n"
+            for name in ("Content-Type", "Content-Length", "Transfer-Encoding", "Etag", "Set-Cookie"):
+                headers.pop(name, None)
+            headers["Content-Type"], headers["Content-Length"] = "text/plain", str(len(body))
+            return 403, headers, body
+
+        def transform_chunk(self, chunk, finishing):
+            return b"" if self.foreign else chunk
+
+    return Guard
+
+
 class MapServer:
     """The Bokeh server of the map, on its own thread and event loop, bound to 127.0.0.1 only; its pages draw
     on `backend` (Bokeh's output backend: "canvas", or "webgl", which ``bench/livemap.py`` measures against)."""
 
     def __init__(self, source: FrameSource, port: int = DEFAULT_PORT, backend: str = "canvas") -> None:
         self.source, self.port, self.backend = source, port, backend
+        self.pages = PageGate()
         self._thread: threading.Thread | None = None
         self._server = None
         self._loop = None
@@ -271,8 +337,10 @@ class MapServer:
         asyncio.set_event_loop(asyncio.new_event_loop())
         try:
             origins = [f"127.0.0.1:{self.port}", f"localhost:{self.port}"]
-            self._server = Server({"/": Application(FunctionHandler(lambda doc: MapPage(doc, self.source, self.backend)))}, io_loop=IOLoop.current(),
-                                  port=self.port, address="127.0.0.1", allow_websocket_origin=origins)
+            self._server = Server({"/": Application(FunctionHandler(self._page))}, io_loop=IOLoop.current(),
+                                  port=self.port, address="127.0.0.1", allow_websocket_origin=origins,
+                                  transforms=[guard_transform(set(origins))], unused_session_lifetime_milliseconds=UNUSED_PAGE_MS,
+                                  check_unused_sessions_milliseconds=1000)
             self._server.start()
         except OSError as exc:
             failures.append(exc.strerror or str(exc))
@@ -281,6 +349,17 @@ class MapServer:
         self._loop = self._server.io_loop
         ready.set()
         self._loop.start()
+
+    def _page(self, doc) -> None:
+        """A new page: the map, or a one-line refusal when too many are open or are being opened."""
+        if not self.pages.admit():
+            from bokeh.models import Div
+
+            doc.add_root(Div(text=f"The live map has {self.pages.limit} pages open or is opening them too fast: close one, "
+                                  "or try again in a minute."))
+            return
+        doc.on_session_destroyed(lambda _context: self.pages.closed())
+        MapPage(doc, self.source, self.backend)
 
     def stop(self) -> None:
         if self._loop is None:

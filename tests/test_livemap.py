@@ -104,3 +104,42 @@ def test_a_page_of_250_uavs_keeps_up(tmp_path):
         server.stop()
     assert timing.updates >= 4  # 16 sent in 4 s: a page that stalls under 250 UAVs, or a server that stops sending, counts few
     assert len(timing.latencies) == timing.updates  # each update's status line carries its frame's flight time
+
+
+def test_the_map_cannot_be_framed_rebound_or_stormed(tmp_path):
+    """About 150 page loads a minute once built as many Bokeh documents in the station's process and stalled it."""
+    import threading
+    import urllib.error
+    import urllib.request
+
+    server = MapServer(Swarm(20), free_port()).start()
+    gaps, running = [], threading.Event()
+    running.set()
+
+    def tick() -> None:  # the station's monitoring loop stands in: how long it waits between two turns
+        last = time.perf_counter()
+        while running.is_set():
+            time.sleep(0.05)
+            now = time.perf_counter()
+            gaps.append(now - last)
+            last = now
+
+    ticker = threading.Thread(target=tick)
+    ticker.start()
+    try:
+        with urllib.request.urlopen(server.url, timeout=10) as page:
+            assert page.headers["X-Frame-Options"] == "DENY" and "frame-ancestors 'none'" in page.headers["Content-Security-Policy"]
+        rebound = urllib.request.Request(server.url, headers={"Host": f"attacker.example:{server.port}"})
+        with pytest.raises(urllib.error.HTTPError) as refused:
+            urllib.request.urlopen(rebound, timeout=10)
+        assert refused.value.code == 403
+        for _ in range(150):
+            with urllib.request.urlopen(server.url, timeout=10) as page:
+                assert page.status == 200  # a page, if only the one-line refusal
+        opened = server.pages.open
+    finally:
+        running.clear()
+        ticker.join()
+        server.stop()
+    assert server.pages.refused >= 151 - 8 and opened <= 8  # of 151 requests, a burst of 8 built a page
+    assert max(gaps) < 1.0, max(gaps)  # a stall of about a second once ended a flight as "all lost"
