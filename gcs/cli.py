@@ -56,12 +56,16 @@ def fly(scenario: Scenario, args: argparse.Namespace, say=print) -> int:
 
     from gcs.mapview import StationFeed
 
+    from utm_protocol.security import open_line
+
     fleet = None
     secrets = flight_secrets(args)
     if not is_loopback(args.gcs_listen) and secrets.signing_key is None:
         secrets.discard()
         raise exits.CliError(f"--gcs-listen {args.gcs_listen} is beyond loopback: that needs MAVLink signing "
                              "(--signing-key, or `gcs keys init`; not --no-signing)")
+    if (line := open_line("gcs", secrets.signing_key is not None, secrets.zenoh is not None)) is not None and not args.insecure:
+        print(line, file=sys.stderr, flush=True)
     options = StationOptions(db=args.db, out=Path(args.out), speedup=args.speedup, live=not args.quiet,
                              heartbeat_timeout=args.connect_timeout or (SPAWNED_FIRST_HEARTBEAT_S if args.spawn_sitl else FIRST_HEARTBEAT_S),
                              replan=not args.no_replan,
@@ -141,10 +145,11 @@ class FlightSecrets:
 def flight_secrets(args: argparse.Namespace) -> FlightSecrets:
     """What a flight authenticates with. MAVLink: --signing-key, else the user's key (gcs keys init), else,
     for vehicles this station spawns, a key of their own for this flight; none with --no-signing.
-    Zenoh: --zenoh-tls DIR, else for spawned vehicles the user's credentials, else ones made for this
-    flight; none with --no-zenoh-tls (and none against running vehicles unless --zenoh-tls says so)."""
+    Zenoh: --zenoh-tls DIR, else the user's credentials, else for spawned vehicles ones made for this
+    flight; none with --no-zenoh-tls. What is left open is said in one line (not with --insecure)."""
     from utm_protocol import credentials
-    from utm_protocol.signing import default_key_path, new_key, read_key
+    from utm_protocol.security import user_credentials, user_signing_key
+    from utm_protocol.signing import new_key, read_key
 
     made: list[Path] = []
 
@@ -154,23 +159,20 @@ def flight_secrets(args: argparse.Namespace) -> FlightSecrets:
         return made[0]
 
     key = None
-    if args.signing_key and not args.no_signing:
+    if not args.no_signing:
+        key = Path(args.signing_key) if args.signing_key else user_signing_key()
+    if key is not None:
         try:
-            read_key(args.signing_key)
+            read_key(key)
         except ValueError as exc:
             raise exits.CliError(f"--signing-key {exc}") from None
-        key = Path(args.signing_key)
-    elif not args.no_signing and default_key_path().is_file():
-        key = default_key_path()
     elif not args.no_signing and args.spawn_sitl:
         key = ephemeral() / "fleet.key"
         new_key(key)
     directory = None
-    if args.zenoh_tls and not args.no_zenoh_tls:
-        directory = Path(args.zenoh_tls)
-    elif not args.no_zenoh_tls and args.spawn_sitl:
-        directory = credentials.default_directory()
-        if not (directory / "members.toml").is_file():
+    if not args.no_zenoh_tls:
+        directory = Path(args.zenoh_tls) if args.zenoh_tls else user_credentials()
+        if directory is None and args.spawn_sitl:
             directory = ephemeral() / "zenoh"
             credentials.init(directory)
     try:
@@ -300,6 +302,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--signing-key", default=None, metavar="FILE",
                        help="MAVLink 2 signing with this fleet key (default: the one `gcs keys init` wrote, else a new one for spawned vehicles)")
         p.add_argument("--no-signing", action="store_true", help="talk to the vehicles unsigned")
+        p.add_argument("--insecure", action="store_true", help="say nothing of running open (unsigned MAVLink, plain zenoh) on loopback")
         p.add_argument("--zenoh-tls", default=None, metavar="DIR",
                        help="zenoh over mutual TLS with access control: the credentials `gcs keys init` made (default for spawned "
                             "vehicles: the user's, else ones made for this flight; against running vehicles: plain TCP)")

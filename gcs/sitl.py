@@ -128,8 +128,9 @@ class SpawnedFleet:
         log = self.logs[uav_id] = self.log_dir / ("sim-vehicles.log" if uav_id == 0 else f"sim-vehicles-uav{uav_id}.log")
         command = [sys.executable, "-m", "sim_vehicles", "fly", str(self.scenario), "--speedup", str(self.speedup),
                    "--base-port", str(self.base), "--zenoh-listen", listen, "--avoider", self.avoider, "--quiet",
-                   *(["--signing-key", str(self.signing_key)] if self.signing_key else []),
-                   *(["--zenoh-tls", str(self.zenoh_tls)] if self.zenoh_tls else []), *self.extra, *args]
+                   *(["--signing-key", str(self.signing_key)] if self.signing_key else ["--no-signing"]),
+                   *(["--zenoh-tls", str(self.zenoh_tls)] if self.zenoh_tls else ["--no-zenoh-tls"]),
+                   "--insecure", *self.extra, *args]  # the station chose the keys and said what is open
         with open(log, "w") as out:
             return subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT, preexec_fn=_die_with_parent,
                                     env={**os.environ, "PYTHONUNBUFFERED": "1"})

@@ -49,7 +49,10 @@ def add_fleet_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--until-done", action="store_true", help="stop once every vehicle has finished its mission or crashed")
     p.add_argument("--quiet", action="store_true", help="no live status line")
     p.add_argument("--signing-key", default=None, metavar="FILE",
-                   help="MAVLink 2 signing with this fleet key (gcs keys init): only signed commands, missions and parameter writes")
+                   help="MAVLink 2 signing with this fleet key: only signed commands, missions and parameter writes "
+                        "(default: the key `gcs keys init` wrote, if there is one)")
+    p.add_argument("--no-signing", action="store_true", help="unsigned MAVLink even when the user has a fleet key (loopback only)")
+    p.add_argument("--insecure", action="store_true", help="say nothing of running open (unsigned MAVLink, plain zenoh) on loopback")
     p.add_argument("--mavlink-host", default="127.0.0.1", metavar="ADDR",
                    help="where the ground station and API clients are (default 127.0.0.1); beyond loopback the vehicles "
                         "bind every interface and need --signing-key")
@@ -66,6 +69,7 @@ def add_zenoh_tls_arguments(p: argparse.ArgumentParser, role: str) -> None:
                    help="zenoh over TLS with mutual authentication and access control: the credentials `gcs keys init` made "
                         "(every endpoint tls/HOST:PORT; default tls/127.0.0.1:7447)")
     p.add_argument("--zenoh-member", default=None, metavar="NAME", help=f"which member of DIR this is (default {role})")
+    p.add_argument("--no-zenoh-tls", action="store_true", help="plain TCP zenoh even when the user has credentials (loopback only)")
 
 
 def _credentials(args: argparse.Namespace, role: str):
@@ -83,6 +87,7 @@ def run_fleet(args: argparse.Namespace) -> int:
     from utm_protocol.ports import Ports, is_loopback
 
     scenario = load_scenario(args.scenario)
+    open_warning = secured_by_default(args)
     creds = _credentials(args, "fleet")
     known = {u.id for u in scenario.uavs}
     if args.only and not set(args.only) <= known:
@@ -110,6 +115,8 @@ def run_fleet(args: argparse.Namespace) -> int:
         raise CliError(f"cannot open the zenoh session: {zenoh_error(exc)}") from None
     except OSError as exc:
         raise CliError(f"cannot open the vehicles' ports ({exc.strerror or exc}): choose another --base-port") from None
+    if open_warning is not None:  # once it is known to run at all
+        print(open_warning, file=sys.stderr, flush=True)
     # Ctrl-C and SIGTERM end the loop between steps rather than raise wherever the main thread is
     # (inside a zenoh call, say); SIGUSR1 prints every thread's stack, for a fleet that will not stop
     for stop_signal in (signal.SIGINT, signal.SIGTERM):
@@ -145,6 +152,21 @@ def run_fleet(args: argparse.Namespace) -> int:
     return 0
 
 
+def secured_by_default(args: argparse.Namespace) -> str | None:
+    """The user's fleet key and zenoh credentials (`gcs keys init`) unless the command line names others or
+    refuses them; the line that says what runs open (None when nothing does, or with --insecure)."""
+    from utm_protocol.security import open_line, user_credentials, user_signing_key
+
+    if args.signing_key is None and not args.no_signing:
+        key = user_signing_key()
+        args.signing_key = str(key) if key is not None else None
+    if args.zenoh_tls is None and not args.no_zenoh_tls:
+        directory = user_credentials()
+        args.zenoh_tls = str(directory) if directory is not None else None
+    line = open_line("sim-vehicles", args.signing_key is not None, args.zenoh_tls is not None)
+    return None if args.insecure else line
+
+
 def _worker_arguments(args: argparse.Namespace) -> list[str]:
     """What every worker after the first is told: the same scenario, clock rate, layout and keys."""
     out = [args.scenario, "--speedup", repr(args.speedup), "--avoider", args.avoider, "--mavlink-host", args.mavlink_host]
@@ -152,7 +174,8 @@ def _worker_arguments(args: argparse.Namespace) -> list[str]:
                         ("--zenoh-tls", args.zenoh_tls), ("--zenoh-member", args.zenoh_member), ("--duration", args.duration)):
         if value is not None:
             out += [flag, str(value)]
-    return out + [flag for flag, on in (("--until-done", args.until_done), ("--stats", args.stats)) if on]
+    out += [flag for flag, off in (("--no-signing", args.signing_key is None), ("--no-zenoh-tls", args.zenoh_tls is None)) if off]
+    return out + ["--insecure"] + [flag for flag, on in (("--until-done", args.until_done), ("--stats", args.stats)) if on]
 
 
 def _secret(path: str | None) -> bytes | None:
@@ -177,6 +200,11 @@ def _close_within(fleet, seconds: float) -> bool:
 def run_router(args: argparse.Namespace) -> int:
     from utm_protocol.bus import default_endpoint, make_config
 
+    from utm_protocol.security import user_credentials
+
+    if args.zenoh_tls is None and not args.no_zenoh_tls:
+        directory = user_credentials()
+        args.zenoh_tls = str(directory) if directory is not None else None
     creds = _credentials(args, "router")
     listen = args.listen or [default_endpoint(creds)]
     try:

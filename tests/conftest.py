@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import tempfile
 import textwrap
 import uuid
 from pathlib import Path
@@ -10,6 +12,21 @@ import pytest
 
 from tests.helpers.paths import POSTGRES_BASE, SCENARIOS
 from tests.helpers.processes import Sitl
+
+
+# The suite never reads or writes the user's own configuration or data (their fleet key would sign the
+# test fleets, their history database would fill): every process it starts inherits these instead.
+_USER_DIRECTORIES = Path(tempfile.mkdtemp(prefix="utm-tests-home-"))
+for _name in ("XDG_CONFIG_HOME", "XDG_DATA_HOME", "XDG_STATE_HOME", "XDG_CACHE_HOME"):
+    os.environ[_name] = str(_USER_DIRECTORIES / _name.lower())
+
+
+@pytest.fixture
+def user_home(tmp_path, monkeypatch) -> Path:
+    """A user of their own for one test: XDG directories under tmp_path (for this process and what it starts)."""
+    for name in ("XDG_CONFIG_HOME", "XDG_DATA_HOME"):
+        monkeypatch.setenv(name, str(tmp_path / "home" / name.lower()))
+    return tmp_path / "home"
 
 
 def pytest_addoption(parser):
@@ -73,3 +90,9 @@ def sitl():
     yield start
     for fleet in started:
         fleet.stop()
+
+
+def pytest_unconfigure(config):
+    import shutil
+
+    shutil.rmtree(_USER_DIRECTORIES, ignore_errors=True)

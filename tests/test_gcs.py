@@ -258,6 +258,9 @@ class _Clock:
     def finished(self) -> bool:
         return False
 
+    def all_silent(self) -> bool:
+        return False  # its vehicles still heartbeat: a stalled clock is given up after STALL_S
+
 
 def test_a_flight_is_watched_while_the_vehicles_clock_moves_and_given_up_when_it_stalls(tmp_path, monkeypatch):
     import gcs.station as station_module

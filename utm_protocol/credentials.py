@@ -21,6 +21,8 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
+from utm_protocol.signing import exposed, private_directory, write_private
+
 ROLES = ("station", "fleet", "router")
 DEFAULT_MEMBERS = {"station": "station", "fleet": "fleet", "router": "router"}  # role -> the member a tool uses by default
 NAME = re.compile(r"[a-z0-9][a-z0-9-]{0,39}")
@@ -87,6 +89,8 @@ def load(directory: str | Path, name: str) -> Credentials:
     for path in (creds.ca, creds.certificate, creds.key):
         if not path.is_file():
             raise ValueError(f"{path}: missing (copy it from the station's credentials directory, or `gcs keys issue`)")
+    if (why := exposed(creds.key)) is not None:
+        raise ValueError(why)
     _check_certificate(creds)
     return creds
 
@@ -148,7 +152,7 @@ def init(directory: str | Path, force: bool = False) -> tuple[Member, ...]:
     directory = Path(directory)
     if (directory / "ca.pem").exists() and not force:
         raise FileExistsError(f"{directory}: zenoh credentials exist already (use --force to replace them)")
-    directory.mkdir(parents=True, exist_ok=True)
+    private_directory(directory)
     ca_key = _new_key()
     _write(directory / "ca.key", _key_pem(ca_key), private=True)
     _write(directory / "ca.pem", _cert_pem(_ca_certificate(ca_key)))
@@ -258,6 +262,9 @@ def _member_certificate(name: str, key, ca, ca_key):
 
 def _write(path: Path, data: bytes | str, private: bool = False) -> None:
     payload = data.encode() if isinstance(data, str) else data
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600 if private else 0o644)
+    if private:
+        write_private(path, payload)
+        return
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
     with os.fdopen(fd, "wb") as f:
         f.write(payload)

@@ -51,22 +51,46 @@ def secret_of(passphrase: str) -> bytes:
     return hashlib.sha256(passphrase.encode("ascii")).digest()
 
 
+def private_directory(path: Path) -> None:
+    """`path` (and its missing parents) made, and `path` itself mode 0700: keys live there."""
+    path.mkdir(parents=True, exist_ok=True)
+    os.chmod(path, 0o700)
+
+
+def write_private(path: Path, data: bytes) -> None:
+    """Write `data` to `path` readable by its owner alone (0600), also when the file was there with another mode."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "wb") as f:
+        os.fchmod(f.fileno(), 0o600)
+        f.write(data)
+
+
 def new_key(path: Path, force: bool = False) -> str:
-    """Write a new random passphrase to `path` (mode 0600) and return it; an existing file is kept unless `force`."""
+    """Write a new random passphrase to `path` (mode 0600, its directory 0700) and return it; an existing file is
+    kept unless `force`."""
     if path.exists() and not force:
         raise FileExistsError(f"{path}: a fleet key exists already (use --force to replace it)")
-    path.parent.mkdir(parents=True, exist_ok=True)
+    private_directory(path.parent)
     passphrase = secrets.token_hex(16)
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "w") as f:
-        f.write(passphrase + "\n")
+    write_private(path, (passphrase + "\n").encode())
     return passphrase
 
 
+def exposed(path: Path) -> str | None:
+    """Why a secret's file cannot be trusted to be secret (group or others may read or write it), or None."""
+    mode = path.stat().st_mode & 0o777
+    if mode & 0o077:
+        return f"{path}: readable by others (mode {mode:04o}); `chmod 600 {path}` keeps the key yours"
+    return None
+
+
 def read_key(path: str | Path) -> bytes:
-    """The signing secret of a key file; ValueError naming the file when it cannot serve as one."""
+    """The signing secret of a key file; ValueError naming the file when it cannot serve as one (a file
+    others may read included)."""
     path = Path(path)
     try:
+        if (why := exposed(path)) is not None:
+            raise ValueError(why)
         passphrase = path.read_text().strip()
     except FileNotFoundError:
         raise ValueError(f"{path}: no such key file (`gcs keys init` makes one)") from None
