@@ -33,6 +33,10 @@ from utm_protocol.messages import State
 
 NAV_COMMANDS = {mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_CMD_NAV_LAND, mavlink.MAV_CMD_NAV_LOITER_UNLIM}
 DO_COMMANDS = {mavlink.MAV_CMD_DO_CHANGE_SPEED}
+# what a mission item may ask, as the parameters bound the same settings outside missions (``params``)
+MIN_SPEED, MAX_SPEED = 0.1, 50.0  # MPC_XY_CRUISE
+MAX_ACCEPTANCE_M = 200.0  # NAV_ACC_RAD
+MAX_ALTITUDE_M = 10_000.0
 GLOBAL_FRAMES = {
     mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
     mavlink.MAV_FRAME_GLOBAL_INT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
@@ -61,7 +65,8 @@ class Vehicle:
         self.home = np.array(uav.start, dtype=float)
         self.avoider_settings = AvoiderSettings.for_vehicle(scenario.vehicles, uav.id)
         self.avoider = make_avoider(avoider, self.avoider_settings)
-        self.cruise_speed = uav.max_speed
+        self.cruise_speed = uav.max_speed  # MPC_XY_CRUISE
+        self.mission_speed: float | None = None  # a DO_CHANGE_SPEED of the mission being flown
         self.acceptance_radius = scenario.vehicles.acceptance_radius
         self.altitude = scenario.vehicles.altitude
         self.tracks = TrackTable("vehicle", uav.id, scenario.vehicles.sensing_range)
@@ -126,14 +131,21 @@ class Vehicle:
     def validate(self, item: MissionItem) -> int | None:
         """The MISSION_ACK error for an item this vehicle cannot fly, or None: what one item shows on
         its own (its command, frame and latitude); where it lies is ``validate_plan``'s."""
-        if item.mission_type != mavlink.MAV_MISSION_TYPE_MISSION or item.command in DO_COMMANDS:
+        if item.mission_type != mavlink.MAV_MISSION_TYPE_MISSION:
             return None  # fence and rally plans are stored, not flown
+        if item.command in DO_COMMANDS:  # DO_CHANGE_SPEED: the bounds of MPC_XY_CRUISE, or PX4's -1 / -2 (no change / default)
+            speed = item.param2
+            return None if speed in (-1.0, -2.0) or MIN_SPEED <= speed <= MAX_SPEED else mavlink.MAV_MISSION_INVALID_PARAM2
         if item.command not in NAV_COMMANDS:
             return mavlink.MAV_MISSION_UNSUPPORTED
         if item.frame not in GLOBAL_FRAMES:
             return mavlink.MAV_MISSION_UNSUPPORTED_FRAME
         if not (-90e7 <= item.x <= 90e7):
             return mavlink.MAV_MISSION_INVALID_PARAM5_X
+        if item.command == mavlink.MAV_CMD_NAV_WAYPOINT and not 0.0 <= item.param2 <= MAX_ACCEPTANCE_M:  # NaN fails too
+            return mavlink.MAV_MISSION_INVALID_PARAM2
+        if not -MAX_ALTITUDE_M <= item.z <= MAX_ALTITUDE_M:
+            return mavlink.MAV_MISSION_INVALID_PARAM7
         return None
 
     def validate_plan(self, items: list[MissionItem]) -> int | None:
@@ -177,6 +189,7 @@ class Vehicle:
         current item, MISSION_SET_CURRENT); an empty mission, or one replacing a finished one, holds."""
         self.items = list(items)
         self.mission_version += 1
+        self.mission_speed = None  # a speed an earlier mission set does not carry into this one
         self.current = 0
         self._leg = None
         flying_on = self.body.status == Status.FLYING and self.in_mission_mode and self.items
@@ -374,7 +387,7 @@ class Vehicle:
         while self.current < len(self.items) and self.items[self.current].command in DO_COMMANDS:
             item = self.items[self.current]
             if item.command == mavlink.MAV_CMD_DO_CHANGE_SPEED and item.param2 > 0:
-                self.cruise_speed = min(item.param2, self.uav.max_speed)
+                self.mission_speed = min(item.param2, self.uav.max_speed)  # this mission's, gone with it
             self.current += 1
         if self.current >= len(self.items):
             b.status = Status.DONE
@@ -394,7 +407,7 @@ class Vehicle:
         """One step towards `target` with the avoider's command (eq. 2)."""
         b = self.body
         observation = Observation(
-            b.position, np.array([b.vx, b.vy]), b.radius, self.cruise_speed, b.heading, target, final, dt, neighbours,
+            b.position, np.array([b.vx, b.vy]), b.radius, self.mission_speed or self.cruise_speed, b.heading, target, final, dt, neighbours,
             self.blocked_rects(), leg_start,
         )
         command = self.avoider.decide(observation)
