@@ -33,6 +33,7 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 from gcs.transfers import MissionJob, Transfer, TransferResult, Transfers  # noqa: E402
 from utm_protocol import modes, signing  # noqa: E402
 from utm_protocol.datagrams import parse_datagram  # noqa: E402
+from utm_protocol.param_encoding import unpack  # noqa: E402
 from utm_protocol.ports import SYSTEMS_PER_NETWORK, network_of, system_id_of, uav_id_of  # noqa: E402
 
 MAX_TEXTS = 200  # STATUSTEXTs kept per vehicle
@@ -222,7 +223,7 @@ class MavlinkClient:
             elif kind == "STATUSTEXT":
                 state.texts.append((msg.severity, msg.text))
             elif kind == "PARAM_VALUE":
-                state.param_values.append((str(msg.param_id).rstrip("\x00"), msg.param_value))
+                state.param_values.append((str(msg.param_id).rstrip("\x00"), unpack(msg.param_type, msg.param_value)))
             elif kind == "WIND_COV":
                 speed, t = math.hypot(msg.wind_x, msg.wind_y), msg.time_usec / 1e6
                 if math.isfinite(speed) and speed <= MAX_WIND_MPS:  # a measurement, not a number from the wire

@@ -133,10 +133,19 @@ class Endpoint:
             for msg in link.receive():
                 self._wake = 0.0  # a peer spoke: its link may have come alive, or its streams changed
                 try:
-                    self._dispatch(msg, replies, wall)
+                    self._dispatch(msg, self._answer_aside(link, msg) or replies, wall)
                 except (ValueError, OverflowError, TypeError, AttributeError, IndexError, KeyError, struct.error):
                     # a field the checks below did not foresee: refused, never raised into the fleet's loop
                     self.refused += 1
+
+    def _answer_aside(self, link: UdpLink, msg: Any) -> "_Budgeted | None":
+        """With a key, an unsigned reader that is not the link's peer (someone else writing to the station's
+        port, say) is answered at its own address and may change none of the link's streams: what the
+        station hears stays the station's."""
+        address = getattr(msg, "_address", None)
+        if not self.signed or getattr(msg, "_signed", False) or address is None or address == link.remote:
+            return None
+        return _Budgeted(link, self, to=address)
 
     def spend_reply(self, link: UdpLink) -> bool:
         """Whether `link` may send one more reply now (a token bucket per link)."""
@@ -195,7 +204,7 @@ class Endpoint:
         elif kind == "FILE_TRANSFER_PROTOCOL":
             link.send(self._ftp_nak(msg))
         elif kind == "REQUEST_DATA_STREAM":
-            if msg.start_stop and msg.req_message_rate > 0:
+            if msg.start_stop and msg.req_message_rate > 0 and not link.aside:
                 rates = self.rates[link.name]
                 for msg_id in rates:
                     rates[msg_id] = min(float(msg.req_message_rate), MAX_STREAM_HZ)
@@ -206,7 +215,10 @@ class Endpoint:
         p = [msg.param1, msg.param2, msg.param3, msg.param4]
         after: list[Any] = []
         try:
-            result = self._run_command(c, p, msg, after, link.name)
+            if link.aside and c == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+                result = mavlink.MAV_RESULT_DENIED  # the link's streams are its peer's to set
+            else:
+                result = self._run_command(c, p, msg, after, link.name)
         except (ValueError, OverflowError):  # a parameter it uses is not a number it can take (NaN, inf, huge)
             result, after = mavlink.MAV_RESULT_DENIED, []
             self.refused += 1
@@ -520,10 +532,15 @@ def convert_positions(endpoints: list[Endpoint], wall: float) -> None:
 class _Budgeted:
     """A link as the handlers see it: replies beyond the endpoint's reply budget are dropped."""
 
-    def __init__(self, link: UdpLink, endpoint: Endpoint) -> None:
-        self.link, self.endpoint = link, endpoint
+    def __init__(self, link: UdpLink, endpoint: Endpoint, to: tuple[str, int] | None = None) -> None:
+        self.link, self.endpoint, self.to = link, endpoint, to
         self.name = link.name
+        self.aside = to is not None  # answering someone who is not the link's peer, at its own address
 
     def send(self, msg: Any) -> None:
-        if self.endpoint.spend_reply(self.link):
+        if not self.endpoint.spend_reply(self.link):
+            return
+        if self.to is None:
             self.link.send(msg)
+        else:
+            self.link.send_to(msg, self.to)

@@ -81,6 +81,8 @@ class UdpLink:
                 self.heard_at = time.time()
             if any(getattr(msg, "_signed", False) for msg in good) if self.signed else good:
                 self.remote = address  # answers go to the last sender of a packet that parses (with a key: signed and fresh)
+            for msg in good:
+                msg._address = address  # who sent it: an unsigned reader that is not this link's peer is answered aside
             out += good
 
     def send(self, msg: Any) -> None:
@@ -95,6 +97,17 @@ class UdpLink:
             self._batch, self._batch_bytes = [], 0
         self._batch.append(buf)
         self._batch_bytes += len(buf)
+
+    def send_to(self, msg: Any, address: tuple[str, int]) -> None:
+        """Send `msg` to `address` alone, now: an answer to someone who is not this link's peer."""
+        buf = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        self.sent += 1
+        try:
+            self.sock.sendto(buf, address)
+            self.datagrams += 1
+        except OSError:
+            pass
 
     def start_batch(self) -> None:
         """Hold what is sent until ``flush``: it goes out in as few datagrams as fit."""

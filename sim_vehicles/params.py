@@ -7,16 +7,14 @@ parameter's four bytes are copied into the float's bytes, not converted.
 
 from __future__ import annotations
 
-import struct
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from pymavlink.dialects.v20 import common as mavlink
 
 from utm_protocol.avoiders import AVOIDER_CODES
+from utm_protocol.param_encoding import INT32, REAL32, pack, unpack
 
-INT32 = mavlink.MAV_PARAM_TYPE_INT32
-REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
+__all__ = ["INT32", "REAL32", "Param", "ParamTable", "pack", "unpack", "vehicle_params"]
 
 
 @dataclass
@@ -28,19 +26,6 @@ class Param:
     maximum: float
     writable: bool = True
     description: str = ""
-
-
-def pack(kind: int, value: float | int) -> float:
-    """The float that carries `value` on the wire."""
-    if kind == INT32:
-        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
-    return float(value)
-
-
-def unpack(kind: int, wire: float) -> float | int:
-    if kind == INT32:
-        return struct.unpack("<i", struct.pack("<f", wire))[0]
-    return float(wire)
 
 
 DLL_CONTINUE, DLL_HOLD, DLL_RETURN = 0, 1, 2  # NAV_DLL_ACT values (PX4: disabled, hold, return)

@@ -15,6 +15,7 @@ from tests.helpers.attacks import poison_station, poison_vehicles
 from tests.helpers.mavlink import frame_of, start_mission, wait_for
 from tests.helpers.paths import SCENARIOS
 from utm_protocol import modes, signing
+from utm_protocol.param_encoding import INT32, pack
 from utm_protocol.signing import new_key, read_key
 
 pytestmark = pytest.mark.fleet
@@ -86,3 +87,37 @@ def test_a_relayed_heartbeat_does_not_draw_the_station_s_traffic(keyed):
     assert relayed >= 2
     assert station.vehicles[1].address == address and from_station == 0
     assert station.command(1, mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == mavlink.MAV_RESULT_ACCEPTED
+
+
+def test_unsigned_reads_are_answered_aside_and_change_nothing_the_station_hears(keyed):
+    """Exempt means exempt from changing anything: once an unsigned SET_MESSAGE_INTERVAL(WIND_COV, -1) sent to the
+    station's port silenced a vehicle's measured wind, and PARAM_REQUEST_LIST filled the station's report with
+    false "parameter set" events."""
+    fleet, station, _ = keyed
+    positions: list[float] = []
+    station.on_message(lambda uav, msg: positions.append(time.time()) if uav == 1 and msg.get_type() == "GLOBAL_POSITION_INT" else None)
+    stranger = mavlink.MAVLink(None, srcSystem=200, srcComponent=190)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.settimeout(0.5)
+        for msg in (stranger.command_long_encode(1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mavlink.MAVLINK_MSG_ID_WIND_COV, -1, 0, 0, 0, 0, 0),
+                    stranger.request_data_stream_encode(1, 1, 0, 50, 1), stranger.param_request_list_encode(1, 1)):
+            s.sendto(msg.pack(stranger), ("127.0.0.1", fleet.ports.gcs_local_base))  # vehicle 1's station link
+        answers = []
+        deadline = time.time() + 2.0
+        while time.time() < deadline:
+            try:
+                answers += stranger.parse_buffer(s.recv(65535)) or []
+            except TimeoutError:
+                pass
+    kinds = [m.get_type() for m in answers]
+    assert kinds.count("PARAM_VALUE") >= 5 and "COMMAND_ACK" in kinds  # the one who asked is answered
+    assert next(m for m in answers if m.get_type() == "COMMAND_ACK").result == mavlink.MAV_RESULT_DENIED
+    positions.clear()
+    heard = len(station.vehicles[1].wind_reports)
+    time.sleep(3.0)
+    assert len(station.vehicles[1].wind_reports) > heard  # its measured wind still comes (2 Hz)
+    assert len(positions) <= 3.0 * 5 * 1.5  # GLOBAL_POSITION_INT at its 5 Hz, not at the 50 asked for
+    assert not list(station.vehicles[1].param_values)  # no parameter values the station did not ask for
+    station.send(1, station.encoder.param_set_encode(1, 1, b"UTM_AVOIDER", pack(INT32, 1), INT32))
+    wait_for(lambda: list(station.vehicles[1].param_values), 5, "the announced change")
+    assert list(station.vehicles[1].param_values)[-1] == ("UTM_AVOIDER", 1)  # INT32 read as one, not as 1.4e-45
