@@ -35,6 +35,7 @@ MAX_AHEAD_S = 2.0  # simulated seconds a state may lead the vehicles' clock as t
 TRACK_WINDOW_S = 5.0  # a state is checked against the UAV's track when the last one believed is at most this old (simulated s)
 TRACK_SLACK = 1.5  # x the fastest a UAV can go (its top speed plus the strongest wind), plus ARRIVAL_SLACK_M
 ARRIVAL_SLACK_M = 1.0  # beyond the acceptance radius: how far from its goal a state may say "done"
+MAX_EVENTS = 2000  # events kept in full; past this, each kind is counted (a flood of forged input cannot fill memory)
 
 BUS_CRASH = "crashed (reported on the bus)"  # until the vehicle's own STATUSTEXT says why
 
@@ -149,7 +150,8 @@ class Monitor:
         self.obstacles: dict[int, list[tuple[float, float, float]]] = {}
         self._latest: dict[tuple[str, int], State] = {}
         self._lock = threading.Lock()
-        self.events: list[dict] = []  # {"flight_time_s", "text"}
+        self.events: list[dict] = []  # {"flight_time_s", "text"}, the first MAX_EVENTS
+        self.events_beyond: collections.Counter[str] = collections.Counter()  # the kind of each later one -> how many
         self.sim_time = 0.0  # the latest simulated time heard
         self.began: float | None = None  # simulated time of the first state of the flight
         self.interrupted = False
@@ -260,6 +262,9 @@ class Monitor:
 
     def note(self, text: str, t: float | None = None) -> None:
         """An event at simulated time t (default: now), kept with its flight time."""
+        if len(self.events) >= MAX_EVENTS:
+            self.events_beyond[text.split(":")[0][:80]] += 1
+            return
         at = self.sim_time if t is None else t
         self.events.append({"flight_time_s": None if self.began is None else round(at - self.began, 2), "text": text})
 
@@ -448,7 +453,10 @@ class Monitor:
                     if crash is not None and crash[0] == uav_id and not record.crash_confirmed:
                         record.crash_reason, record.crash_confirmed = crash[1], True
                         self.note(text)
-                if not record.crash_confirmed and state.system_status == mavlink.MAV_STATE_EMERGENCY and state.last_heartbeat > 0:
+                # its heartbeat says so; on an unsigned link anyone can send that heartbeat, so the bus must agree
+                corroborated = getattr(self.client, "secret", None) is not None or record.status == "crashed"
+                if (not record.crash_confirmed and state.system_status == mavlink.MAV_STATE_EMERGENCY and state.last_heartbeat > 0
+                        and corroborated):
                     record.crash_confirmed = True  # its heartbeat says so (the STATUSTEXT with the reason may follow)
                     record.crash_reason = record.crash_reason if record.crash_reason != BUS_CRASH else "crashed (heartbeat: emergency)"
                 self._foreign_changes(uav_id, record, state)

@@ -74,6 +74,7 @@ def report(monitor: Monitor, scenario: Scenario, planning: dict) -> dict:
         "J_total_flight_time_s": round(sum(times), 3) if all(t is not None for t in times) else None,
         "all_reached": all(u["outcome"] == "completed" for u in uavs),
         "events": monitor.events,
+        "events_not_listed": dict(monitor.events_beyond),  # past the first MAX_EVENTS, counted by kind
         "planning": planning,
         "definitions": DEFINITIONS,
     }

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from gcs.link import VehicleState
-from gcs.monitor import Monitor
+from gcs.monitor import MAX_EVENTS, Monitor
 from planner.scenario import load_scenario
 from tests.helpers.paths import SCENARIOS
 from utm_protocol.messages import State
@@ -143,3 +143,22 @@ def test_lost_is_not_finished():
     monitor.check_links()
     assert all(r.outcome == "lost" for r in monitor.uavs.values())
     assert not monitor.finished() and monitor.all_silent()
+
+
+def test_the_event_list_is_bounded_and_counts_what_it_leaves_out():
+    monitor, _ = _flying_monitor()
+    for k in range(MAX_EVENTS + 500):
+        monitor.note(f"UAV 1: forged thing {k}")
+    assert len(monitor.events) == MAX_EVENTS and monitor.events_beyond == {"UAV 1": 500}
+
+
+def test_an_unsigned_emergency_heartbeat_alone_is_no_crash():
+    """On an unsigned flight a forged EMERGENCY heartbeat once marked UAV 3 crashed; the bus must agree."""
+    monitor, scenario = _flying_monitor()
+    monitor.client.secret = None
+    monitor.client.vehicles[3].system_status = 6  # MAV_STATE_EMERGENCY
+    monitor.check_links()
+    assert monitor.uavs[3].outcome != "crashed"
+    monitor.on_state(State("vehicle", 3, 10.5, np.asarray(scenario.uav(3).start, float), np.zeros(2), 0.6, "crashed"))
+    monitor.check_links()
+    assert monitor.uavs[3].outcome == "crashed"

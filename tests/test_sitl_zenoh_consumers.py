@@ -63,7 +63,7 @@ def test_the_station_disbelieves_a_state_from_the_future_and_a_crash_only_the_bu
             monitor.on_state(State("vehicle", uav_id, t, np.zeros(2) + uav_id, np.zeros(2), 0.6, "flying"))
     monitor.on_state(State("vehicle", 2, 1e12, np.zeros(2), np.zeros(2), 0.6, "crashed"))  # would end the flight at once
     assert monitor.disbelieved == 1 and monitor.sim_time < 10.0
-    monitor.on_state(State("vehicle", 3, 5.1, np.zeros(2), np.zeros(2), 0.6, "crashed"))  # a plausible forged crash
+    monitor.on_state(State("vehicle", 3, 5.1, np.zeros(2) + 3, np.zeros(2), 0.6, "crashed"))  # a plausible forged crash
     monitor.check_links()
     assert monitor.uavs[3].outcome == "unfinished"  # the vehicle's MAVLink says nothing of a crash
     client.vehicles[3].system_status = 6  # MAV_STATE_EMERGENCY in its heartbeat: now it is one
