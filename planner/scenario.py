@@ -2,7 +2,8 @@
 
 ``load_scenario(path)`` parses and validates every field. Any problem raises ``ScenarioError``
 whose message names the file, the field and what is wrong; the command-line tools print it and
-exit with status 2.
+exit with status 2. No file is expensive: its size, nesting, grid, region, vertex and UAV counts,
+ids, radii and speeds are bounded (the limits below) before anything is built from them.
 """
 
 from __future__ import annotations
@@ -17,6 +18,19 @@ import numpy as np
 
 from planner.wind import RegionGrid, WindParams, current_wind
 from planner.world import Circle, Obstacle, Polygon, Raster, Rectangle, World, load_raster
+
+MAX_FILE_BYTES = 16 * 1024 * 1024
+MAX_COORDINATE_M = 1e6  # every coordinate and the world's bounds within 1000 km of the origin
+MAX_GRID_CELLS = 1e8  # the beta-grid over the world (C_free, Algorithm 1)
+MAX_REGIONS = 100_000  # wind regions, rows x cols (a forecast carries as many speeds)
+MAX_STATUSES = 1000  # (w_max - w_min) / resolution
+MAX_WIND_MPS = 200.0
+MIN_UPDATE_PERIOD_S = 0.1
+MAX_POINTS = 10_000  # vertices of a polygon, waypoints of a dynamic obstacle
+MAX_UAVS = 100_000
+MAX_UAV_ID = 1_000_000  # 4000 MAVLink networks of 250
+MAX_RADIUS_M = 1000.0  # what a bus state may carry (utm_protocol.messages)
+MAX_SPEED_MPS = 100.0  # likewise
 
 
 class ScenarioError(Exception):
@@ -134,7 +148,8 @@ class _Table:
             return default
         return self.data[key]
 
-    def number(self, key: str, default: Any = ..., *, positive: bool = False, non_negative: bool = False) -> float:
+    def number(self, key: str, default: Any = ..., *, positive: bool = False, non_negative: bool = False,
+               maximum: float = math.inf) -> float:
         value = self.raw(key, default)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise self.error(key, f"must be a number, got {value!r}")
@@ -144,14 +159,18 @@ class _Table:
             raise self.error(key, f"must be > 0, got {value!r}")
         if non_negative and value < 0:
             raise self.error(key, f"must be >= 0, got {value!r}")
+        if abs(value) > maximum:
+            raise self.error(key, f"must be at most {maximum:g} in size, got {value:g}")
         return float(value)
 
-    def integer(self, key: str, default: Any = ..., *, minimum: int | None = None) -> int:
+    def integer(self, key: str, default: Any = ..., *, minimum: int | None = None, maximum: int | None = None) -> int:
         value = self.raw(key, default)
         if isinstance(value, bool) or not isinstance(value, int):
             raise self.error(key, f"must be an integer, got {value!r}")
         if minimum is not None and value < minimum:
             raise self.error(key, f"must be >= {minimum}, got {value!r}")
+        if maximum is not None and value > maximum:
+            raise self.error(key, f"must be <= {maximum}, got {value!r}")
         return value
 
     def boolean(self, key: str, default: Any = ...) -> bool:
@@ -160,10 +179,12 @@ class _Table:
             raise self.error(key, f"must be true or false, got {value!r}")
         return value
 
-    def string(self, key: str, default: Any = ..., choices: tuple[str, ...] | None = None) -> str:
+    def string(self, key: str, default: Any = ..., choices: tuple[str, ...] | None = None, longest: int = 200) -> str:
         value = self.raw(key, default)
         if not isinstance(value, str):
-            raise self.error(key, f"must be a string, got {value!r}")
+            raise self.error(key, f"must be a string, got {value!r}"[:300])
+        if len(value) > longest:
+            raise self.error(key, f"must be at most {longest} characters, got {len(value)}")
         if choices and value not in choices:
             raise self.error(key, f"must be one of {', '.join(choices)}, got {value!r}")
         return value
@@ -174,8 +195,8 @@ class _Table:
 
     def points(self, key: str, default: Any = ..., minimum: int = 1) -> tuple[tuple[float, float], ...]:
         value = self.raw(key, default)
-        if not isinstance(value, list) or len(value) < minimum:
-            raise self.error(key, f"must be a list of at least {minimum} [x, y] points, got {value!r}")
+        if not isinstance(value, list) or not minimum <= len(value) <= MAX_POINTS:
+            raise self.error(key, f"must be a list of {minimum} to {MAX_POINTS} [x, y] points, got {str(value)[:100]}")
         return tuple(_as_point(lambda k, p: self.error(f"{key}[{i}]", p), key, v) for i, v in enumerate(value))
 
     def table(self, key: str) -> "_Table":
@@ -193,8 +214,8 @@ def _as_point(error, key: str, value: Any) -> tuple[float, float]:
         and len(value) == 2
         and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value)
     )
-    if not ok:
-        raise error(key, f"must be a point [x, y] of two numbers, got {value!r}")
+    if not ok or max(abs(value[0]), abs(value[1])) > MAX_COORDINATE_M:
+        raise error(key, f"must be a point [x, y] of two finite numbers within {MAX_COORDINATE_M:g} m, got {str(value)[:100]}")
     return float(value[0]), float(value[1])
 
 
@@ -216,6 +237,8 @@ def _parse_bounds(world: _Table) -> tuple[float, float, float, float]:
     x_min, x_max, y_min, y_max = map(float, bounds)
     if not (x_max > x_min and y_max > y_min):
         raise world.error("bounds", f"needs x_max > x_min and y_max > y_min, got {bounds!r}")
+    if max(map(abs, (x_min, x_max, y_min, y_max))) > MAX_COORDINATE_M:
+        raise world.error("bounds", f"must lie within {MAX_COORDINATE_M:g} m of the origin, got {bounds!r}")
     return x_min, x_max, y_min, y_max
 
 
@@ -237,11 +260,15 @@ def _parse_wind(top: _Table) -> WindParams:
     d = WindParams()
     rows = t.integer("rows", d.rows, minimum=1)
     cols = t.integer("cols", d.cols, minimum=1)
+    if rows * cols > MAX_REGIONS:
+        raise t.error("rows", f"rows x cols = {rows * cols} regions, over {MAX_REGIONS}")
     w_min = t.number("w_min", d.w_min, non_negative=True)
-    w_max = t.number("w_max", d.w_max)
+    w_max = t.number("w_max", d.w_max, maximum=MAX_WIND_MPS)
     resolution = t.number("resolution", d.resolution, positive=True)
     if w_max <= w_min:
         raise t.error("w_max", f"must be > w_min ({w_min:g}), got {w_max:g}: the wind model needs K >= 1 statuses")
+    if (w_max - w_min) / resolution > MAX_STATUSES:
+        raise t.error("resolution", f"makes {(w_max - w_min) / resolution:.0f} wind statuses, over {MAX_STATUSES}")
     zeta = t.number("zeta", d.zeta, positive=True)
     if not w_min <= zeta < w_max:
         raise t.error("zeta", f"must lie in the wind range [{w_min:g}, {w_max:g}), got {zeta:g}")
@@ -253,7 +280,7 @@ def _parse_wind(top: _Table) -> WindParams:
         ok = ok and all(isinstance(v, (int, float)) and not isinstance(v, bool) for r in raw for v in r)
         if not ok:
             raise t.error("speeds", f"must be {rows} rows of {cols} numbers (row 0 at y_min)")
-        if any(v < w_min or v >= w_max for r in raw for v in r):
+        if any(not w_min <= v < w_max for r in raw for v in r):  # NaN too
             raise t.error("speeds", f"every speed must lie in [{w_min:g}, {w_max:g})")
         speeds = tuple(tuple(float(v) for v in r) for r in raw)
     probabilities = {}
@@ -262,8 +289,10 @@ def _parse_wind(top: _Table) -> WindParams:
         if not 0.0 <= value <= 1.0:
             raise t.error(key, f"must be a probability in [0, 1], got {value:g}")
         probabilities[key] = value
-    seed = t.integer("seed", d.seed, minimum=0)
-    period = t.number("update_period_s", d.update_period_s, non_negative=True)
+    seed = t.integer("seed", d.seed, minimum=0, maximum=2**32 - 1)
+    period = t.number("update_period_s", d.update_period_s, non_negative=True, maximum=1e6)
+    if 0 < period < MIN_UPDATE_PERIOD_S:
+        raise t.error("update_period_s", f"must be 0 (a still wind) or at least {MIN_UPDATE_PERIOD_S:g} s, got {period:g}")
     lead = t.number("forecast_lead_s", period, non_negative=True) if t.has("forecast_lead_s") else None
     if lead is not None and lead > period:
         raise t.error("forecast_lead_s", f"must be at most update_period_s ({period:g} s): one snapshot is announced at a time, got {lead:g}")
@@ -277,7 +306,7 @@ def _parse_planning(top: _Table) -> Planning:
     t = top.table("planning")
     d = Planning()
     beta = t.number("beta", d.beta, positive=True)
-    epsilon = t.number("epsilon", d.epsilon)
+    epsilon = t.number("epsilon", d.epsilon, maximum=1e3)
     if epsilon < 1.0:
         raise t.error("epsilon", f"must be >= 1 (1 is optimal), got {epsilon:g}")
     planning = Planning(
@@ -295,10 +324,10 @@ def _parse_vehicles(top: _Table) -> Vehicles:
     t = top.table("vehicles")
     d = Vehicles()
     vehicles = Vehicles(
-        t.number("control_rate_hz", d.control_rate_hz, positive=True),
-        t.number("sensing_range", d.sensing_range, positive=True),
-        t.number("altitude", d.altitude, positive=True),
-        t.number("acceptance_radius", d.acceptance_radius, positive=True),
+        t.number("control_rate_hz", d.control_rate_hz, positive=True, maximum=1000.0),
+        t.number("sensing_range", d.sensing_range, positive=True, maximum=10_000.0),
+        t.number("altitude", d.altitude, positive=True, maximum=10_000.0),
+        t.number("acceptance_radius", d.acceptance_radius, positive=True, maximum=200.0),  # NAV_ACC_RAD's bound
     )
     t.finish()
     return vehicles
@@ -308,14 +337,16 @@ def _parse_uavs(file: Path, data: dict) -> tuple[Uav, ...]:
     tables = _list_of_tables(file, data, "uav")
     if not tables:
         raise ScenarioError(file, "uav", "is missing: a scenario needs at least one [[uav]]")
+    if len(tables) > MAX_UAVS:
+        raise ScenarioError(file, "uav", f"has {len(tables)} UAVs, over {MAX_UAVS}")
     uavs = []
     for t in tables:
         uav = Uav(
-            t.integer("id", minimum=1),
+            t.integer("id", minimum=1, maximum=MAX_UAV_ID),
             t.point("start"),
             t.point("goal"),
-            t.number("radius", Uav.radius, positive=True),
-            t.number("max_speed", Uav.max_speed, positive=True),
+            t.number("radius", Uav.radius, positive=True, maximum=MAX_RADIUS_M),
+            t.number("max_speed", Uav.max_speed, positive=True, maximum=MAX_SPEED_MPS),
         )
         t.finish()
         if any(u.id == uav.id for u in uavs):
@@ -333,7 +364,7 @@ def _parse_obstacle(file: Path, t: _Table) -> Obstacle:
         shape: Obstacle = Rectangle(lo[0], lo[1], hi[0], hi[1])
     elif kind == "circle":
         centre = t.point("center")
-        shape = Circle(centre[0], centre[1], t.number("radius", positive=True))
+        shape = Circle(centre[0], centre[1], t.number("radius", positive=True, maximum=MAX_COORDINATE_M))
     elif kind == "polygon":
         shape = Polygon(t.points("vertices", minimum=3))
     else:
@@ -361,9 +392,9 @@ def _parse_obstacle(file: Path, t: _Table) -> Obstacle:
 def _parse_dynamic(file: Path, data: dict, uav_ids: set[int]) -> tuple[DynamicObstacle, ...]:
     movers = []
     for t in _list_of_tables(file, data, "dynamic_obstacle"):
-        mover_id = t.integer("id", minimum=1)
-        radius = t.number("radius", positive=True)
-        speed = t.number("speed", positive=True)
+        mover_id = t.integer("id", minimum=1, maximum=MAX_UAV_ID)
+        radius = t.number("radius", positive=True, maximum=MAX_RADIUS_M)
+        speed = t.number("speed", positive=True, maximum=MAX_SPEED_MPS)
         reverse = t.raw("reverse_of_uav", None)
         waypoints: tuple[tuple[float, float], ...] = ()
         if reverse is not None:
@@ -411,13 +442,19 @@ def _check_placement(scenario: Scenario) -> None:
 def parse_scenario(data: dict, path: Path) -> Scenario:
     top = _Table(path, data, "")
     name = top.string("name", path.stem)
-    description = top.string("description", "")
+    description = top.string("description", "", longest=10_000)
     world_table = top.table("world")
     bounds = _parse_bounds(world_table)
     origin = _parse_origin(world_table)
     world_table.finish()
     wind = _parse_wind(top)
     planning = _parse_planning(top)
+    if planning.beta > min(bounds[1] - bounds[0], bounds[3] - bounds[2]):
+        raise ScenarioError(path, "planning.beta", f"must be at most the world's width and height, got {planning.beta:g}")
+    cells = (bounds[1] - bounds[0]) / planning.beta * ((bounds[3] - bounds[2]) / planning.beta)
+    if cells > MAX_GRID_CELLS:
+        raise ScenarioError(path, "planning.beta", f"makes a grid of {cells:.3g} cells over the world, over {MAX_GRID_CELLS:g}: "
+                                                   "a larger beta, or a smaller world")
     vehicles = _parse_vehicles(top)
     for key in ("uav", "obstacle", "dynamic_obstacle"):
         top.raw(key, None)
@@ -433,6 +470,8 @@ def parse_scenario(data: dict, path: Path) -> Scenario:
 def load_scenario(path: str | Path) -> Scenario:
     path = Path(path)
     try:
+        if path.is_file() and path.stat().st_size > MAX_FILE_BYTES:
+            raise ScenarioError(path, "", f"is {path.stat().st_size} bytes, over the {MAX_FILE_BYTES} a scenario file may have")
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ScenarioError(path, "", "no such scenario file") from None
@@ -442,4 +481,6 @@ def load_scenario(path: str | Path) -> Scenario:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(path, "", f"is not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ScenarioError(path, "", "is nested too deeply to be a scenario") from None
     return parse_scenario(data, path)
