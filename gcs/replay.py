@@ -6,6 +6,11 @@ telemetry logs ``uav<N>.tlog`` (MAVProxy's format: each UAV's GLOBAL_POSITION_IN
 vehicles' clock at flight time 0, the wind snapshots, each UAV's activities and plans as they
 changed and the dynamic obstacles' tracks, and whose ``events`` the events. ``ReplaySource`` plays
 them back as ``gcs.mapview`` frames at a chosen speed.
+
+A directory may come from anywhere, so what is read is bounded and checked before it is used: the
+report's and the logs' sizes, the report's shape (``_ReportShape``: every field the replay reads,
+with its type), and the scenario's raster files, which must lie inside the directory. Anything else
+is one line (``ReplayError``) and exit 2.
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import msgspec
 import numpy as np
 
 from gcs.mapview import FlightFrame, UavView, merged, replan_events, world_view
@@ -24,8 +30,84 @@ from planner.exits import CliError
 from planner.scenario import Scenario, ScenarioError, load_scenario
 
 
+MAX_REPORT_BYTES = 256 * 1024 * 1024
+MAX_TLOG_BYTES = 128 * 1024 * 1024  # a UAV's log of hours of flight; a larger file is no log of this station's
+
+
 class ReplayError(CliError):
     """The directory does not hold a finished flight."""
+
+
+class _Wind(msgspec.Struct):
+    t: float
+    speeds: list[float]
+
+
+class _Plan(msgspec.Struct):
+    t: float
+    waypoints: list[tuple[float, float]]
+
+
+class _UavTimeline(msgspec.Struct):
+    activity: list[tuple[float, str]] = []
+    plans: list[_Plan] = []
+
+
+class _Timeline(msgspec.Struct):
+    flight_start_vehicle_s: float | None = None
+    flight_end_s: float | None = None
+    winds: list[_Wind] = []
+    uavs: dict[str, _UavTimeline] = {}
+    obstacles: dict[str, list[tuple[float, float, float]]] = {}
+
+
+class _Event(msgspec.Struct):
+    text: str
+    flight_time_s: float | None = None
+
+
+class _Replan(msgspec.Struct):
+    uav: int | None = None
+    forecast_seq: int | None = None
+    source: str = ""
+    flight_time_s: float | None = None
+    latency_s: float | None = None
+    length_m: float | None = None
+    detail: str = ""
+
+
+class _Replanning(msgspec.Struct):
+    replans: list[_Replan] = []
+
+
+class _ReportShape(msgspec.Struct):
+    """What the replay reads of a report, and of what type (other fields are not looked at)."""
+
+    timeline: _Timeline
+    events: list[_Event] = []
+    replanning: _Replanning | None = None
+
+
+def _checked_report(path: Path) -> dict:
+    """The report at `path` as a dict, once its size and shape are those of a flight report."""
+    try:
+        size = path.stat().st_size
+        if size > MAX_REPORT_BYTES:
+            raise ReplayError(f"{path}: {size} bytes, over the {MAX_REPORT_BYTES} a report may have")
+        raw = path.read_bytes()
+        msgspec.json.decode(raw, type=_ReportShape)
+        report = json.loads(raw)
+    except msgspec.ValidationError as exc:
+        raise ReplayError(f"{path}: not a flight report ({exc})"[:400]) from None
+    except (msgspec.DecodeError, ValueError, RecursionError) as exc:
+        raise ReplayError(f"{path}: not a readable report ({exc.__class__.__name__}: {str(exc)[:200]})") from None
+    except OSError as exc:
+        raise ReplayError(f"{path}: cannot read it ({exc.strerror or exc})") from None
+    timeline = report["timeline"]
+    for key in ("uavs", "obstacles"):
+        if not all(k.isdigit() and len(k) < 10 for k in timeline.get(key, {})):
+            raise ReplayError(f"{path}: timeline.{key} must be keyed by ids")
+    return report
 
 
 @dataclass
@@ -67,21 +149,21 @@ def load_flight(out_dir: Path) -> Flight:
     for needed in (report_path, scenario_path):
         if not needed.is_file():
             raise ReplayError(f"{out_dir}: no {needed.name}; is it the output directory of a finished `gcs fly` or `gcs demo`?")
+    report = _checked_report(report_path)
     try:
-        report = json.loads(report_path.read_text())
-    except (OSError, ValueError) as exc:
-        raise ReplayError(f"{report_path}: not a readable report ({exc})") from None
-    if not isinstance(report, dict) or not isinstance(report.get("timeline"), dict):
-        raise ReplayError(f"{report_path}: no timeline (a report of an earlier release, or not a flight report)")
-    try:
-        scenario = load_scenario(scenario_path)
+        scenario = load_scenario(scenario_path, raster_root=out_dir)
     except ScenarioError as exc:
         raise ReplayError(str(exc)) from None
+    regions = scenario.wind.rows * scenario.wind.cols
+    if any(len(w["speeds"]) != regions for w in report["timeline"].get("winds", [])):
+        raise ReplayError(f"{report_path}: a wind snapshot of timeline.winds is not one speed per region of the scenario ({regions})")
     start = float(report["timeline"].get("flight_start_vehicle_s") or 0.0)
     tracks = {}
     for uav in scenario.uavs:
         tlog = out_dir / f"uav{uav.id}.tlog"
         if tlog.is_file():
+            if tlog.stat().st_size > MAX_TLOG_BYTES:
+                raise ReplayError(f"{tlog}: {tlog.stat().st_size} bytes, over the {MAX_TLOG_BYTES} a UAV's log may have")
             tracks[uav.id] = read_tlog(tlog, scenario, start)
     if not tracks:
         raise ReplayError(f"{out_dir}: no telemetry log (uav<N>.tlog) of any UAV of {scenario.name}")

@@ -355,7 +355,7 @@ def _parse_uavs(file: Path, data: dict) -> tuple[Uav, ...]:
     return tuple(uavs)
 
 
-def _parse_obstacle(file: Path, t: _Table) -> Obstacle:
+def _parse_obstacle(file: Path, t: _Table, raster_root: Path | None = None) -> Obstacle:
     kind = t.string("kind", choices=("rectangle", "circle", "polygon", "raster"))
     if kind == "rectangle":
         lo, hi = t.point("min"), t.point("max")
@@ -372,6 +372,8 @@ def _parse_obstacle(file: Path, t: _Table) -> Obstacle:
         path = (file.parent / source).resolve()
         if path.suffix.lower() not in (".npy", ".png"):
             raise t.error("file", f"must be a .npy or .png occupancy raster, got {source!r}")
+        if raster_root is not None and not path.is_relative_to(raster_root.resolve()):
+            raise t.error("file", f"raster {source!r} lies outside {raster_root}")
         threshold = t.number("threshold", 0.5)
         try:
             occupied = load_raster(path, threshold)
@@ -439,7 +441,7 @@ def _check_placement(scenario: Scenario) -> None:
             _check_inside(scenario.path, scenario.bounds, f"dynamic_obstacle[{i}].waypoints[{j}]", point)
 
 
-def parse_scenario(data: dict, path: Path) -> Scenario:
+def parse_scenario(data: dict, path: Path, raster_root: Path | None = None) -> Scenario:
     top = _Table(path, data, "")
     name = top.string("name", path.stem)
     description = top.string("description", "", longest=10_000)
@@ -459,7 +461,7 @@ def parse_scenario(data: dict, path: Path) -> Scenario:
     for key in ("uav", "obstacle", "dynamic_obstacle"):
         top.raw(key, None)
     uavs = _parse_uavs(path, data)
-    obstacles = tuple(_parse_obstacle(path, t) for t in _list_of_tables(path, data, "obstacle"))
+    obstacles = tuple(_parse_obstacle(path, t, raster_root) for t in _list_of_tables(path, data, "obstacle"))
     movers = _parse_dynamic(path, data, {u.id for u in uavs})
     top.finish()
     scenario = Scenario(name, path, bounds, origin, wind, planning, vehicles, uavs, obstacles, movers, description)
@@ -467,7 +469,8 @@ def parse_scenario(data: dict, path: Path) -> Scenario:
     return scenario
 
 
-def load_scenario(path: str | Path) -> Scenario:
+def load_scenario(path: str | Path, raster_root: Path | None = None) -> Scenario:
+    """The scenario in the file at `path`; with `raster_root`, its raster files must lie inside that directory."""
     path = Path(path)
     try:
         if path.is_file() and path.stat().st_size > MAX_FILE_BYTES:
@@ -483,4 +486,4 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ScenarioError(path, "", f"is not valid TOML: {exc}") from None
     except RecursionError:
         raise ScenarioError(path, "", "is nested too deeply to be a scenario") from None
-    return parse_scenario(data, path)
+    return parse_scenario(data, path, raster_root)

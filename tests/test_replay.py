@@ -80,10 +80,58 @@ def test_a_replay_shows_the_flight_as_it_was_at_each_instant(tmp_path):
     (lambda out: shutil.rmtree(out), "no such directory"),
     (lambda out: (out / "report.json").unlink(), "no report.json"),
     (lambda out: (out / "report.json").write_text("{not json"), "not a readable report"),
-    (lambda out: (out / "report.json").write_text(json.dumps({"uavs": []})), "no timeline"),
+    (lambda out: (out / "report.json").write_text(json.dumps({"uavs": []})), "not a flight report.*timeline"),
     (lambda out: (out / "uav1.tlog").unlink(), "no telemetry log"),
 ])
 def test_a_directory_that_is_no_finished_flight_is_refused_by_name(tmp_path, damage, said):
+    out = _flown(tmp_path)
+    damage(out)
+    with pytest.raises(ReplayError, match=said):
+        load_flight(out)
+
+
+def _report_with(out, change) -> None:
+    report = json.loads((out / "report.json").read_text())
+    change(report)
+    (out / "report.json").write_text(json.dumps(report))
+
+
+CRAFTED = {  # 11 of 29 crafted directories once gave a traceback
+    "deep JSON": (lambda out: (out / "report.json").write_text('{"timeline": {}, "x": ' + "[" * 100_000 + "]" * 100_000 + "}"),
+                  "not a readable report|not a flight report"),
+    "a string for a wind time": (lambda out: _report_with(out, lambda r: r["timeline"]["winds"][0].update(t="soon")), r"winds\[0\]\.t"),
+    "a wind of 3 regions": (lambda out: _report_with(out, lambda r: r["timeline"]["winds"][0].update(speeds=[1, 2, 3])), "one speed per region"),
+    "a plan of numbers": (lambda out: _report_with(out, lambda r: r["timeline"]["uavs"]["1"]["plans"][0].update(waypoints=[1, 2])),
+                          r"plans\[0\]\.waypoints"),
+    "activities of dicts": (lambda out: _report_with(out, lambda r: r["timeline"]["uavs"]["1"].update(activity=[{"t": 1}])), "activity"),
+    "a UAV keyed by a word": (lambda out: _report_with(out, lambda r: r["timeline"]["uavs"].update(one={})), "keyed by ids"),
+    "obstacle tracks of pairs": (lambda out: _report_with(out, lambda r: r["timeline"].update(obstacles={"1": [[1, 2]]})), "obstacles"),
+    "events of numbers": (lambda out: _report_with(out, lambda r: r.update(events=[1, 2])), r"events\[0\]"),
+    "an event time of text": (lambda out: _report_with(out, lambda r: r.update(events=[{"text": "x", "flight_time_s": "late"}])),
+                              "flight_time_s"),
+    "replans of text": (lambda out: _report_with(out, lambda r: r.update(replanning={"replans": "many"})), "replans"),
+    "a replan latency of text": (lambda out: _report_with(out, lambda r: r["replanning"]["replans"][0].update(latency_s="fast")), "latency_s"),
+    "a timeline that is a list": (lambda out: _report_with(out, lambda r: r.update(timeline=[])), "timeline"),
+    "a 300 MB tlog": (lambda out: _sparse(out / "uav1.tlog", 300 * 1024 * 1024), "over the .* a UAV's log may have"),
+    "a raster outside the directory": (lambda out: _outside_raster(out), "lies outside"),
+}
+
+
+def _sparse(path, size: int) -> None:
+    with open(path, "r+b") as f:
+        f.truncate(size)
+
+
+def _outside_raster(out) -> None:
+    elsewhere = out.parent / "secret.npy"
+    np.save(elsewhere, np.ones((4, 4)))
+    with open(out / "scenario.toml", "a") as f:
+        f.write('\n[[obstacle]]\nkind = "raster"\nfile = "../secret.npy"\nbounds = [0.0, 10.0, 0.0, 10.0]\n')
+
+
+@pytest.mark.parametrize("name", list(CRAFTED))
+def test_a_crafted_directory_is_refused_in_one_line(tmp_path, name):
+    damage, said = CRAFTED[name]
     out = _flown(tmp_path)
     damage(out)
     with pytest.raises(ReplayError, match=said):
