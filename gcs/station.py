@@ -11,6 +11,7 @@ straight at it (the "DRL alone" runs of paper IV.D, Figures 7 and 8).
 
 from __future__ import annotations
 
+import errno
 import queue
 import shutil
 import struct
@@ -73,6 +74,7 @@ def id_list(ids: list[int], shown: int = 12) -> str:
 
 
 STALL_S = 20.0  # wall seconds without the vehicles' clock moving after which a flight is given up
+FULL_DISK_WAIT_S = 60.0  # how long the outputs wait for space on a full disk
 SILENT_FLEET_S = 120.0  # ... at least, while every UAV is silent at once (a paused fleet): its clock is waited for
 PARALLEL_LINKS = 32  # vehicles set up at once (threads waiting on their answers); missions go up through gcs.transfers
 UNREAD_STREAMS = (  # telemetry a UTM station does not read: positions come from the zenoh bus, progress from MISSION_CURRENT
@@ -506,16 +508,33 @@ class GroundStation:
         if monitor.interrupted:
             title += ", interrupted"
         data["timeline"] = timeline(monitor)
-        scenario_copy = self._copy_scenario(out)
-        data["files"] = {
-            "report": str(out / "report.json"),
-            "scenario": str(scenario_copy),
-            "figure": str(trajectory_figure(out / "trajectories.png", monitor, self.scenario, wind, title)),
-            "plans": [str(p) for p in write_plans(out, self.scenario, paths)],
+        data["files"] = {"report": str(out / "report.json")}
+        self._written(out / "report.json", lambda: write_report(out / "report.json", data))  # the report first: it matters most
+        data["files"].update({
+            "scenario": str(self._written(out / "scenario.toml", lambda: self._copy_scenario(out))),
+            "figure": str(self._written(out / "trajectories.png",
+                                        lambda: trajectory_figure(out / "trajectories.png", monitor, self.scenario, wind, title))),
+            "plans": [str(p) for p in self._written(out, lambda: write_plans(out, self.scenario, paths))],
             "tlogs": [str(out / f"uav{i}.tlog") for i in sorted(self._tlogs)],
-        }
-        write_report(out / "report.json", data)
+        })
+        self._written(out / "report.json", lambda: write_report(out / "report.json", data))
         return data
+
+    def _written(self, where: Path, write: Callable[[], Any]) -> Any:
+        """`write()`, again each second while the disk is full (for up to ``FULL_DISK_WAIT_S``), said once; past that,
+        or on any other failure to write, one line naming where (``StationError``)."""
+        deadline, said = time.time() + FULL_DISK_WAIT_S, False
+        while True:
+            try:
+                return write()
+            except OSError as exc:
+                if exc.errno != errno.ENOSPC or time.time() > deadline:
+                    raise StationError(f"cannot write {where}: {exc.strerror or exc} (the flight is over; its outputs "
+                                       f"written before are in {self.options.out})") from None
+                if not said:
+                    said = True
+                    self.say(f"{where}: the disk is full; trying again each second for {FULL_DISK_WAIT_S:g} s (free some space)")
+                time.sleep(1.0)
 
 
 def planning_record(result: PlanResult, wind_source: str) -> dict:

@@ -1,7 +1,8 @@
 """The historical database of paper III.A (Table 1): wind scenarios, missions and their paths.
 
 One interface, two backends with the same schema and behaviour:
-  - SQLite (the embedded default): a file, WAL journal, every write one transaction;
+  - SQLite (the embedded default): a file with a rollback journal (no memory-mapped -shm that another process
+    could truncate under us: that is SIGBUS), every write one transaction; any fault of the file is a StoreError;
   - PostgreSQL through psycopg 3 (``postgresql://...``), for ground stations sharing one store.
 
 Each row of Table 1 is a *plan*: a wind scenario, the mission (the UAVs' starts and goals, by a
@@ -306,7 +307,7 @@ class SqliteStore(Store):
                 self.path.parent.mkdir(parents=True, exist_ok=True)
             self._conn = sqlite3.connect(str(self.path), timeout=60.0, isolation_level=None, check_same_thread=False)
             self._conn.execute("PRAGMA busy_timeout = 60000")
-            self._conn.execute("PRAGMA journal_mode = WAL")
+            self._conn.execute("PRAGMA journal_mode = DELETE")  # a rollback journal: no -shm file mapped into memory
             self._conn.execute("PRAGMA foreign_keys = ON")
             self._check_schema(create)
         except sqlite3.DatabaseError as exc:
@@ -321,12 +322,21 @@ class SqliteStore(Store):
             cur.execute("BEGIN IMMEDIATE")
             yield cur
             cur.execute("COMMIT")
+        except sqlite3.Error as exc:  # a file truncated, made read-only or corrupt under us: one StoreError, nothing half-written
+            self._rollback(cur)
+            raise StoreError(f"{self.url}: {exc}") from None
         except BaseException:
-            if self._conn.in_transaction:
-                cur.execute("ROLLBACK")
+            self._rollback(cur)
             raise
         finally:
             cur.close()
+
+    def _rollback(self, cur: sqlite3.Cursor) -> None:
+        try:
+            if self._conn.in_transaction:
+                cur.execute("ROLLBACK")
+        except sqlite3.Error:
+            pass  # the file is gone or broken: SQLite has rolled back what it could
 
     def _execute(self, cursor: sqlite3.Cursor, sql: str, params: Sequence[Any] = ()) -> sqlite3.Cursor:
         try:
@@ -335,7 +345,10 @@ class SqliteStore(Store):
             raise StoreError(f"{self.url}: {exc}") from None
 
     def _existing_tables(self) -> set[str]:
-        return {r[0] for r in self._conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+        try:
+            return {r[0] for r in self._conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+        except sqlite3.Error as exc:
+            raise StoreError(f"{self.url}: {exc}") from None
 
     def _lock_mission(self, cursor: sqlite3.Cursor, mission_id: int) -> None:
         pass  # BEGIN IMMEDIATE already holds the database's write lock

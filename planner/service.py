@@ -250,7 +250,12 @@ class PlanningService:
         planning thread (a station starts that UAV's upload while the others are still planned).
         """
         wind = np.asarray(wind, dtype=float)
-        match, record = self.retrieve(scenario, wind) if retrieve else (None, None)
+        match, record, store_failed = None, None, ""
+        if retrieve:
+            try:
+                match, record = self.retrieve(scenario, wind)
+            except StoreError as exc:  # the store turned corrupt, read-only or unreachable: fresh A* for every UAV
+                store_failed = f"the store failed ({str(exc)[:160]}): fresh A*"
         space_for = scenario.world.free_spaces(wind)
         for radius in {scenario.uav(uav_id).radius for uav_id in positions}:
             space_for(radius)  # built once, before the UAVs are planned side by side
@@ -258,6 +263,8 @@ class PlanningService:
 
         def one(item: tuple[int, tuple[float, float]]) -> UavPlan | NoPathError:
             plan = self._replan_uav(scenario, item[0], item[1], record, match, space_for)
+            if store_failed and isinstance(plan, UavPlan):
+                plan = dataclasses.replace(plan, fresh_reason=store_failed)
             if on_plan is not None:
                 on_plan(item[0], plan)
             return plan

@@ -280,3 +280,22 @@ def test_the_fleet_announces_each_snapshot_ahead_and_puts_it_in_force_on_time(le
         assert not np.array_equal(seen[29.95][2], seen[30.0][2])  # the vehicles fly the field in force
     finally:
         fleet.close()
+
+
+@pytest.mark.parametrize("damage", ["truncated", "overwritten"])
+def test_a_store_that_breaks_in_flight_falls_back_to_a_star_and_says_so(replanner_over, tmp_path, damage):
+    """Truncating the SQLite file mid-flight once gave SIGBUS (its memory-mapped WAL index) or a traceback, and no report."""
+    scenario, client, monitor, replanner = replanner_over(refuse=False, planned_seq=0)
+    replanner.service.insert(scenario, np.full(100, 1.0), [], 0.0)  # the store is in use
+    with open(tmp_path / "h.sqlite", "r+b") as db:
+        if damage == "truncated":
+            db.truncate(0)
+        else:
+            db.write(b"\xff" * 4096)
+    blocked = np.full(100, 1.0)
+    blocked[scenario.regions.region_index(500.0, 500.0)] = 9.0
+    replanner.hear(forecast_of(scenario, blocked, 1, 30.0))
+    replanner.poll(speedup=50.0)
+    answered = [r for r in replanner.records if r.uav == 1]
+    assert answered and answered[0].source == "A*" and "the store failed" in answered[0].detail, replanner.records
+    assert any("were not stored" in e["text"] for e in monitor.events)
