@@ -13,6 +13,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs.link import LinkError, MavlinkClient
+from tests.helpers.attacks import fuzzed_frames
 from tests.helpers.mavlink import frame_of, start_mission, wait_for
 from tests.helpers.processes import resident_mb
 from tests.helpers.paths import SCENARIOS
@@ -92,37 +93,7 @@ def test_fuzzed_frames_take_no_vehicle_down(sitl, tmp_path, signed, fuzz_count):
     key = tmp_path / "fleet.key"
     new_key(key)
     fleet = sitl(SMALL, *(["--signing-key", str(key)] if signed else []), speedup=5.0)
-    rng = random.Random(16)
-    encoder = mavlink.MAVLink(None, srcSystem=200, srcComponent=1)
-    extreme = [0.0, -1.0, 1e38, -1e38, NAN, INF, -INF, 65535.0, 0.5]
-    frames = []
-    for _ in range(fuzz_count * 3 // 5):
-        c = rng.choice([mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_CMD_MISSION_START,
-                        mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
-                        mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, mavlink.MAV_CMD_DO_REPOSITION, rng.randrange(65536)])
-        p = [rng.choice(extreme) for _ in range(7)]
-        kind = rng.randrange(6)
-        if kind == 0:
-            msg = encoder.command_long_encode(rng.choice([0, 1]), 1, c, 0, *p)
-        elif kind == 1:
-            msg = encoder.command_int_encode(1, 1, 0, c, 0, 0, *p[:4], rng.randrange(-2**31, 2**31), rng.randrange(-2**31, 2**31), p[6])
-        elif kind == 2:
-            msg = encoder.mission_item_encode(1, 1, rng.randrange(3), rng.randrange(20), rng.randrange(300), 0, 1, *p, rng.randrange(3))
-        elif kind == 3:
-            msg = encoder.mission_count_encode(1, 1, rng.choice([0, 1, 3, 65535]), rng.randrange(3))
-        elif kind == 4:
-            msg = encoder.param_set_encode(1, 1, rng.choice([b"UTM_SENS_RANGE", b"UTM_AVOIDER", b"NAV_ACC_RAD", b"NOPE"]), rng.choice(extreme),
-                                           rng.choice([mavlink.MAV_PARAM_TYPE_REAL32, mavlink.MAV_PARAM_TYPE_INT32]))
-        else:
-            msg = encoder.request_data_stream_encode(1, 1, rng.randrange(256), rng.randrange(65536), 1)
-        frame = bytearray(msg.pack(encoder))
-        mangle = rng.randrange(4)
-        if mangle == 1:
-            frame = frame[:rng.randrange(1, len(frame))]
-        elif mangle == 2:
-            frame[rng.randrange(len(frame))] ^= 0xFF
-        frames.append(bytes(frame))
-    frames += [bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300))) for _ in range(fuzz_count * 2 // 5)]
+    frames = fuzzed_frames(random.Random(16), fuzz_count)
     with MavlinkClient(fleet.gcs_port, secret=read_key(key) if signed else None) as client:
         client.wait_heartbeats([1], timeout=20)
         vehicle = client.vehicles[1].address
