@@ -335,11 +335,19 @@ def extreme_scenarios(home: Path) -> Row:
     return row
 
 
+def cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as info:
+            return next(line.split(":", 1)[1].strip() for line in info if line.startswith("model name"))
+    except (OSError, StopIteration):
+        return platform.machine()
+
+
 def table(rows: list[Row], seconds: float) -> str:
     head = ["input", "attempts", "crashes", "wedged vehicles", "flights ended early", f"station CPU > {CPU_LIMIT:.0%} after it"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     lines += ["| " + " | ".join(r.cells()) + " |" for r in rows]
-    machine = f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+    machine = f"{cpu_model()}, {os.cpu_count()} cores, Python {platform.python_version()}"
     lines.append(f"\n`python -m tests.trust_table` on {machine}, {time.strftime('%Y-%m-%d')}, {seconds / 60:.1f} min.")
     return "\n".join(lines)
 
