@@ -299,3 +299,21 @@ def test_a_store_that_breaks_in_flight_falls_back_to_a_star_and_says_so(replanne
     answered = [r for r in replanner.records if r.uav == 1]
     assert answered and answered[0].source == "A*" and "the store failed" in answered[0].detail, replanner.records
     assert any("were not stored" in e["text"] for e in monitor.events)
+
+
+def test_a_store_made_immutable_in_flight_still_replans_and_says_what_it_could_not_keep(replanner_over, tmp_path):
+    import subprocess
+
+    scenario, client, monitor, replanner = replanner_over(refuse=False, planned_seq=0)
+    replanner.service.insert(scenario, np.full(100, 1.0), [], 0.0)
+    db = tmp_path / "h.sqlite"
+    assert subprocess.run(["chattr", "+i", str(db)]).returncode == 0, "this test makes the file immutable as root (chattr)"
+    try:
+        blocked = np.full(100, 1.0)
+        blocked[scenario.regions.region_index(500.0, 500.0)] = 9.0
+        replanner.hear(forecast_of(scenario, blocked, 1, 30.0))
+        replanner.poll(speedup=50.0)
+    finally:
+        subprocess.run(["chattr", "-i", str(db)])
+    assert [r.source for r in replanner.records if r.uav == 1] in (["A*"], ["database + tuning"])
+    assert any("were not stored" in e["text"] for e in monitor.events), monitor.events

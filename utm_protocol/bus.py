@@ -185,7 +185,10 @@ class Bus:
             if parsed is None:
                 self._reject("liveliness", f"key outside the contract {str(sample.key_expr)[:60]!r}")
                 return
-            callback(*parsed, sample.kind == zenoh.SampleKind.PUT)
+            try:
+                callback(*parsed, sample.kind == zenoh.SampleKind.PUT)
+            except Exception as exc:  # a consumer's bug must not reach zenoh's thread (it prints a traceback)
+                self._reject("liveliness", f"handler failed ({exc.__class__.__name__})")
 
         self._keep.append(self.session.liveliness().declare_subscriber(keys.ALIVE_SUBSCRIPTION, handler, history=True))
 
