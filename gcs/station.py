@@ -422,16 +422,27 @@ class GroundStation:
     def _watch(self, time_limit: float, on_tick: Callable[[Monitor], None] | None) -> None:
         """Until every UAV has finished or `time_limit` simulated seconds of flight, or the vehicles' clock
         stalls for ``STALL_S`` of wall time. A fleet that runs behind its speed-up (a loaded machine) is
-        waited for as long as its clock moves: a deadline in wall time cut such flights short."""
+        waited for as long as its clock moves: a deadline in wall time cut such flights short. A fleet whose
+        every vehicle is silent at once (paused, or its link stalled) is waited for ``_silent_wait``."""
         monitor = self.monitor
         progress_at, progress = time.time(), monitor.flight_time()
+        silent_since: float | None = None  # wall time every UAV went silent at once (a paused fleet)
         next_line = 0.0
         while True:
+            now = time.time()
             if monitor.flight_time() > progress:
-                progress_at, progress = time.time(), monitor.flight_time()
-            elif time.time() - progress_at > (stall := self._stall_limit(time_limit - progress)):
-                self.say(f"the vehicles' clock stalled at {progress:.0f} s of flight for {stall:.0f} s: unfinished UAVs stay so")
-                return
+                progress_at, progress = now, monitor.flight_time()
+            if monitor.all_silent():  # its clock is waited for, not judged stalled: it goes on where it stopped
+                silent_since = silent_since if silent_since is not None else now
+                progress_at = now
+                if now - silent_since > (wait := self._silent_wait(time_limit - progress)):
+                    self.say(f"every vehicle silent for {wait:.0f} s at {progress:.0f} s of flight: unfinished UAVs stay so")
+                    return
+            else:
+                silent_since = None
+                if now - progress_at > STALL_S:
+                    self.say(f"the vehicles' clock stalled at {progress:.0f} s of flight for {STALL_S:.0f} s: unfinished UAVs stay so")
+                    return
             monitor.check_links()
             self._check_wind_reports()
             if self.replanner is not None:
@@ -448,12 +459,9 @@ class GroundStation:
                 self.say(monitor.live_line())
             time.sleep(0.05)
 
-    def _stall_limit(self, flight_left: float) -> float:
-        """Wall seconds of a stalled clock after which the flight is given up: ``STALL_S``; while every UAV is
-        silent at once (the fleet paused or its link stalled), as long as the rest of the flight would take,
-        and at least ``SILENT_FLEET_S``, since its clock goes on where it stopped when it comes back."""
-        if not self.monitor.all_silent():
-            return STALL_S
+    def _silent_wait(self, flight_left: float) -> float:
+        """Wall seconds a fleet silent at once is waited for: as long as the rest of the flight would take, and
+        at least ``SILENT_FLEET_S``."""
         return max(SILENT_FLEET_S, flight_left / self.options.speedup)
 
     def _check_wind_reports(self) -> None:

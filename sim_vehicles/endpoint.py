@@ -97,6 +97,7 @@ class Endpoint:
         self.handled = 0
         self.refused = 0  # messages refused as malformed (non-finite or out-of-range fields)
         self.station_heard: float | None = None  # wall time of the station's last heartbeat
+        self._checked_at: float | None = None  # wall time of the last datalink check (a long gap: this process was paused)
         self.datalink_lost = False
         self.replies_dropped = 0  # replies beyond the reply budget
         self._budget = {link.name: [REPLY_BUDGET[0], 0.0] for link in self.links}  # tokens, last refill (wall)
@@ -405,9 +406,13 @@ class Endpoint:
         """PX4's datalink-loss failsafe: no station heartbeat for COM_DL_LOSS_T (simulated s, ``liveness``) in the air -> NAV_DLL_ACT."""
         action = int(self.params["NAV_DLL_ACT"])
         v = self.vehicle
+        now, limit = time.time(), silence_limit(float(self.params["COM_DL_LOSS_T"]), self.clock.speedup)
+        if self._checked_at is not None and now - self._checked_at > limit and self.station_heard is not None:
+            self.station_heard = max(self.station_heard, now)  # this process itself stood still (paused): the silence was its own
+        self._checked_at = now
         if action == DLL_CONTINUE or self.station_heard is None or self.datalink_lost or v.body.status != Status.FLYING:
             return
-        if time.time() - self.station_heard <= silence_limit(float(self.params["COM_DL_LOSS_T"]), self.clock.speedup):
+        if now - self.station_heard <= limit:
             return
         self.datalink_lost = True
         if action == DLL_HOLD:

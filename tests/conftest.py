@@ -78,6 +78,22 @@ def store_url(request, tmp_path):
 
 
 @pytest.fixture
+def signed_fleet(sitl, tmp_path):
+    """A fleet of scenarios/small.toml signing with a new key, and the station's signed client once every
+    vehicle is heard: (fleet, station, key file)."""
+    from gcs.link import MavlinkClient
+    from utm_protocol.signing import new_key, read_key
+
+    key = tmp_path / "fleet.key"
+    new_key(key)
+    fleet = sitl(SCENARIOS / "small.toml", "--signing-key", str(key), speedup=2.0)
+    station = MavlinkClient(fleet.gcs_port, secret=read_key(key))
+    station.wait_heartbeats([1, 2, 3], timeout=20)
+    yield fleet, station, key
+    station.close()
+
+
+@pytest.fixture
 def sitl():
     """Factory: sitl(scenario_path, *args, zenoh_tls=DIR) starts a fleet; every fleet started is stopped afterwards."""
     started: list[Sitl] = []

@@ -32,7 +32,12 @@ def full_disk(tmp_path):
     filler = disk / "filler"
     subprocess.run(["dd", "if=/dev/zero", f"of={filler}", "bs=4k"], capture_output=True)  # until the disk is full
     yield disk, filler
-    subprocess.run(["umount", "-l", str(disk)], check=False)
+    for _ in range(20):  # the timer that frees space may still hold the file for a moment
+        if subprocess.run(["umount", str(disk)], capture_output=True).returncode == 0:
+            break
+        time.sleep(0.25)
+    else:
+        subprocess.run(["umount", "-l", str(disk)], check=False)
 
 
 def _finished_station(out) -> tuple[GroundStation, Monitor, dict]:

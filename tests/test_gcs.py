@@ -283,6 +283,13 @@ def test_a_flight_is_watched_while_the_vehicles_clock_moves_and_given_up_when_it
     assert 0.9 <= time.time() - began < 3.0
     assert any("stalled at 2 s of flight" in s for s in said), said
 
+    monkeypatch.setattr(station_module, "SILENT_FLEET_S", 1.5)
+    station.monitor = _Clock(rate=4.0, stops_at=2.0)
+    station.monitor.all_silent = lambda: True  # every vehicle silent at once: waited for longer than a stall
+    began = time.time()
+    station._watch(10.0, None)
+    assert 1.4 <= time.time() - began < 4.0 and any("every vehicle silent for 2 s" in s for s in said), said
+
 
 @pytest.mark.fleet
 def test_a_flight_whose_station_cannot_connect_stops_its_vehicles(tmp_path, monkeypatch):

@@ -32,6 +32,6 @@ def test_a_paused_fleet_is_waited_for_and_flies_on(sitl_fleet, pause_s):
         os.kill(pid, signal.SIGCONT)
     texts = [e["text"] for e in report["events"]]
     assert resumed.is_set()
-    assert report["all_reached"], (report["uavs"], texts)
+    assert report["all_reached"], ([(u["id"], u["outcome"]) for u in report["uavs"]], texts, flight.messages[-5:])
     assert {t.split(":")[0] for t in texts if " lost:" in t} == {"UAV 1 lost", "UAV 2 lost", "UAV 3 lost"}, texts
     assert sum(" back:" in t for t in texts) == 3, texts

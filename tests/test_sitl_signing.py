@@ -22,18 +22,13 @@ SMALL = SCENARIOS / "small.toml"
 
 
 @pytest.fixture
-def keyed(sitl, tmp_path):
+def keyed(signed_fleet):
     """A fleet signing with a new key, the station's signed client, and an attacker's unsigned one on the API port."""
-    key = tmp_path / "fleet.key"
-    new_key(key)
-    fleet = sitl(SMALL, "--signing-key", str(key), speedup=2.0)
-    station = MavlinkClient(fleet.gcs_port, secret=read_key(key))
+    fleet, station, key = signed_fleet
     attacker = MavlinkClient(fleet.api_port(0), system_id=200)  # no key
-    station.wait_heartbeats([1, 2, 3], timeout=20)
     attacker.wait_heartbeats([1], timeout=20)
     yield fleet, station, attacker, key
     attacker.close()
-    station.close()
 
 
 def test_without_the_key_nobody_commands_a_vehicle(keyed):

@@ -10,13 +10,12 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs.link import MavlinkClient
 from tests.helpers.attacks import poison_station, poison_vehicles
 from tests.helpers.mavlink import frame_of, start_mission, wait_for
 from tests.helpers.paths import SCENARIOS
 from utm_protocol import modes, signing
 from utm_protocol.param_encoding import INT32, pack
-from utm_protocol.signing import new_key, read_key
+from utm_protocol.signing import read_key
 
 pytestmark = pytest.mark.fleet
 
@@ -25,14 +24,9 @@ ROUTE = [(0.0, 0.0), (0.0, 4.0), (-1.0, 4.0)]
 
 
 @pytest.fixture
-def keyed(sitl, tmp_path):
-    key = tmp_path / "fleet.key"
-    new_key(key)
-    fleet = sitl(SMALL, "--signing-key", str(key), speedup=2.0)
-    station = MavlinkClient(fleet.gcs_port, secret=read_key(key))
-    station.wait_heartbeats([1, 2, 3], timeout=20)
-    yield fleet, station, read_key(key)
-    station.close()
+def keyed(signed_fleet):
+    fleet, station, key = signed_fleet
+    return fleet, station, read_key(key)
 
 
 def test_poisoned_timestamps_lock_nobody_out(keyed):
