@@ -1,4 +1,4 @@
-"""The README's secured multi-host recipe, rehearsed on network namespaces: the station's host (a
+"""The secured multi-host recipe of docs/scale.md, rehearsed on network namespaces: the station's host (a
 zenoh router and `gcs fly`) and two fleet hosts, each with its own member certificate and UAVs,
 signed MAVLink and zenoh over mutual TLS between them. It flies the paper's IV.C."""
 
