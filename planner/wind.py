@@ -10,7 +10,7 @@ where ``s_l~`` is the one-hot status of region l~, ``A[l, l~]`` a K x K row-stoc
 transition matrix and ``c[l, .]`` influence weights summing to 1. Only a region and its (up to)
 8 neighbours influence it, so the model is stored as a neighbour table of width 9.
 
-Default parameterisation (documented in README): a region keeps influencing itself with weight
+Default parameterisation (documented in docs/scenarios.md): a region keeps influencing itself with weight
 ``self_weight`` and spreads the rest equally over its neighbours. Its own transition matrix is a
 lazy walk over the statuses (stay with ``stay_probability``, else one status up or down) that
 moves towards the region's *anchor* status, its status in the first snapshot, with probability

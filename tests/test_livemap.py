@@ -28,7 +28,7 @@ def _moved(first: dict, second: dict) -> dict[int, float]:
 
 
 def _screenshot(driver, tmp_path: Path, name: str) -> Path:
-    """Saved in the test's directory, or where UTM_MAP_SCREENSHOTS says (the README's pictures are made so)."""
+    """Saved in the test's directory, or where UTM_MAP_SCREENSHOTS says (the documentation's pictures are made so)."""
     folder = Path(os.environ.get("UTM_MAP_SCREENSHOTS", tmp_path))
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / name

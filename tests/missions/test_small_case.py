@@ -1,4 +1,4 @@
-"""Example scripted mission tests, written the way a user of the plugin would (see README)."""
+"""Example scripted mission tests, written the way a user of the plugin would (see docs/mission-tests.md)."""
 
 from pathlib import Path
 
