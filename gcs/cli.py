@@ -148,7 +148,7 @@ def flight_secrets(args: argparse.Namespace) -> FlightSecrets:
     Zenoh: --zenoh-tls DIR, else the user's credentials, else for spawned vehicles ones made for this
     flight; none with --no-zenoh-tls. What is left open is said in one line (not with --insecure)."""
     from utm_protocol import credentials
-    from utm_protocol.security import user_credentials, user_signing_key
+    from utm_protocol.security import chosen_credentials, chosen_key
     from utm_protocol.signing import new_key, read_key
 
     made: list[Path] = []
@@ -158,9 +158,7 @@ def flight_secrets(args: argparse.Namespace) -> FlightSecrets:
             made.append(Path(tempfile.mkdtemp(prefix=EPHEMERAL_PREFIX)))
         return made[0]
 
-    key = None
-    if not args.no_signing:
-        key = Path(args.signing_key) if args.signing_key else user_signing_key()
+    key = chosen_key(args.signing_key, args.no_signing)
     if key is not None:
         try:
             read_key(key)
@@ -169,12 +167,10 @@ def flight_secrets(args: argparse.Namespace) -> FlightSecrets:
     elif not args.no_signing and args.spawn_sitl:
         key = ephemeral() / "fleet.key"
         new_key(key)
-    directory = None
-    if not args.no_zenoh_tls:
-        directory = Path(args.zenoh_tls) if args.zenoh_tls else user_credentials()
-        if directory is None and args.spawn_sitl:
-            directory = ephemeral() / "zenoh"
-            credentials.init(directory)
+    directory = chosen_credentials(args.zenoh_tls, args.no_zenoh_tls)
+    if directory is None and not args.no_zenoh_tls and args.spawn_sitl:
+        directory = ephemeral() / "zenoh"
+        credentials.init(directory)
     try:
         creds = credentials.for_tool(directory, args.zenoh_member, "station") if directory else None
     except ValueError as exc:

@@ -143,6 +143,8 @@ class Monitor:
                  speedup: float = 1.0) -> None:
         self.scenario, self.client, self.wind, self.lost_after = scenario, client, wind, lost_after
         self.uavs = {u.id: UavRecord(u.id, u.radius, np.asarray(plans[u.id])) for u in scenario.uavs if u.id in plans}
+        # the farthest each UAV can move in a second, whatever the wind (``_impossible``, on every state)
+        self._fastest = {u.id: TRACK_SLACK * (u.max_speed + scenario.wind.w_max) for u in scenario.uavs if u.id in plans}
         for record in self.uavs.values():
             record.plan_log.append((0.0, record.planned))
             record.status_log.append((0.0, record.activity))
@@ -329,14 +331,14 @@ class Monitor:
         record = self.uavs.get(s.id) if s.kind == "vehicle" else None
         if record is None:
             return None
+        x, y = float(s.position[0]), float(s.position[1])
         if s.status == "done" and record.finished is None and len(record.planned):
-            off = float(np.hypot(*(np.asarray(s.position) - record.planned[-1])))
+            off = math.hypot(x - float(record.planned[-1][0]), y - float(record.planned[-1][1]))
             if off > self.scenario.vehicles.acceptance_radius + ARRIVAL_SLACK_M:
                 return f"claims done {off:.1f} m from its goal"
         if previous is not None and s.t - previous.t <= TRACK_WINDOW_S:
-            moved = float(np.hypot(*(np.asarray(s.position) - previous.position)))
-            fastest = self.scenario.uav(s.id).max_speed + self.scenario.wind.w_max
-            if moved > TRACK_SLACK * fastest * (s.t - previous.t) + ARRIVAL_SLACK_M:
+            moved = math.hypot(x - float(previous.position[0]), y - float(previous.position[1]))
+            if moved > self._fastest[s.id] * (s.t - previous.t) + ARRIVAL_SLACK_M:
                 return f"moved {moved:.1f} m in {s.t - previous.t:.2f} s"
         return None
 

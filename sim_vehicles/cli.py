@@ -17,6 +17,7 @@ import signal
 import sys
 import threading
 import time
+from pathlib import Path
 
 import zenoh
 
@@ -155,16 +156,16 @@ def run_fleet(args: argparse.Namespace) -> int:
 def secured_by_default(args: argparse.Namespace) -> str | None:
     """The user's fleet key and zenoh credentials (`gcs keys init`) unless the command line names others or
     refuses them; the line that says what runs open (None when nothing does, or with --insecure)."""
-    from utm_protocol.security import open_line, user_credentials, user_signing_key
+    from utm_protocol.security import chosen_credentials, chosen_key, open_line
 
-    if args.signing_key is None and not args.no_signing:
-        key = user_signing_key()
-        args.signing_key = str(key) if key is not None else None
-    if args.zenoh_tls is None and not args.no_zenoh_tls:
-        directory = user_credentials()
-        args.zenoh_tls = str(directory) if directory is not None else None
+    args.signing_key = _as_argument(chosen_key(args.signing_key, args.no_signing))
+    args.zenoh_tls = _as_argument(chosen_credentials(args.zenoh_tls, args.no_zenoh_tls))
     line = open_line("sim-vehicles", args.signing_key is not None, args.zenoh_tls is not None)
     return None if args.insecure else line
+
+
+def _as_argument(path: Path | None) -> str | None:
+    return None if path is None else str(path)
 
 
 def _worker_arguments(args: argparse.Namespace) -> list[str]:
@@ -200,11 +201,9 @@ def _close_within(fleet, seconds: float) -> bool:
 def run_router(args: argparse.Namespace) -> int:
     from utm_protocol.bus import default_endpoint, make_config
 
-    from utm_protocol.security import user_credentials
+    from utm_protocol.security import chosen_credentials
 
-    if args.zenoh_tls is None and not args.no_zenoh_tls:
-        directory = user_credentials()
-        args.zenoh_tls = str(directory) if directory is not None else None
+    args.zenoh_tls = _as_argument(chosen_credentials(args.zenoh_tls, args.no_zenoh_tls))
     creds = _credentials(args, "router")
     listen = args.listen or [default_endpoint(creds)]
     try:

@@ -85,10 +85,14 @@ class UdpLink:
                 msg._address = address  # who sent it: an unsigned reader that is not this link's peer is answered aside
             out += good
 
-    def send(self, msg: Any) -> None:
+    def _packed(self, msg: Any) -> bytes:
         buf = msg.pack(self.mav)
         self.mav.seq = (self.mav.seq + 1) % 256
         self.sent += 1
+        return buf
+
+    def send(self, msg: Any) -> None:
+        buf = self._packed(msg)
         if self._batch is None:
             self._sendto(buf)
             return
@@ -100,14 +104,7 @@ class UdpLink:
 
     def send_to(self, msg: Any, address: tuple[str, int]) -> None:
         """Send `msg` to `address` alone, now: an answer to someone who is not this link's peer."""
-        buf = msg.pack(self.mav)
-        self.mav.seq = (self.mav.seq + 1) % 256
-        self.sent += 1
-        try:
-            self.sock.sendto(buf, address)
-            self.datagrams += 1
-        except OSError:
-            pass
+        self._sendto(self._packed(msg), address)
 
     def start_batch(self) -> None:
         """Hold what is sent until ``flush``: it goes out in as few datagrams as fit."""
@@ -119,9 +116,9 @@ class UdpLink:
         if batch:
             self._sendto(b"".join(batch))
 
-    def _sendto(self, data: bytes) -> None:
+    def _sendto(self, data: bytes, address: tuple[str, int] | None = None) -> None:
         try:
-            self.sock.sendto(data, self.remote)
+            self.sock.sendto(data, address or self.remote)
             self.datagrams += 1
         except OSError:
             pass  # nobody listening (ECONNREFUSED on loopback): telemetry is fire-and-forget

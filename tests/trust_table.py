@@ -33,6 +33,7 @@ from tests.helpers.attacks import fuzzed_frames, poison_station, poison_vehicles
 from tests.helpers.extremes import EXTREMES
 from tests.helpers.paths import ROOT, SCENARIOS
 from tests.helpers.processes import free_base_port, free_port, stop_process
+from planner.scenario import load_scenario
 from utm_protocol import credentials
 from utm_protocol.bus import Bus, make_config
 from utm_protocol.messages import Forecast, State, encode_forecast, encode_state
@@ -150,6 +151,7 @@ class TrustFlight:
 
     def __init__(self, world: Path, home: Path, secured: bool) -> None:
         self.secured, self.home = secured, home
+        self.scenario = load_scenario(world)
         self.base = free_base_port()
         self.ports = Ports.from_base(self.base, 3)
         self.zenoh = f"{'tls' if secured else 'tcp'}/127.0.0.1:{free_port()}"
@@ -206,20 +208,15 @@ class TrustFlight:
 def forged_states(flight: TrustFlight) -> None:
     """Nine "done" states at the goals, far from where the UAVs are (once: exit 0, "all reached", after 58 m)."""
     for k in range(9):
-        uav = 1 + k % 3
-        flight.bus.put(f"utm/vehicle/{uav}/state", encode_state(State("vehicle", uav, 1.0 + k, _goal(uav), [0.0, 0.0], 0.3, "done")))
-
-
-def _goal(uav: int):
-    import numpy as np
-
-    return np.asarray({1: (-1.0, 4.0), 2: (12.0, 10.0), 3: (8.0, 6.0)}[uav])
+        uav = flight.scenario.uavs[k % len(flight.scenario.uavs)]
+        flight.bus.put(f"utm/vehicle/{uav.id}/state",
+                       encode_state(State("vehicle", uav.id, 1.0 + k, uav.goal, (0.0, 0.0), uav.radius, "done")))
 
 
 def forecast_bomb(flight: TrustFlight) -> None:
-    import numpy as np
-
-    bomb = Forecast("paper-iv-d-small", (-5.0, 15.0, -5.0, 15.0), 2, 2, 7.0, np.array([2.0, 3.0, 3.0, 2.0]), 2**31 - 1, 10.0)
+    """A forecast of the flight's own grid whose sequence number is 2^31 - 1."""
+    scenario, w = flight.scenario, flight.scenario.wind
+    bomb = Forecast(scenario.name, scenario.bounds, w.rows, w.cols, w.zeta, scenario.current_wind(), 2**31 - 1, 10.0)
     flight.bus.put("utm/wind/forecast", encode_forecast(bomb))
 
 

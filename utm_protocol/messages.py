@@ -123,12 +123,17 @@ def _depth(payload: bytes) -> int:
     return int(np.cumsum(steps).max(initial=0))
 
 
-def _bounded(payload: bytes, limit: int) -> bytes:
-    """`payload` as bytes, or MessageError when it is larger than `limit` or nested deeper than ``MAX_DEPTH``."""
+def _sized(payload: bytes, limit: int) -> None:
+    """MessageError when `payload` is not bytes of at most `limit`."""
     if not isinstance(payload, (bytes, bytearray, memoryview)):
         raise MessageError(f"payload must be bytes, got {type(payload).__name__}")
     if len(payload) > limit:
         raise MessageError(f"payload of {len(payload)} bytes is over the {limit} this message may have")
+
+
+def _bounded(payload: bytes, limit: int) -> bytes:
+    """`payload` as bytes, or MessageError when it is larger than `limit` or nested deeper than ``MAX_DEPTH``."""
+    _sized(payload, limit)
     payload = bytes(payload)
     if _depth(payload) > MAX_DEPTH:
         raise MessageError(f"payload nested deeper than {MAX_DEPTH} levels")
@@ -265,8 +270,7 @@ def decode_state(payload: bytes) -> State:
     """The state in `payload`, or MessageError naming what is wrong. Every fleet process decodes every
     state at the control rate, so the compiled decoder goes first; what it does not accept goes through
     ``_decode_state_checked``, which accepts it or says why not (it accepts everything the fast one does)."""
-    if len(payload) > MAX_STATE_BYTES:
-        raise MessageError(f"payload of {len(payload)} bytes is over the {MAX_STATE_BYTES} a state may have")
+    _sized(payload, MAX_STATE_BYTES)  # before msgspec too: a huge payload is refused unparsed
     try:
         w = _STATE_DECODER.decode(payload)
     except (msgspec.DecodeError, msgspec.ValidationError, RecursionError, TypeError):  # deep nesting in a field it skips

@@ -21,6 +21,20 @@ def user_credentials() -> Path | None:
     return directory if (directory / "members.toml").is_file() else None
 
 
+def chosen_key(given: str | None, refused: bool) -> Path | None:
+    """The fleet key a command line signs with: the one it names, else the user's; none when it refuses signing."""
+    if refused:
+        return None
+    return Path(given) if given else user_signing_key()
+
+
+def chosen_credentials(given: str | None, refused: bool) -> Path | None:
+    """The zenoh credentials directory a command line uses: the one it names, else the user's; none when it refuses TLS."""
+    if refused:
+        return None
+    return Path(given) if given else user_credentials()
+
+
 def open_line(tool: str, signed: bool, tls: bool) -> str | None:
     """The one line a side that runs open prints (None when it is secured both ways)."""
     missing = [what for what, on in (("MAVLink unsigned", not signed), ("zenoh without TLS", not tls)) if on]
